@@ -1,0 +1,3 @@
+std_msgs/Header header
+string method              # parametric | geometric | nonparametric | ...
+BiasEstimate[] estimates

@@ -1,0 +1,50 @@
+"""``radar-bias``: the product's command line.
+
+Each subcommand lives in its own module under ``radar_bias/commands/`` and exposes
+``add_parser(subparsers)`` (which registers the subcommand and sets ``func``). Modules are
+imported lazily so that ``radar-bias simulate`` never imports rclpy.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# subcommand name -> module under radar_bias.commands
+COMMANDS = {
+    "simulate": "simulate",
+    "estimate": "estimate",
+    "evaluate": "evaluate",
+    "tune": "tune",
+    "pipeline": "pipeline",
+    "param": "param",
+    "demo": "demo",
+    "hello": "hello",
+}
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="radar-bias", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    wanted = argv[0] if argv and not argv[0].startswith("-") else None
+    for name, module in COMMANDS.items():
+        if wanted is not None and name != wanted:
+            sub.add_parser(name)
+            continue
+        try:
+            mod = importlib.import_module(f"radar_bias.commands.{module}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"radar_bias.commands.{module}":
+                continue  # not built yet
+            raise
+        mod.add_parser(sub)
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
