@@ -1,0 +1,819 @@
+"""Shared machinery of every bias estimator: inputs, results, registry, geometry, residuals,
+the trajectory model, and the information-matrix -> covariance/validity logic.
+
+Measurement model of radar i (DESIGN.md section 1), for a plot reported at time tau:
+
+    z_r  = (1 + g_i) * r_i(x(tau - dt_i)) + dr_i + w_r
+    z_az = az_i(x(tau - dt_i)) + da_i + w_az
+    z_h  = h(x(tau - dt_i)) + w_h              (only when the plot has altitude)
+
+Bias parameters of a radar, in the contract's order (``BIAS_PARAMETERS``):
+(range_offset_m, range_gain, azimuth_offset_rad, time_offset_s).
+
+Jacobians of one plot's prediction w.r.t. the bias parameters (v = dx/dt, H = d(r, az)/dx):
+
+    d z_r/d dr = 1,   d z_r/d g = r,   d z_az/d da = 1,
+    d z_r/d dt = -(1 + g) H_r . v,    d z_az/d dt = -H_az . v,    d z_h/d dt = -up . v
+
+Time-offset convention: a time offset common to every radar is not observable (it moves
+each track along itself), so time offsets are relative. Every estimator publishes them so
+that they sum to zero over each group of radars estimated together (radars linked by
+common aircraft), see ``biases_from_information``.
+
+Positions are in one common ENU frame (``LocalFrame``; default: tangent at the centroid of
+the sites). Everything here is vectorised over plots; loops run over radars or tracks only.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from radar_bias.core.geodesy import (LocalFrame, ecef_to_geodetic, geodetic_to_ecef,
+                                     polar_jacobian, wrap_angle, TWO_PI)
+from radar_bias.core.model import BIAS_PARAMETERS, PlotTable, RadarBias, RadarSite
+
+RANGE_OFFSET, RANGE_GAIN, AZIMUTH_OFFSET, TIME_OFFSET = range(4)
+
+
+# --------------------------------------------------------------------------- inputs, results
+
+@dataclass
+class EstimatorInput:
+    """What every estimator consumes.
+
+    ``aircraft_id`` is, per plot, the cross-radar aircraft label (-1 = not associated);
+    it comes from the tracking chain (in core tests: ``plots.truth_id``).
+    """
+
+    sites: list[RadarSite]
+    plots: PlotTable
+    aircraft_id: np.ndarray
+    frame: LocalFrame | None = None
+    smoothed: object | None = None
+
+    def __post_init__(self):
+        self.aircraft_id = np.asarray(self.aircraft_id, dtype=np.int64)
+        if self.aircraft_id.shape != (len(self.plots),):
+            raise ValueError("aircraft_id must have one entry per plot")
+        if self.frame is None:
+            self.frame = centroid_frame(self.sites)
+
+
+def centroid_frame(sites: list[RadarSite]) -> LocalFrame:
+    """ENU frame tangent to the ellipsoid below the ECEF centroid of the sites."""
+    ecef = geodetic_to_ecef(np.radians([s.latitude_deg for s in sites]),
+                            np.radians([s.longitude_deg for s in sites]),
+                            np.array([s.height_m for s in sites], dtype=float))
+    lat, lon, _ = ecef_to_geodetic(ecef.mean(axis=0))
+    return LocalFrame(float(lat), float(lon), 0.0)
+
+
+@dataclass
+class EstimateResult:
+    method: str
+    biases: list[RadarBias]
+    info: dict
+    seconds: float
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "estimates": [b.to_dict() for b in self.biases],
+                "seconds": float(self.seconds)}
+
+
+# --------------------------------------------------------------------------- configuration
+
+@dataclass
+class EstimatorConfig:
+    """Parameters common to every estimator (ROS-parameter-like names).
+
+    A radar is reported ``valid`` only if every parameter it estimates has a standard
+    deviation (from the estimator's own information matrix) below ``max_sigma_*``; the
+    defaults are the EUROCONTROL bounds on the biases themselves: an estimate less precise
+    than the bias it estimates does not determine it.
+    """
+
+    estimate_gain: bool = False
+    estimate_time: bool = False
+    max_sigma_range_offset_m: float = 100.0
+    max_sigma_range_gain: float = 5.4e-4          # 1 m/NM
+    max_sigma_azimuth_offset_rad: float = float(np.radians(0.1))
+    max_sigma_time_offset_s: float = 0.1
+
+    def validate(self):
+        for f in fields(self):
+            if f.name.startswith("max_sigma_") and not getattr(self, f.name) > 0:
+                raise ValueError(f"{f.name} must be > 0")
+
+    @property
+    def estimated_parameters(self) -> list[int]:
+        """Indices into BIAS_PARAMETERS of the estimated parameters, in contract order."""
+        out = [RANGE_OFFSET]
+        if self.estimate_gain:
+            out.append(RANGE_GAIN)
+        out.append(AZIMUTH_OFFSET)
+        if self.estimate_time:
+            out.append(TIME_OFFSET)
+        return out
+
+    @property
+    def max_sigmas(self) -> np.ndarray:
+        return np.array([self.max_sigma_range_offset_m, self.max_sigma_range_gain,
+                         self.max_sigma_azimuth_offset_rad, self.max_sigma_time_offset_s])
+
+    @classmethod
+    def from_params(cls, params: dict | None, prefix: str = ""):
+        """Build from a flat dict of parameters. Keys may carry ``<prefix>.``; keys with any
+        other dotted prefix belong to another component and are ignored; unknown plain keys
+        are an error (a typo must not pass silently)."""
+        names = {f.name: f for f in fields(cls)}
+        kwargs = {}
+        for key, value in (params or {}).items():
+            if "." in key:
+                head, _, key = key.rpartition(".")
+                if head != prefix:
+                    continue
+            if key == "method":
+                continue
+            if key not in names:
+                raise ValueError(f"unknown parameter {key!r} for {cls.__name__}")
+            kwargs[key] = _coerce(value, names[key].type)
+        cfg = cls(**kwargs)
+        cfg.validate()
+        return cfg
+
+
+def _coerce(value, type_name):
+    t = type_name if isinstance(type_name, str) else getattr(type_name, "__name__", "")
+    if t == "bool":
+        if isinstance(value, str):
+            return value.strip().lower() in ("1", "true", "yes", "on")
+        return bool(value)
+    if t == "int":
+        return int(value)
+    if t == "float":
+        return float(value)
+    return value
+
+
+# --------------------------------------------------------------------------- registry
+
+class Estimator:
+    """Base class: subclasses set ``name`` and ``config_class`` and implement ``estimate``."""
+
+    name: str = ""
+    config_class: type = EstimatorConfig
+
+    def __init__(self, config: EstimatorConfig | None = None):
+        self.config = config if config is not None else self.config_class()
+        self.config.validate()
+
+    def estimate(self, data: EstimatorInput) -> EstimateResult:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+ESTIMATORS: dict[str, type] = {}
+
+
+def register_estimator(cls):
+    """Class decorator: add an Estimator subclass to ``ESTIMATORS`` under ``cls.name``."""
+    if not cls.name:
+        raise ValueError("an estimator needs a name")
+    ESTIMATORS[cls.name] = cls
+    return cls
+
+
+def make_estimator(name: str, params: dict | None = None) -> Estimator:
+    """Estimator registered as ``name`` configured from a flat parameter dict."""
+    import radar_bias.estimators  # noqa: F401  (fills the registry)
+    if name not in ESTIMATORS:
+        raise ValueError(f"unknown method {name!r}; known: {sorted(ESTIMATORS)}")
+    cls = ESTIMATORS[name]
+    return cls(cls.config_class.from_params(params, prefix=name))
+
+
+class Timer:
+    def __enter__(self):
+        self.start = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.seconds = time.perf_counter() - self.start
+
+
+# --------------------------------------------------------------------------- geometry
+
+class SiteFrames:
+    """Rigid transforms from the common ENU frame to each radar's own ENU frame.
+
+    q_i = R_i p + t_i   (p common ENU, q_i the same point in radar i's ENU)
+    """
+
+    def __init__(self, sites: list[RadarSite], frame: LocalFrame):
+        self.sites = list(sites)
+        self.frame = frame
+        rots, trans = [], []
+        for s in self.sites:
+            rot, t = frame.transform_to(s.geometry().frame)
+            rots.append(rot)
+            trans.append(t)
+        self.rotation = np.array(rots).reshape(-1, 3, 3)
+        self.translation = np.array(trans).reshape(-1, 3)
+        self.range_sigma = np.array([s.range_sigma_m for s in self.sites], dtype=float)
+        self.azimuth_sigma = np.array([s.azimuth_sigma_rad for s in self.sites], dtype=float)
+        self.reports_altitude = np.array([s.reports_altitude for s in self.sites], dtype=bool)
+        # site positions in the common frame: q = 0  <=>  p = -R^T t
+        self.site_enu = -np.einsum("mji,mj->mi", self.rotation, self.translation)
+
+    def to_site(self, radar, p):
+        """Common-frame points p (n, 3) seen by radars ``radar`` (n,) -> site ENU (n, 3)."""
+        return np.einsum("nij,nj->ni", self.rotation[radar], p) + self.translation[radar]
+
+    def polar(self, radar, p):
+        """Geometric slant range and azimuth of p from each plot's radar, plus site ENU."""
+        q = self.to_site(radar, p)
+        rng = np.sqrt(np.einsum("ni,ni->n", q, q))
+        az = np.mod(np.arctan2(q[:, 0], q[:, 1]), TWO_PI)
+        return rng, az, q
+
+    def polar_jacobian(self, radar, p, q=None):
+        """d(range, azimuth)/d(common-frame position), shape (n, 2, 3)."""
+        if q is None:
+            q = self.to_site(radar, p)
+        return polar_jacobian(q) @ self.rotation[radar]
+
+
+def height_and_up(frame: LocalFrame, p):
+    """Height above the ellipsoid of common-frame points p (n, 3) and its gradient
+    dh/dp = the ellipsoid normal at the point, expressed in the common frame."""
+    lat, lon, h = frame.enu_to_geodetic(p)
+    cl = np.cos(lat)
+    up_ecef = np.stack([cl * np.cos(lon), cl * np.sin(lon), np.sin(lat)], axis=-1)
+    return h, up_ecef @ frame.rotation.T
+
+
+def bias_matrix(sites: list[RadarSite], biases: list[RadarBias] | None) -> np.ndarray:
+    """(n_sites, 4) array of bias parameters (zeros when ``biases`` is None)."""
+    out = np.zeros((len(sites), 4))
+    if biases:
+        by_id = {b.radar_id: b for b in biases}
+        for i, s in enumerate(sites):
+            if s.radar_id in by_id:
+                out[i] = by_id[s.radar_id].vector()
+    return out
+
+
+def plots_to_enu(sites: list[RadarSite], plots: PlotTable, frame: LocalFrame,
+                 biases: np.ndarray | None = None, height_m=None):
+    """Plots -> common-frame ENU positions after removing ``biases`` ((n_sites, 4) array).
+
+    Plots with altitude are points (range, azimuth, height); for plots without altitude the
+    position on the arc at height ``height_m`` (scalar or per plot; default 0) is returned.
+    Rows that cannot be solved are NaN. Returns (positions (n, 3), true times (n,)).
+    """
+    b = np.zeros((len(sites), 4)) if biases is None else np.asarray(biases, dtype=float)
+    n = len(plots)
+    h = np.asarray(plots.altitude_m, dtype=float).copy()
+    fill = np.broadcast_to(np.zeros(1) if height_m is None else np.asarray(height_m, float), (n,))
+    h = np.where(np.isfinite(h), h, fill)
+    out = np.full((n, 3), np.nan)
+    for i in np.unique(plots.radar):
+        rows = np.flatnonzero(plots.radar == i)
+        dr, g, da = b[i, 0], b[i, 1], b[i, 2]
+        rng = (plots.range_m[rows] - dr) / (1.0 + g)
+        az = np.mod(plots.azimuth_rad[rows] - da, TWO_PI)
+        ecef = sites[i].geometry().plot_to_ecef(rng, az, h[rows])
+        out[rows] = frame.ecef_to_enu(ecef)
+    return out, plots.time_s - b[plots.radar, 3]
+
+
+def predict_plots(geometry: SiteFrames, radar, p, bias_rows, frame: LocalFrame | None = None):
+    """Predicted (range, azimuth[, height]) of plots whose true positions are p (n, 3) under
+    bias rows (n, 4). Returns (z_r, z_az, z_h or None)."""
+    rng, az, _ = geometry.polar(radar, p)
+    z_r = (1.0 + bias_rows[:, 1]) * rng + bias_rows[:, 0]
+    z_az = np.mod(az + bias_rows[:, 2], TWO_PI)
+    z_h = height_and_up(frame, p)[0] if frame is not None else None
+    return z_r, z_az, z_h
+
+
+def plot_jacobians(geometry: SiteFrames, radar, p, velocity, bias_rows, frame=None):
+    """Jacobians of one plot's prediction.
+
+    Returns (H_pos (n, 3, 3), H_bias (n, 3, 4)), rows (range, azimuth, height), H_pos w.r.t.
+    the true position x(tau - dt), H_bias w.r.t. (dr, g, da, dt) (see module docstring).
+    The height row is zero when ``frame`` is None.
+    """
+    rng, _, q = geometry.polar(radar, p)
+    hp = geometry.polar_jacobian(radar, p, q)
+    n = len(rng)
+    h_pos = np.zeros((n, 3, 3))
+    h_pos[:, 0] = (1.0 + bias_rows[:, 1])[:, None] * hp[:, 0]
+    h_pos[:, 1] = hp[:, 1]
+    if frame is not None:
+        h_pos[:, 2] = height_and_up(frame, p)[1]
+    h_bias = np.zeros((n, 3, 4))
+    h_bias[:, 0, 0] = 1.0
+    h_bias[:, 0, 1] = rng
+    h_bias[:, 1, 2] = 1.0
+    h_bias[:, :, 3] = -np.einsum("nmi,ni->nm", h_pos, velocity)
+    return h_pos, h_bias
+
+
+# --------------------------------------------------------------------------- trajectory model
+
+def segment_tracks(aircraft_id, time_s, max_gap_s: float):
+    """Split each aircraft's plots into segments without gaps longer than ``max_gap_s``.
+
+    Returns a segment label per plot (-1 where ``aircraft_id`` < 0), labels 0..S-1.
+    """
+    aircraft_id = np.asarray(aircraft_id)
+    out = np.full(aircraft_id.shape, -1, dtype=np.int64)
+    rows = np.flatnonzero(aircraft_id >= 0)
+    if rows.size == 0:
+        return out
+    order = rows[np.lexsort((time_s[rows], aircraft_id[rows]))]
+    a, t = aircraft_id[order], time_s[order]
+    new = np.ones(order.size, dtype=bool)
+    new[1:] = (a[1:] != a[:-1]) | (np.diff(t) > max_gap_s)
+    out[order] = np.cumsum(new) - 1
+    return out
+
+
+def uniform_bspline_basis(u, degree: int):
+    """Uniform B-spline basis on one knot interval, local parameter u in [0, 1).
+
+    degree 1 (polyline): (1 - u, u)
+    degree 3 (cubic):    ((1-u)^3, 3u^3 - 6u^2 + 4, -3u^3 + 3u^2 + 3u + 1, u^3) / 6
+    Returns (weights (n, degree+1), d weights / du (n, degree+1)).
+    """
+    u = np.asarray(u, dtype=float)
+    if degree == 1:
+        w = np.stack([1.0 - u, u], axis=-1)
+        dw = np.stack([-np.ones_like(u), np.ones_like(u)], axis=-1)
+    elif degree == 3:
+        u2, u3 = u * u, u * u * u
+        w = np.stack([(1 - u) ** 3, 3 * u3 - 6 * u2 + 4, -3 * u3 + 3 * u2 + 3 * u + 1, u3],
+                     axis=-1) / 6.0
+        dw = np.stack([-3 * (1 - u) ** 2, 9 * u2 - 12 * u, -9 * u2 + 6 * u + 3, 3 * u2],
+                      axis=-1) / 6.0
+    else:
+        raise ValueError("degree must be 1 (polyline) or 3 (cubic B-spline)")
+    return w, dw
+
+
+class TrajectorySet:
+    """Trajectories of many track segments, each x(t) = sum_k B_k(t) c_k on a uniform time
+    grid of step h (degree 1: a 3-D polyline whose vertices are the c_k, the seed's model;
+    degree 3: a cubic B-spline whose control points are the c_k).
+
+    Segment s covers [t0_s, t0_s + n_int_s h] with n_int_s + degree control points, stored
+    in one flat array (offset_s .. offset_s + n_ctrl_s - 1). Times outside are extrapolated
+    by the end interval's polynomial.
+    """
+
+    def __init__(self, seg_t_min, seg_t_max, step_s: float, degree: int, margin_s: float = 1.0):
+        self.step = float(step_s)
+        self.degree = int(degree)
+        lo = np.asarray(seg_t_min, dtype=float) - margin_s
+        span = np.asarray(seg_t_max, dtype=float) + margin_s - lo
+        self.n_int = np.maximum(1, np.ceil(span / self.step).astype(np.int64))
+        self.t0 = lo - 0.5 * (self.n_int * self.step - span)   # centre the grid on the data
+        self.n_ctrl = self.n_int + self.degree
+        self.offset = np.concatenate([[0], np.cumsum(self.n_ctrl)[:-1]]).astype(np.int64)
+        self.total = int(self.n_ctrl.sum())
+
+    def basis(self, segment, t):
+        """Control-point indices (n, degree+1) and weights, d weights/dt at times t."""
+        s = (t - self.t0[segment]) / self.step
+        j = np.clip(np.floor(s).astype(np.int64), 0, self.n_int[segment] - 1)
+        w, dw = uniform_bspline_basis(s - j, self.degree)
+        idx = (self.offset[segment] + j)[:, None] + np.arange(self.degree + 1)
+        return idx, w, dw / self.step
+
+    def evaluate(self, ctrl, segment, t):
+        idx, w, dw = self.basis(segment, t)
+        c = ctrl[idx]
+        return np.einsum("nk,nkc->nc", w, c), np.einsum("nk,nkc->nc", dw, c)
+
+    def second_difference(self) -> sp.csr_matrix:
+        """Matrix D with (D c)_k = (c_{k-1} - 2 c_k + c_{k+1}) / h^2 within each segment:
+        the acceleration at the grid nodes (exact for the cubic B-spline)."""
+        rows, cols, vals = [], [], []
+        r = 0
+        for off, n in zip(self.offset, self.n_ctrl):
+            m = n - 2
+            if m <= 0:
+                continue
+            k = off + np.arange(1, n - 1)
+            ri = r + np.arange(m)
+            rows += [ri, ri, ri]
+            cols += [k - 1, k, k + 1]
+            vals += [np.ones(m), -2.0 * np.ones(m), np.ones(m)]
+            r += m
+        if r == 0:
+            return sp.csr_matrix((0, self.total))
+        return sp.csr_matrix((np.concatenate(vals) / self.step ** 2,
+                              (np.concatenate(rows), np.concatenate(cols))), shape=(r, self.total))
+
+    def fit(self, segment, t, positions, weights=None, accel_sigma=50.0):
+        """Linear least-squares fit of the control points to positions (n, 3) at times t,
+        with the acceleration prior; rows with NaN are skipped. Returns ctrl (total, 3)."""
+        ok = np.all(np.isfinite(positions), axis=1)
+        idx, w, _ = self.basis(segment[ok], t[ok])
+        wt = np.ones(ok.sum()) if weights is None else np.asarray(weights)[ok]
+        n = idx.shape[0]
+        bmat = sp.csr_matrix(((w * np.sqrt(wt)[:, None]).ravel(),
+                              (np.repeat(np.arange(n), idx.shape[1]), idx.ravel())),
+                             shape=(n, self.total))
+        d = self.second_difference() / accel_sigma
+        normal = (bmat.T @ bmat + d.T @ d + sp.identity(self.total) * 1e-12).tocsc()
+        rhs = bmat.T @ (positions[ok] * np.sqrt(wt)[:, None])
+        return spla.splu(normal).solve(np.asarray(rhs))
+
+
+# --------------------------------------------------------------------------- the joint problem
+
+@dataclass
+class TrajectoryModelConfig:
+    """The nuisance-trajectory model shared by parametric, maximum likelihood and the CRLB."""
+
+    grid_step_s: float = 10.0
+    spline_degree: int = 3          # 1 = polyline (seed), 3 = cubic B-spline
+    max_gap_s: float = 60.0         # a longer gap starts a new track segment
+    accel_sigma_mps2: float = 50.0  # weak prior on node accelerations (keeps empty intervals determined)
+    altitude_sigma_m: float = 10.0  # random error of reported altitude
+    default_height_m: float = 8000.0  # initial height of tracks seen by primary radars only
+
+
+class TrackBiasProblem:
+    """Joint weighted least squares over track control points and radar biases.
+
+    Unknowns x = [c (all segments' control points, 3 each, flattened) ; b (estimated bias
+    parameters of the radars in ``radar_slots``)]. Residuals f(x), one triple per plot:
+
+        f_r  = (z_r_pred - z_r) / sigma_r
+        f_az = wrap(z_az_pred - z_az) / sigma_az
+        f_h  = (h(x(tau - dt)) - z_h) / sigma_h     (zero row when the plot has no altitude:
+                                                     an arc residual, elevation free)
+        plus the trajectory prior rows  D c / accel_sigma.
+
+    To first order f_r, f_az of a plot without altitude is the (weighted) distance from the
+    track point to the plot's arc. ``solve`` is Gauss-Newton with the control points
+    eliminated by a sparse factorisation (Schur complement onto the biases), with a weak
+    Gaussian prior on the biases (``bias_prior_sigma``) that keeps undetermined directions
+    at zero; the reported information excludes that prior.
+    """
+
+    def __init__(self, geometry: SiteFrames, plots: PlotTable, segment: np.ndarray,
+                 estimated: list[int], model: TrajectoryModelConfig,
+                 fixed_biases: np.ndarray | None = None,
+                 bias_prior_sigma: np.ndarray | None = None):
+        keep = segment >= 0
+        self.geometry = geometry
+        self.frame = geometry.frame
+        self.model = model
+        self.plots = plots.select(keep)
+        seg = segment[keep]
+        uniq, self.segment = np.unique(seg, return_inverse=True)
+        self.segment_labels = uniq
+        self.n = len(self.plots)
+        self.radar_slots = np.unique(self.plots.radar).astype(np.int64)     # global radar indices
+        self.slot = np.searchsorted(self.radar_slots, self.plots.radar)
+        self.estimated = list(estimated)
+        self.n_est = len(self.estimated)
+        m_all = len(geometry.sites)
+        self.fixed = np.zeros((m_all, 4)) if fixed_biases is None else np.array(fixed_biases, float)
+        self.prior_sigma = (np.array([1000.0, 1e-2, np.radians(1.0), 10.0])
+                            if bias_prior_sigma is None else np.asarray(bias_prior_sigma, float))
+        t = self.plots.time_s
+        tmin = np.full(uniq.size, np.inf)
+        tmax = np.full(uniq.size, -np.inf)
+        np.minimum.at(tmin, self.segment, t)
+        np.maximum.at(tmax, self.segment, t)
+        self.traj = TrajectorySet(tmin, tmax, model.grid_step_s, model.spline_degree)
+        self.n_traj = 3 * self.traj.total
+        self.n_bias = self.n_est * self.radar_slots.size
+        self.accel_rows = sp.kron(self.traj.second_difference(), sp.identity(3),
+                                  format="csr") / model.accel_sigma_mps2
+        has_alt = np.isfinite(self.plots.altitude_m) & geometry.reports_altitude[self.plots.radar]
+        self.has_alt = has_alt
+        self.sigma = np.stack([geometry.range_sigma[self.plots.radar],
+                               geometry.azimuth_sigma[self.plots.radar],
+                               np.full(self.n, model.altitude_sigma_m)], axis=1)
+        self.z_alt = np.where(has_alt, self.plots.altitude_m, 0.0)
+
+    # --- state packing
+    def bias_rows_matrix(self, xb) -> np.ndarray:
+        """(n_slots, 4) full bias parameters of the problem's radars for bias vector xb."""
+        b = self.fixed[self.radar_slots].copy()
+        b[:, self.estimated] = np.asarray(xb).reshape(self.radar_slots.size, self.n_est)
+        return b
+
+    def bias_vector(self, biases: np.ndarray) -> np.ndarray:
+        return np.asarray(biases)[self.radar_slots][:, self.estimated].ravel()
+
+    @property
+    def prior_precision(self) -> np.ndarray:
+        return np.tile(1.0 / self.prior_sigma[self.estimated] ** 2, self.radar_slots.size)
+
+    def initial_state(self, biases: np.ndarray | None = None) -> np.ndarray:
+        """Control points fitted to the plots converted with ``biases`` (n_sites, 4)."""
+        b = self.fixed if biases is None else np.asarray(biases, float)
+        p = self.plots
+        height = self._fill_heights()
+        pos, t_true = plots_to_enu(self.geometry.sites, p, self.frame, b, height)
+        ctrl = self.traj.fit(self.segment, t_true, pos, accel_sigma=self.model.accel_sigma_mps2)
+        return np.concatenate([ctrl.ravel(), self.bias_vector(b)])
+
+    def _fill_heights(self):
+        """Heights for plots without altitude: the segment's mean reported altitude, else the
+        default height."""
+        alt = np.where(self.has_alt, self.plots.altitude_m, 0.0)
+        s = np.bincount(self.segment, alt, minlength=self.segment_labels.size)
+        c = np.bincount(self.segment, self.has_alt.astype(float), minlength=self.segment_labels.size)
+        mean = np.where(c > 0, s / np.maximum(c, 1), self.model.default_height_m)
+        return mean[self.segment]
+
+    # --- residuals and Jacobian
+    def evaluate(self, x, jacobian=True):
+        """Weighted residuals f (3n + prior rows) and, if asked, (J_traj csr, J_bias csr)."""
+        ctrl = x[:self.n_traj].reshape(-1, 3)
+        b = self.bias_rows_matrix(x[self.n_traj:])
+        bp = b[self.slot]
+        p_ = self.plots
+        tau = p_.time_s - bp[:, 3]
+        idx, w, dw = self.traj.basis(self.segment, tau)
+        c = ctrl[idx]
+        pos = np.einsum("nk,nkc->nc", w, c)
+        vel = np.einsum("nk,nkc->nc", dw, c)
+        radar = p_.radar.astype(np.int64)
+        rng, az, q = self.geometry.polar(radar, pos)
+        h, up = height_and_up(self.frame, pos)
+        f = np.empty((self.n, 3))
+        f[:, 0] = ((1.0 + bp[:, 1]) * rng + bp[:, 0] - p_.range_m)
+        f[:, 1] = wrap_angle(az + bp[:, 2] - p_.azimuth_rad)
+        f[:, 2] = np.where(self.has_alt, h - self.z_alt, 0.0)
+        f /= self.sigma
+        f_prior = self.accel_rows @ x[:self.n_traj]
+        fvec = np.concatenate([f.ravel(), f_prior])
+        if not jacobian:
+            return fvec
+        hp = polar_jacobian(q) @ self.geometry.rotation[radar]
+        h_pos = np.empty((self.n, 3, 3))
+        h_pos[:, 0] = (1.0 + bp[:, 1])[:, None] * hp[:, 0]
+        h_pos[:, 1] = hp[:, 1]
+        h_pos[:, 2] = up * self.has_alt[:, None]
+        h_pos /= self.sigma[:, :, None]
+        # trajectory block: row (3i + m), column 3*idx_k + c, value h_pos[i, m, c] * w[i, k]
+        kk = w.shape[1]
+        vals = np.einsum("nmc,nk->nmkc", h_pos, w)
+        cols = (3 * idx)[:, None, :, None] + np.arange(3)[None, None, None, :]
+        cols = np.broadcast_to(cols, vals.shape)
+        rows = np.broadcast_to((3 * np.arange(self.n))[:, None, None, None]
+                               + np.arange(3)[None, :, None, None], vals.shape)
+        j_traj = sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())),
+                               shape=(3 * self.n, self.n_traj))
+        j_traj = sp.vstack([j_traj, self.accel_rows], format="csr")
+        # bias block
+        h_b = np.zeros((self.n, 3, 4))
+        h_b[:, 0, 0] = 1.0
+        h_b[:, 0, 1] = rng
+        h_b[:, 1, 2] = 1.0
+        h_b[:, :, 3] = -np.einsum("nmi,ni->nm", h_pos * self.sigma[:, :, None], vel)
+        h_b = h_b[:, :, self.estimated] / self.sigma[:, :, None]
+        bcols = (self.slot * self.n_est)[:, None, None] + np.arange(self.n_est)[None, None, :]
+        brow = np.broadcast_to((3 * np.arange(self.n))[:, None, None]
+                               + np.arange(3)[None, :, None], h_b.shape)
+        j_bias = sp.csr_matrix((h_b.ravel(), (brow.ravel(), np.broadcast_to(bcols, h_b.shape).ravel())),
+                               shape=(3 * self.n + self.accel_rows.shape[0], self.n_bias))
+        return fvec, j_traj, j_bias
+
+    def jacobian_full(self, x) -> sp.csr_matrix:
+        _, jt, jb = self.evaluate(x)
+        return sp.hstack([jt, jb], format="csr")
+
+    # --- normal equations with the trajectory eliminated
+    def reduced_normal(self, x, f=None, jt=None, jb=None):
+        """Schur complement onto the biases.
+
+        With N = [[A, B], [B^T, C]] = J^T J and gradient (g_t, g_b) = J^T f:
+            S   = C - B^T A^-1 B               (bias information, trajectories eliminated)
+            g_S = g_b - B^T A^-1 g_t           (reduced gradient)
+        Returns (S, g_S, factor of A, A^-1 B, g_t, B).
+        """
+        if jt is None:
+            f, jt, jb = self.evaluate(x)
+        a = (jt.T @ jt).tocsc()
+        a = a + sp.identity(a.shape[0], format="csc") * (1e-12 * a.diagonal().max())
+        bmat = np.asarray((jt.T @ jb).todense())
+        cmat = np.asarray((jb.T @ jb).todense())
+        g_t = jt.T @ f
+        g_b = jb.T @ f
+        lu = spla.splu(a, permc_spec="COLAMD")
+        ainv_b = lu.solve(bmat) if bmat.size else bmat
+        s = cmat - bmat.T @ ainv_b
+        s = 0.5 * (s + s.T)
+        g_s = g_b - ainv_b.T @ g_t
+        return s, g_s, lu, ainv_b, g_t, bmat
+
+    def cost(self, x):
+        f = self.evaluate(x, jacobian=False)
+        xb = x[self.n_traj:]
+        return 0.5 * (f @ f + np.sum(self.prior_precision * xb * xb))
+
+    def solve(self, x0, max_iterations=15, tolerance=1e-3):
+        """Gauss-Newton with the Schur step and a backtracking line search.
+
+        Minimises 0.5 |f(x)|^2 + 0.5 b^T P0 b; stops when an iteration lowers the cost by
+        less than ``tolerance`` (chi^2/2 units). Returns (x, info dict with S, eta,
+        iterations, cost). eta = S b + P0 b is the information vector of the data alone
+        (S b_data ~= eta), used to combine independent problems.
+        """
+        x = np.array(x0, dtype=float)
+        p0 = self.prior_precision
+        cost = self.cost(x)
+        it = 0
+        for it in range(1, max_iterations + 1):
+            f, jt, jb = self.evaluate(x)
+            s, g_s, lu, ainv_b, g_t, _ = self.reduced_normal(x, f, jt, jb)
+            xb = x[self.n_traj:]
+            db = np.linalg.solve(s + np.diag(p0), -(g_s + p0 * xb)) if self.n_bias else db_empty()
+            dt = -lu.solve(g_t + (bmat_times(jt, jb, db)))
+            step = np.concatenate([dt, db])
+            lam = 1.0
+            for _ in range(8):
+                trial = x + lam * step
+                c = self.cost(trial)
+                if c <= cost:
+                    break
+                lam *= 0.5
+            else:
+                break
+            x, old = trial, cost
+            cost = c
+            # a cost decrease far below 1 (chi^2 / 2 units) moves no estimate by a sigma
+            if old - cost <= tolerance:
+                break
+        f, jt, jb = self.evaluate(x)
+        s, *_ = self.reduced_normal(x, f, jt, jb)
+        xb = x[self.n_traj:]
+        eta = s @ xb + p0 * xb
+        return x, {"information": s, "eta": eta, "iterations": it, "cost": cost,
+                   "residual_rms": float(np.sqrt(np.mean(f[:3 * self.n][self._active_rows()] ** 2)))}
+
+    def _active_rows(self):
+        m = np.ones((self.n, 3), dtype=bool)
+        m[:, 2] = self.has_alt
+        return m.ravel()
+
+
+def db_empty():
+    return np.zeros(0)
+
+
+def bmat_times(jt, jb, db):
+    """B db = J_t^T (J_b db) without forming B."""
+    return jt.T @ (jb @ db) if db.size else np.zeros(jt.shape[1])
+
+
+# --------------------------------------------------------------------------- covariance / validity
+
+def radar_groups(information: np.ndarray, n_radars: int, n_est: int) -> np.ndarray:
+    """Connected components of radars linked by nonzero information (common aircraft)."""
+    from scipy.sparse.csgraph import connected_components
+    blocks = np.abs(information).reshape(n_radars, n_est, n_radars, n_est).max(axis=(1, 3))
+    scale = np.sqrt(np.outer(np.diag(information).reshape(n_radars, n_est).max(1),
+                             np.diag(information).reshape(n_radars, n_est).max(1))) + 1e-300
+    link = blocks / scale > 1e-9
+    return connected_components(sp.csr_matrix(link), directed=False)[1]
+
+
+def biases_from_information(sites: list[RadarSite], radar_slots, estimated: list[int],
+                            information: np.ndarray, eta: np.ndarray | None = None,
+                            estimate: np.ndarray | None = None, config: EstimatorConfig = None,
+                            fixed: np.ndarray | None = None, plots_used=None):
+    """Information matrix (+ information vector or estimate) -> per-radar RadarBias.
+
+    Steps: parameters with no information are dropped; radars are grouped by linking
+    information; in each group that estimates time offsets the constraint sum(dt) = 0 is
+    imposed (the common time offset is unobservable); with Z an orthonormal basis of the
+    constrained subspace, the estimate and covariance are
+
+        x = Z (Z^T S Z)^+ Z^T eta,    P = Z (Z^T S Z)^+ Z^T
+
+    where ^+ inverts on the eigen-directions (of the diagonally scaled matrix) above 1e-10
+    of the largest; directions below are undetermined and make their radars invalid. A
+    radar is valid iff each of its estimated parameters has sigma <= config.max_sigma_*.
+    When ``estimate`` is given instead of ``eta`` it is projected onto the constraint.
+    Invalid radars get zeros (never NaN) and a zero covariance.
+    Returns (list of RadarBias over all sites, info dict).
+    """
+    config = config or EstimatorConfig()
+    radar_slots = np.asarray(radar_slots, dtype=np.int64)
+    n_r, n_e = radar_slots.size, len(estimated)
+    nb = n_r * n_e
+    info_mat = np.zeros((nb, nb)) if information is None else np.asarray(information, float)
+    fixed = np.zeros((len(sites), 4)) if fixed is None else fixed
+    diag = np.diag(info_mat).copy() if nb else np.zeros(0)
+    live = diag > 0
+    cov = np.zeros((nb, nb))
+    x = np.zeros(nb)
+    cond = float("inf")
+    undetermined = ~live
+    if live.any():
+        idx = np.flatnonzero(live)
+        s = info_mat[np.ix_(idx, idx)]
+        d = 1.0 / np.sqrt(np.diag(s))
+        # constraints: per group, the sum of the group's time offsets is zero
+        cons = []
+        if TIME_OFFSET in estimated:
+            groups = radar_groups(info_mat + np.diag(~live * 1.0), n_r, n_e)
+            jt = estimated.index(TIME_OFFSET)
+            for gid in np.unique(groups):
+                members = [k * n_e + jt for k in range(n_r) if groups[k] == gid and live[k * n_e + jt]]
+                if len(members) >= 1:
+                    row = np.zeros(nb)
+                    row[members] = 1.0
+                    cons.append(row[idx])
+        # work with scaled variables y = x / d so that the matrix is well scaled
+        ss = s * np.outer(d, d)
+        if cons:
+            cmat = np.array(cons) * d[None, :]
+            q, _ = np.linalg.qr(cmat.T, mode="complete")
+            z = q[:, len(cons):]
+        else:
+            z = np.eye(idx.size)
+        sz = z.T @ ss @ z
+        evals, evecs = np.linalg.eigh(0.5 * (sz + sz.T))
+        top = evals.max() if evals.size else 0.0
+        good = evals > 1e-10 * top if top > 0 else np.zeros(evals.shape, bool)
+        cond = float(top / evals[good].min()) if good.any() and evals.min() > 0 else float("inf")
+        inv = (evecs[:, good] / evals[good]) @ evecs[:, good].T
+        cov_s = z @ inv @ z.T
+        bad_dirs = z @ evecs[:, ~good]
+        weak = np.sum(bad_dirs ** 2, axis=1) > 1e-6
+        cov_l = cov_s * np.outer(d, d)
+        if eta is not None:
+            x_l = cov_l @ np.asarray(eta, float)[idx]
+        else:
+            est = np.asarray(estimate, float)[idx] / d
+            proj = z @ z.T @ est          # onto the constraint
+            x_l = proj * d
+        cov[np.ix_(idx, idx)] = cov_l
+        x[idx] = x_l
+        undetermined[idx[weak]] = True
+    sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    limits = np.tile(config.max_sigmas[estimated], n_r)
+    bad_param = undetermined | (sig > limits) | ~np.isfinite(sig)
+    out = []
+    slot_of = {int(g): k for k, g in enumerate(radar_slots)}
+    for i, site in enumerate(sites):
+        k = slot_of.get(i)
+        if k is None:
+            out.append(RadarBias(site.radar_id, valid=False))
+            continue
+        sl = slice(k * n_e, (k + 1) * n_e)
+        valid = not bad_param[sl].any()
+        vec = fixed[i].copy()
+        c4 = np.zeros((4, 4))
+        if valid:
+            vec[estimated] = x[sl]
+            c4[np.ix_(estimated, estimated)] = cov[sl, sl]
+        else:
+            vec[:] = 0.0
+        used = 0 if plots_used is None else int(plots_used[i])
+        out.append(RadarBias(site.radar_id, *[float(v) for v in vec], valid=bool(valid),
+                             covariance=c4, plots_used=used))
+    return out, {"condition_number": cond, "n_parameters": int(nb),
+                 "undetermined_parameters": int(bad_param.sum())}
+
+
+def overlap_mask(plots: PlotTable, aircraft_id: np.ndarray, window_s: float) -> np.ndarray:
+    """Plots whose aircraft is also seen by another radar within +-window_s."""
+    keep = np.zeros(len(plots), dtype=bool)
+    ok = aircraft_id >= 0
+    radars = np.unique(plots.radar[ok])
+    if radars.size < 2:
+        return keep
+    # per radar: sorted (aircraft, time) keys; a plot has overlap if some other radar has a
+    # plot of the same aircraft within the window
+    for r in radars:
+        mine = np.flatnonzero(ok & (plots.radar == r))
+        other = np.flatnonzero(ok & (plots.radar != r))
+        if mine.size == 0 or other.size == 0:
+            continue
+        # key that sorts by aircraft then time; times offset per aircraft so that windows
+        # never reach across aircraft
+        span = 4.0 * (np.ptp(plots.time_s[ok]) + window_s + 1.0)
+        ko = aircraft_id[other] * span + plots.time_s[other]
+        ko.sort()
+        km = aircraft_id[mine] * span + plots.time_s[mine]
+        j = np.searchsorted(ko, km - window_s)
+        hit = (j < ko.size) & (ko[np.minimum(j, ko.size - 1)] <= km + window_s)
+        keep[mine] = hit
+    return keep
