@@ -1,0 +1,281 @@
+"""Fixed-interval smoothing of confirmed tracks, and resampling on a common time grid.
+
+``smooth_tracks`` runs, for every confirmed track of ``TrackedData`` (one radar's plots
+of one aircraft), the same EKF as the tracker (``tracking.py``: CV or adaptive-q CV, polar
+measurements) forward over all the track's plots in the data's window, then the
+Rauch-Tung-Striebel backward pass
+
+    G_k  = Pf_k F_{k+1}' Pp_{k+1}^-1
+    xs_k = xf_k + G_k (xs_{k+1} - xp_{k+1})
+    Ps_k = Pf_k + G_k (Ps_{k+1} - Pp_{k+1}) G_k'
+
+Each track is smoothed with its own radar's plots only, with times as reported, so the
+smoothed track keeps that radar's biases (range offset and gain, azimuth offset, time
+offset): smoothing removes noise, not bias. The smoothed range/azimuth of a row is the
+smoothed position seen from that row's radar.
+
+Batched: tracks of one radar are stepped together (step k of every track in one numpy
+operation), so the cost is a loop over the longest track's length, not over plots.
+``smooth_track_filterpy`` is the per-track reference with filterpy's
+``ExtendedKalmanFilter`` and ``KalmanFilter.rts_smoother``; the test checks both agree.
+
+``resample_common_grid`` puts every smoothed track of an aircraft on the grid
+t = k * step_s (absolute, so the grid is common to all tracks), only inside each track's
+own time span (no extrapolation), by cubic Hermite interpolation of the smoothed
+positions and velocities (error O(dt^4) in turns, where linear interpolation would be off
+by a dt^2 / 8).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from radar_bias.core.geodesy import LocalFrame, ecef_to_geodetic, enu_to_polar
+from radar_bias.core.tracking import (STATE_DIM, RadarMeasurementModel, adapt_q_scale, cv_transition,
+                                      innovation, predict, update)
+
+SMOOTH_BATCH_PLOTS = 40000   # bounds the memory of one batch of tracks (~35 MB)
+
+
+@dataclass
+class SmoothedTracks:
+    """Struct of arrays, one row per smoothed plot (sorted by track, then time).
+
+    enu/vel/cov: smoothed position, velocity and position covariance in ``frame``;
+    range_m/azimuth_rad: the smoothed position seen from the row's radar (still biased);
+    altitude_m: smoothed height above the ellipsoid; plot_index: row of TrackedData.plots.
+    """
+
+    track_id: np.ndarray
+    radar: np.ndarray
+    aircraft_id: np.ndarray
+    time_s: np.ndarray
+    enu: np.ndarray
+    cov: np.ndarray
+    range_m: np.ndarray
+    azimuth_rad: np.ndarray
+    altitude_m: np.ndarray
+    vel: np.ndarray
+    plot_index: np.ndarray
+    sites: list
+    frame: LocalFrame
+
+    def __len__(self):
+        return int(self.time_s.shape[0])
+
+
+@dataclass
+class GridSamples:
+    """Smoothed tracks on the common grid: one row per (aircraft, grid time, track).
+
+    group: index of (aircraft_id, grid time); rows of one group are simultaneous
+    smoothed plots Z(t) of one aircraft by different radars.
+    """
+
+    aircraft_id: np.ndarray
+    radar: np.ndarray
+    track_id: np.ndarray
+    time_s: np.ndarray
+    group: np.ndarray
+    enu: np.ndarray
+    cov: np.ndarray
+    range_m: np.ndarray
+    azimuth_rad: np.ndarray
+    altitude_m: np.ndarray
+
+    def __len__(self):
+        return int(self.time_s.shape[0])
+
+
+def _polar_and_height(models, radar, enu, frame):
+    rng = np.zeros(len(radar))
+    az = np.zeros(len(radar))
+    for k, m in enumerate(models):
+        sel = radar == k
+        if sel.any():
+            rng[sel], az[sel], _ = enu_to_polar(m.to_site(enu[sel]))
+    _, _, h = ecef_to_geodetic(frame.enu_to_ecef(enu)) if len(enu) else (None, None, np.zeros(0))
+    return rng, az, h
+
+
+def _smooth_batch(model, params, t, z, r_cov, start, length):
+    """Forward EKF + RTS over a batch of tracks laid out contiguously in the plot arrays:
+    track j holds rows start[j] .. start[j] + length[j] - 1, in time order."""
+    n = len(t)
+    xf = np.zeros((n, STATE_DIM))
+    pf = np.zeros((n, STATE_DIM, STATE_DIM))
+    xp = np.zeros((n, STATE_DIM))
+    pp = np.zeros((n, STATE_DIM, STATE_DIM))
+    fk = np.zeros((n, STATE_DIM, STATE_DIM))
+    rows = start.copy()
+    x0, p0 = model.initial_state(z[rows], r_cov[rows])
+    xf[rows], pf[rows] = x0, p0
+    nis_avg = np.ones(len(start))
+    q_scale = np.ones(len(start))
+    for k in range(1, int(length.max())):
+        act = np.flatnonzero(length > k)
+        cur, prev = start[act] + k, start[act] + k - 1
+        dt = t[cur] - t[prev]
+        x_pred, p_pred = predict(xf[prev], pf[prev], dt, params, q_scale[act])
+        zp, h = model.predict_measurement(x_pred[:, :3])
+        xu, pu, nis = update(x_pred, p_pred, innovation(z[cur], zp), h, r_cov[cur])
+        nis_avg[act], q_scale[act] = adapt_q_scale(nis_avg[act], nis, params)
+        xp[cur], pp[cur], fk[cur] = x_pred, p_pred, cv_transition(dt)
+        xf[cur], pf[cur] = xu, pu
+    xs, ps = xf.copy(), pf.copy()
+    for k in range(int(length.max()) - 2, -1, -1):
+        act = np.flatnonzero(length > k + 1)
+        cur, nxt = start[act] + k, start[act] + k + 1
+        g = pf[cur] @ np.swapaxes(fk[nxt], -1, -2) @ np.linalg.inv(pp[nxt])
+        xs[cur] = xf[cur] + np.einsum("nij,nj->ni", g, xs[nxt] - xp[nxt])
+        ps[cur] = pf[cur] + g @ (ps[nxt] - pp[nxt]) @ np.swapaxes(g, -1, -2)
+    return xs, ps
+
+
+def smooth_tracks(data, config) -> SmoothedTracks:
+    """Fixed-interval RTS smoothing of every confirmed track in ``data`` (TrackedData)."""
+    params = config.filter_params()
+    models = [RadarMeasurementModel(s, data.frame, params) for s in data.sites]
+    conf = np.flatnonzero(data.track_id >= 0)
+    p = data.plots
+    order = conf[np.lexsort((p.time_s[conf], data.track_id[conf], p.radar[conf]))]
+    n = len(order)
+    enu = np.zeros((n, 3))
+    vel = np.zeros((n, 3))
+    cov = np.zeros((n, 3, 3))
+    tid = data.track_id[order]
+    radar = p.radar[order].astype(np.int64)
+    t = p.time_s[order]
+    if n:
+        new_track = np.r_[True, tid[1:] != tid[:-1]]
+        starts = np.flatnonzero(new_track)
+        lengths = np.diff(np.r_[starts, n])
+        for k, m in enumerate(models):
+            tr = np.flatnonzero(radar[starts] == k)
+            # batches of whole tracks, bounded in plots
+            cum = np.cumsum(lengths[tr])
+            batch = (cum - 1) // SMOOTH_BATCH_PLOTS
+            for b in np.unique(batch):
+                tb = tr[batch == b]
+                lo, hi = starts[tb[0]], starts[tb[-1]] + lengths[tb[-1]]
+                rows = order[lo:hi]
+                z, r_cov = m.measurement(p.range_m[rows], p.azimuth_rad[rows], p.altitude_m[rows])
+                xs, ps = _smooth_batch(m, params, t[lo:hi], z, r_cov, starts[tb] - lo, lengths[tb])
+                enu[lo:hi], vel[lo:hi], cov[lo:hi] = xs[:, :3], xs[:, 3:], ps[:, :3, :3]
+    rng, az, h = _polar_and_height(models, radar, enu, data.frame)
+    return SmoothedTracks(track_id=tid, radar=radar, aircraft_id=data.aircraft_id[order], time_s=t,
+                          enu=enu, cov=cov, range_m=rng, azimuth_rad=az, altitude_m=h, vel=vel,
+                          plot_index=order, sites=data.sites, frame=data.frame)
+
+
+def smooth_track_filterpy(site, frame, time_s, range_m, azimuth_rad, altitude_m, config):
+    """Reference: one track through filterpy's ExtendedKalmanFilter and
+    KalmanFilter.rts_smoother with the same model. Returns (xs (n, 6), Ps (n, 6, 6))."""
+    from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+
+    params = config.filter_params()
+    model = RadarMeasurementModel(site, frame, params)
+    z, r_cov = model.measurement(np.asarray(range_m, float), np.asarray(azimuth_rad, float),
+                                 np.asarray(altitude_m, float))
+    x0, p0 = model.initial_state(z[:1], r_cov[:1])
+    ekf = ExtendedKalmanFilter(dim_x=STATE_DIM, dim_z=3)
+    ekf.x, ekf.P = x0[0].copy(), p0[0].copy()
+    hx = lambda x: model.predict_measurement(x[None, :3])[0][0]
+    hjac = lambda x: model.predict_measurement(x[None, :3])[1][0]
+
+    def residual(a, b):
+        return innovation(np.asarray(a, float)[None], np.asarray(b, float)[None])[0]
+
+    n = len(time_s)
+    xs, ps = [ekf.x.copy()], [ekf.P.copy()]
+    fs, qs = [np.eye(STATE_DIM)], [np.zeros((STATE_DIM, STATE_DIM))]
+    nis_avg, q_scale = np.ones(1), np.ones(1)
+    from radar_bias.core.tracking import cv_process_noise
+    for k in range(1, n):
+        dt = time_s[k] - time_s[k - 1]
+        ekf.F = cv_transition(np.array([dt]))[0]
+        ekf.Q = cv_process_noise(np.array([dt]), params.q_horizontal, params.q_vertical, q_scale)[0]
+        ekf.predict()
+        ekf.update(z[k], hjac, hx, R=r_cov[k], residual=residual)
+        nis = float(ekf.y @ np.linalg.solve(ekf.S, ekf.y))
+        nis_avg, q_scale = adapt_q_scale(nis_avg, np.array([nis]), params)
+        xs.append(ekf.x.copy()); ps.append(ekf.P.copy()); fs.append(ekf.F.copy()); qs.append(ekf.Q.copy())
+    kf = KalmanFilter(dim_x=STATE_DIM, dim_z=3)
+    xsm, psm, _, _ = kf.rts_smoother(np.array(xs), np.array(ps), np.array(fs), np.array(qs))
+    return xsm, psm
+
+
+def resample_common_grid(smoothed: SmoothedTracks, step_s: float, min_radars: int = 1) -> GridSamples:
+    """Every smoothed track on the common grid t = k step_s inside its own span.
+
+    Cubic Hermite interpolation between consecutive smoothed samples (t0, p0, v0) and
+    (t1, p1, v1), s = (t - t0) / (t1 - t0), D = t1 - t0:
+        p(t) = (2s^3 - 3s^2 + 1) p0 + (s^3 - 2s^2 + s) D v0 + (-2s^3 + 3s^2) p1 + (s^3 - s^2) D v1
+    Covariances are interpolated linearly. Keeps only groups (aircraft, time) seen by at
+    least ``min_radars`` distinct radars; rows with aircraft_id -1 are dropped.
+    """
+    if not (step_s > 0 and np.isfinite(step_s)):
+        raise ValueError("step_s must be finite and > 0")
+    s = smoothed
+    n = len(s)
+    keep_rows = s.aircraft_id >= 0
+    idx_all = np.flatnonzero(keep_rows)
+    tid = s.track_id[idx_all]
+    if len(idx_all) == 0:
+        return _empty_grid()
+    starts = np.flatnonzero(np.r_[True, tid[1:] != tid[:-1]])
+    ends = np.r_[starts[1:], len(idx_all)]
+    out_rows, out_t = [], []
+    seg_lo = []
+    for a, b in zip(starts, ends):              # loop over tracks
+        rows = idx_all[a:b]
+        t = s.time_s[rows]
+        k = np.arange(np.ceil(t[0] / step_s), np.floor(t[-1] / step_s) + 1)
+        if len(k) == 0:
+            continue
+        tg = k * step_s
+        j = np.clip(np.searchsorted(t, tg, side="right") - 1, 0, max(len(t) - 2, 0))
+        out_t.append(tg)
+        seg_lo.append(rows[j])
+        out_rows.append(rows[np.minimum(j + 1, len(t) - 1)])
+    if not out_t:
+        return _empty_grid()
+    tg = np.concatenate(out_t)
+    i0 = np.concatenate(seg_lo)
+    i1 = np.concatenate(out_rows)
+    t0, t1 = s.time_s[i0], s.time_s[i1]
+    span = np.where(t1 > t0, t1 - t0, 1.0)
+    u = np.where(t1 > t0, (tg - t0) / span, 0.0)[:, None]
+    h00, h10, h01, h11 = 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u, -2 * u ** 3 + 3 * u ** 2, u ** 3 - u ** 2
+    d = span[:, None]
+    enu = h00 * s.enu[i0] + h10 * d * s.vel[i0] + h01 * s.enu[i1] + h11 * d * s.vel[i1]
+    w = u[:, :, None]
+    cov = (1 - w) * s.cov[i0] + w * s.cov[i1]
+    radar = s.radar[i0]
+    aircraft = s.aircraft_id[i0]
+    kidx = np.rint(tg / step_s).astype(np.int64)
+    key = np.stack([aircraft, kidx])
+    ukey, group = np.unique(key, axis=1, return_inverse=True)
+    group = group.ravel()
+    # distinct radars per group
+    gr = np.unique(np.stack([group, radar]), axis=1)
+    n_radars = np.bincount(gr[0], minlength=ukey.shape[1])
+    keep = n_radars[group] >= min_radars
+    _, group = np.unique(group[keep], return_inverse=True)
+    params_models = [RadarMeasurementModel(site, s.frame, _DefaultParams()) for site in s.sites]
+    rng, az, h = _polar_and_height(params_models, radar[keep], enu[keep], s.frame)
+    return GridSamples(aircraft_id=aircraft[keep], radar=radar[keep], track_id=s.track_id[i0][keep],
+                       time_s=tg[keep], group=group.ravel(), enu=enu[keep], cov=cov[keep],
+                       range_m=rng, azimuth_rad=az, altitude_m=h)
+
+
+def _DefaultParams():
+    from radar_bias.core.tracking import FilterParams
+    return FilterParams()
+
+
+def _empty_grid() -> GridSamples:
+    z = np.zeros(0)
+    zi = np.zeros(0, np.int64)
+    return GridSamples(zi, zi, zi, z, zi, np.zeros((0, 3)), np.zeros((0, 3, 3)), z, z, z)

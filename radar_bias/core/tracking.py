@@ -1,0 +1,226 @@
+"""Kalman filtering of radar tracks in a local Cartesian (ENU) frame, batched over tracks.
+
+State of a track, in the common ENU frame of the chain (``LocalFrame``):
+
+    x = [e, n, u, ve, vn, vu]                       (m, m/s)
+
+Dynamics: constant velocity driven by white acceleration noise (the continuous
+white-noise-acceleration model), per axis with spectral density q (m^2/s^3):
+
+    F(dt) = [[I, dt I], [0, I]]
+    Q(dt) = q * [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]]          (q_h on e, n; q_v on u)
+
+Manoeuvres: model ``"adaptive"`` scales q of each track by a factor driven by its own
+normalised innovations (a fading average of NIS / dim z; Bar-Shalom, Li & Kirubarajan
+section 11.7, "adjustable process noise"):
+
+    nis_avg <- (1 - beta) nis_avg + beta * (nu' S^-1 nu) / dim z
+    q_scale  = clip(nis_avg, 1, q_scale_max) ** 2
+
+Model ``"cv"`` keeps q_scale = 1.
+
+Measurements are taken in the radar's own polar coordinates and handled by an extended
+Kalman filter (no converted-measurement approximation): for the radar whose antenna
+ENU frame is related to the common frame by p_site = R p + t,
+
+    h(x) = [slant range(p_site), azimuth(p_site), height above ellipsoid(p)]
+    H    = [d(r, az)/dp_site @ R ; normal(p)^T]  padded with zeros for the velocity.
+
+Plots without altitude (primary radars) get a pseudo-measurement of height
+``assumed_altitude_m`` with a large sigma, which keeps the unobservable height bounded
+while range and azimuth carry the information. The azimuth innovation is wrapped to
+[-pi, pi).
+
+Everything here is vectorised over a leading axis of tracks (or of track/plot pairs):
+one numpy operation per batch, not per track. The equations are exactly filterpy's
+``ExtendedKalmanFilter.predict/update`` (Joseph form aside) and filterpy's
+``KalmanFilter.rts_smoother``; ``test/test_tracking.py`` checks the batched code against
+filterpy on single tracks.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from radar_bias.core.geodesy import LocalFrame, ecef_to_geodetic, enu_to_polar, polar_jacobian, wrap_angle
+from radar_bias.core.model import RadarSite
+
+STATE_DIM = 6
+MEAS_DIM = 3
+
+
+@dataclass
+class FilterParams:
+    """Noise settings of the track filter (a view of ``TrackingConfig``)."""
+
+    q_horizontal: float = 1.0          # m^2/s^3, white acceleration spectral density, e and n
+    q_vertical: float = 0.5            # m^2/s^3, on u
+    model: str = "adaptive"            # "cv" | "adaptive"
+    q_scale_max: float = 30.0          # adaptive: largest factor on q (as sqrt: q x 900)
+    nis_fading: float = 0.3            # adaptive: beta of the fading NIS average
+    altitude_sigma_m: float = 30.0     # reported altitude noise (Mode C quantisation + error)
+    assumed_altitude_m: float = 8000.0       # pseudo height for plots without altitude
+    assumed_altitude_sigma_m: float = 5000.0
+    init_speed_sigma_mps: float = 150.0      # sigma of each horizontal velocity at track start
+    init_vspeed_sigma_mps: float = 20.0
+
+
+def cv_transition(dt):
+    """F(dt) for an array dt of shape (n,) -> (n, 6, 6)."""
+    dt = np.asarray(dt, dtype=float)
+    f = np.broadcast_to(np.eye(STATE_DIM), dt.shape + (STATE_DIM, STATE_DIM)).copy()
+    for i in range(3):
+        f[..., i, i + 3] = dt
+    return f
+
+
+def cv_process_noise(dt, q_horizontal, q_vertical, q_scale=1.0):
+    """Q(dt) of the white-noise-acceleration model, shape (n, 6, 6)."""
+    dt = np.asarray(dt, dtype=float)
+    q_scale = np.broadcast_to(np.asarray(q_scale, dtype=float), dt.shape)
+    q = np.zeros(dt.shape + (STATE_DIM, STATE_DIM))
+    for i, qi in enumerate((q_horizontal, q_horizontal, q_vertical)):
+        qi = qi * q_scale
+        q[..., i, i] = qi * dt ** 3 / 3.0
+        q[..., i, i + 3] = q[..., i + 3, i] = qi * dt ** 2 / 2.0
+        q[..., i + 3, i + 3] = qi * dt
+    return q
+
+
+def predict(x, p, dt, params: FilterParams, q_scale=1.0):
+    """Batched CV prediction over dt (n,). Returns (x_pred, P_pred).
+
+    x_pred = F x ;  P_pred = F P F' + Q   (written out for the block structure of F).
+    """
+    dt = np.asarray(dt, dtype=float)
+    xp = x.copy()
+    xp[:, :3] += dt[:, None] * x[:, 3:]
+    f = cv_transition(dt)
+    pp = f @ p @ np.swapaxes(f, -1, -2) + cv_process_noise(dt, params.q_horizontal,
+                                                            params.q_vertical, q_scale)
+    return xp, pp
+
+
+class RadarMeasurementModel:
+    """h(x) and its Jacobian for one radar, with the state in the common ENU ``frame``."""
+
+    def __init__(self, site: RadarSite, frame: LocalFrame, params: FilterParams):
+        self.site = site
+        self.frame = frame
+        self.params = params
+        self.geometry = site.geometry()
+        # p_site = p @ rot.T + trans
+        self.rot, self.trans = frame.transform_to(self.geometry.frame)
+
+    def to_site(self, pos):
+        return np.asarray(pos, dtype=float) @ self.rot.T + self.trans
+
+    def predict_measurement(self, pos):
+        """pos (n, 3) common ENU -> (z_pred (n, 3) = [r, az, h], H (n, 3, 6))."""
+        ps = self.to_site(pos)
+        r, az, _ = enu_to_polar(ps)
+        jac = np.zeros(pos.shape[:-1] + (MEAS_DIM, STATE_DIM))
+        jac[..., :2, :3] = polar_jacobian(ps) @ self.rot
+        lat, lon, h = ecef_to_geodetic(self.frame.enu_to_ecef(pos))
+        normal_ecef = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)],
+                               axis=-1)
+        jac[..., 2, :3] = normal_ecef @ self.frame.rotation.T
+        return np.stack([r, az, h], axis=-1), jac
+
+    def measurement(self, range_m, azimuth_rad, altitude_m):
+        """Plot columns -> (z (n, 3), R (n, 3, 3)); pseudo height where altitude is NaN."""
+        p = self.params
+        has_alt = np.isfinite(altitude_m)
+        # the pseudo height must be reachable by the beam: keep it below site + range
+        pseudo = np.minimum(p.assumed_altitude_m, self.site.height_m + 0.5 * np.asarray(range_m))
+        z = np.stack([range_m, azimuth_rad, np.where(has_alt, altitude_m, pseudo)], axis=-1)
+        r = np.zeros(z.shape[:-1] + (MEAS_DIM, MEAS_DIM))
+        r[..., 0, 0] = self.site.range_sigma_m ** 2
+        r[..., 1, 1] = self.site.azimuth_sigma_rad ** 2
+        r[..., 2, 2] = np.where(has_alt, p.altitude_sigma_m ** 2, p.assumed_altitude_sigma_m ** 2)
+        return z, r
+
+    def plot_positions(self, z):
+        """Measurement vectors (n, 3) -> positions in the common frame (n, 3); NaN where the
+        height cannot be reached by the beam."""
+        ecef = self.geometry.plot_to_ecef(z[:, 0], z[:, 1], z[:, 2])
+        return self.frame.ecef_to_enu(ecef)
+
+    def initial_state(self, z, r_cov):
+        """One-point initiation: position from the plot, zero velocity with a wide prior.
+
+        Position covariance is the exact linear map of R through the inverse Jacobian:
+        P_pos = G R G' with G = (dh/dp)^-1 at the plot position.
+        """
+        pos = self.plot_positions(z)
+        n = pos.shape[0]
+        x = np.zeros((n, STATE_DIM))
+        x[:, :3] = pos
+        _, h = self.predict_measurement(pos)
+        g = np.linalg.inv(h[:, :, :3])
+        p = np.zeros((n, STATE_DIM, STATE_DIM))
+        p[:, :3, :3] = g @ r_cov @ np.swapaxes(g, -1, -2)
+        s = self.params.init_speed_sigma_mps ** 2
+        p[:, 3, 3] = p[:, 4, 4] = s
+        p[:, 5, 5] = self.params.init_vspeed_sigma_mps ** 2
+        return x, p
+
+
+def innovation(z, z_pred):
+    """nu = z - h(x) with the azimuth component wrapped to [-pi, pi)."""
+    nu = z - z_pred
+    nu[..., 1] = wrap_angle(nu[..., 1])
+    return nu
+
+
+def innovation_stats(p, h, r_cov, nu):
+    """S = H P H' + R, and the squared Mahalanobis distance nu' S^-1 nu and ln det S."""
+    s = h @ p @ np.swapaxes(h, -1, -2) + r_cov
+    s_inv = np.linalg.inv(s)
+    d2 = np.einsum("...i,...ij,...j->...", nu, s_inv, nu)
+    _, logdet = np.linalg.slogdet(s)
+    return s, s_inv, d2, logdet
+
+
+def update(x, p, nu, h, r_cov):
+    """Batched EKF update. Returns (x_post, P_post, nis).
+
+    K = P H' S^-1 ;  x+ = x + K nu ;  P+ = (I - K H) P (I - K H)' + K R K'  (Joseph form).
+    """
+    s, s_inv, d2, _ = innovation_stats(p, h, r_cov, nu)
+    ht = np.swapaxes(h, -1, -2)
+    k = p @ ht @ s_inv
+    xu = x + np.einsum("...ij,...j->...i", k, nu)
+    ikh = np.eye(STATE_DIM) - k @ h
+    pu = ikh @ p @ np.swapaxes(ikh, -1, -2) + k @ r_cov @ np.swapaxes(k, -1, -2)
+    return xu, pu, d2
+
+
+def adapt_q_scale(nis_avg, nis, params: FilterParams):
+    """Adaptive process noise: returns (new nis_avg, q_scale) (see module docstring)."""
+    if params.model == "cv":
+        return nis_avg, np.ones_like(nis_avg)
+    b = params.nis_fading
+    nis_avg = (1.0 - b) * nis_avg + b * nis / MEAS_DIM
+    return nis_avg, np.clip(nis_avg, 1.0, params.q_scale_max) ** 2
+
+
+def rts_smooth(xf, pf, xp, pp, f):
+    """Rauch-Tung-Striebel smoother over one track, arrays along time (k = 0..n-1).
+
+    xf, pf: filtered at k; xp, pp: predicted at k from k-1 (xp[0] unused); f[k]: F from
+    k-1 to k. Backward pass (filterpy KalmanFilter.rts_smoother):
+        G_k   = Pf_k F_{k+1}' Pp_{k+1}^-1
+        xs_k  = xf_k + G_k (xs_{k+1} - xp_{k+1})
+        Ps_k  = Pf_k + G_k (Ps_{k+1} - Pp_{k+1}) G_k'
+    Vectorised over a leading batch axis when the arrays are (batch, n, ...).
+    """
+    xs = xf.copy()
+    ps = pf.copy()
+    n = xf.shape[-2]
+    for k in range(n - 2, -1, -1):
+        g = pf[..., k, :, :] @ np.swapaxes(f[..., k + 1, :, :], -1, -2) @ np.linalg.inv(pp[..., k + 1, :, :])
+        xs[..., k, :] = xf[..., k, :] + np.einsum("...ij,...j->...i", g, xs[..., k + 1, :] - xp[..., k + 1, :])
+        ps[..., k, :, :] = pf[..., k, :, :] + g @ (ps[..., k + 1, :, :] - pp[..., k + 1, :, :]) @ np.swapaxes(g, -1, -2)
+    return xs, ps
