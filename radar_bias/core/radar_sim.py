@@ -7,8 +7,8 @@ az(t) is illuminated when beam(t) - az(t) = 2 pi m for an integer m. With
     f(t) = (phi0 - az_unwrapped(t)) / (2 pi) + (t - t0) / T
 
 the detections are the crossings of f through integers, found on the sampled trajectory
-by linear interpolation between consecutive samples of one segment (vectorised over all
-samples at once). The true position at the crossing time is the linear interpolation of
+between consecutive samples of one segment (linear interpolation of f, then two Newton
+steps on the straight chord between the samples; vectorised over all samples at once). The true position at the crossing time is the linear interpolation of
 the ECEF samples.
 
 Coverage: min_range <= slant range <= max_range and min_elevation <= elevation <=
@@ -148,7 +148,18 @@ def beam_crossings(radar: RadarConfig, geometry: SiteGeometry, traffic: TrafficS
     first = np.cumsum(count) - count
     m = np.repeat(fl0, count) + 1 + (np.arange(len(k)) - np.repeat(first, count))
     alpha = (m - f0[k]) / (f1[k] - f0[k])
-    t = traffic.time_s[k] + alpha * (traffic.time_s[k + 1] - traffic.time_s[k])
+    # f is linear in t but az(t) along the straight chord is not: refine alpha by Newton
+    # steps on g(alpha) = f(alpha) - m with the chord's slope (matters close to the radar)
+    t_k, span = traffic.time_s[k], traffic.time_s[k + 1] - traffic.time_s[k]
+    x0, dx = traffic.ecef[k], traffic.ecef[k + 1] - traffic.ecef[k]
+    slope = f1[k] - f0[k]
+    for _ in range(2):
+        _, az_a, _ = geometry.ecef_to_polar(x0 + alpha[:, None] * dx)
+        t_a = t_k + alpha * span
+        beam_minus_az = radar.start_azimuth_rad + TWO_PI * (t_a - start_time_s) / radar.scan_period_s - az_a
+        g = wrap_angle(beam_minus_az - TWO_PI * m) / TWO_PI
+        alpha = np.clip(alpha - g / slope, 0.0, 1.0)
+    t = t_k + alpha * span
     return k, alpha, t
 
 

@@ -2,8 +2,8 @@
 
 A scenario is: a time window, a local frame centre, the traffic (synthetic or recorded
 ADS-B), and the radars with their biases. Every quantity is stored in SI units and
-radians. In the YAML file a key ``<name>_deg`` is accepted wherever the dataclass has a
-field ``<name>_rad`` and is converted (so files stay readable: ``azimuth_sigma_deg:
+radians. In the YAML file a key ``<name>_deg`` (or ``<name>_deg_per_s``) is accepted wherever
+the dataclass has a field ``<name>_rad`` (``<name>_rad_per_s``) and is converted (so files stay readable: ``azimuth_sigma_deg:
 0.06``). Unknown keys raise ``ValueError`` naming the key and the place in the file.
 
 Layout of a scenario file (see config/scenarios/default.yaml)::
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,15 @@ def _convert_deg(value):
     return float(np.radians(float(value)))
 
 
+def _rad_name(key: str) -> str:
+    """``x_deg`` / ``x_deg_per_s`` -> ``x_rad`` / ``x_rad_per_s`` (unchanged otherwise)."""
+    return re.sub(r"_deg(?=_|$)", "_rad", key, count=1) if re.search(r"_deg(_|$)", key) else ""
+
+
+def _deg_name(name: str) -> str:
+    return re.sub(r"_rad(?=_|$)", "_deg", name, count=1)
+
+
 def _build(cls, data: Any, where: str, nested: dict | None = None):
     """Build dataclass ``cls`` from a mapping; ``nested`` maps field -> builder."""
     if data is None:
@@ -59,11 +69,11 @@ def _build(cls, data: Any, where: str, nested: dict | None = None):
     for key, value in data.items():
         if key in names:
             name = key
-        elif key.endswith("_deg") and key[:-4] + "_rad" in names:
-            name = key[:-4] + "_rad"
+        elif _rad_name(key) in names:
+            name = _rad_name(key)
             value = _convert_deg(value)
         else:
-            allowed = sorted(names | {n[:-4] + "_deg" for n in names if n.endswith("_rad")})
+            allowed = sorted(names | {_deg_name(n) for n in names if _deg_name(n) != n})
             raise ValueError(f"{where}: unknown key {key!r} (allowed: {', '.join(allowed)})")
         if name in kwargs:
             raise ValueError(f"{where}: {name} given twice")
