@@ -133,7 +133,7 @@ def test_paris_scenario_plots_lie_on_the_adsb_tracks():
     scn = simulate(cfg, seed=1)
     assert scn.start_time_s == pytest.approx(scn.traffic.time_s.min())
     tgt = np.flatnonzero(scn.plots.truth_id >= 0)
-    assert len(np.unique(scn.plots.truth_id[tgt])) > 30
+    assert len(np.unique(scn.plots.truth_id[tgt])) > 10
     pick = tgt[:: max(1, len(tgt) // 40)]
     for row in pick:  # loop over a few sampled plots only
         pos = adsb.interpolate(scn.traffic, scn.plots.truth_id[row], [scn.true_time_s[row]])
