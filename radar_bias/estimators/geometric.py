@@ -1,0 +1,350 @@
+"""Geometric, time-free estimator (seed section 2).
+
+For a pair of radars (a, b) the track pieces of every aircraft, projected on the local
+horizontal plane (the common ENU frame), form two figures of line segments. Radar a (the
+one with the longer scan period) supplies sample points, its plots; radar b supplies
+polylines through its plots (raw, or its smoothed track points when the input has them).
+A sample point p is compared with the nearest segment of b's polyline of the same aircraft:
+q the nearest point on the segment, n the segment's unit normal, and the point-to-line
+distance
+
+    d = n . (p - q).
+
+Per spatial cell (``cell_size_m`` squares, by sample-point position) the shift s_c that
+overlays the two figures is found as in point-to-line ICP: with the correspondences of the
+shifted points p - s_c, minimise sum_k w_k (d_k - n_k . s_c)^2, i.e.
+
+    N_c s_c = sum_k w_k n_k n_k^T (p_k - q_k),    N_c = sum_k w_k n_k n_k^T,
+
+and repeat. N_c (2 x 2) is the cell's information: a cell whose segments are all parallel
+determines only the cross-track component of s_c (s_c is then the minimum-norm solution).
+The shifts over the cells are the pair's difference field (``info["difference_field"]``,
+from the first pass, i.e. of the uncorrected data).
+
+The difference field is linear in the biases: a plot's computed position moves by
+D b (D = dp/db, 2 x n_e per plot, ``position_sensitivity``), so to first order
+
+    d_k = n_k^T D_a(p_k) db_a - n_k^T D_b(q_k) db_b + noise,
+
+with D_b(q) interpolated along the segment. All pairs and cells go into one weighted
+least squares over the range offsets (and gains) and azimuth offsets of all radars,
+using each point's own geometry (the cell's quadratic form without the approximation of
+one geometry per cell). Gauss-Newton: positions are recomputed with the biases removed,
+the ICP and the solve repeated. Weights w = 1/sigma^2 with sigma^2 = n^T (C_a + C_b) n
+from the plots' range/azimuth noise, Huber-downweighted beyond ``huber_k`` sigma and
+dropped beyond ``outlier_sigma``; covariance = s^2 H^+ with s the robust residual scale
+(when above 1).
+
+Plot times are never used as times: only the order of a radar's plots (to join them into
+polylines, which a time-stamp offset does not change) and, for plots without altitude,
+the aircraft's height interpolated from the secondary radars. Time offsets are therefore
+neither needed nor estimated (reported 0 with zero covariance).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from radar_bias.core.model import BIAS_PARAMETERS, PlotTable
+from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConfig,
+                                        EstimatorInput, SiteFrames, Timer,
+                                        biases_from_information, plots_to_enu,
+                                        register_estimator, TIME_OFFSET)
+from radar_bias.estimators.least_squares import aircraft_heights, position_sensitivity
+
+POLYLINE_SOURCES = ("raw", "smoothed")
+
+
+@dataclass
+class GeometricConfig(EstimatorConfig):
+    estimate_gain: bool = True
+    cell_size_m: float = 20000.0
+    polylines: str = "smoothed"       # radar b's figure: "smoothed" track points if given, else raw
+    max_segment_m: float = 8000.0     # a longer step between consecutive points breaks the polyline
+    max_distance_m: float = 3000.0    # correspondence gate before the first shift is known
+    huber_k: float = 2.0
+    outlier_sigma: float = 4.0
+    icp_iterations: int = 5           # in the first pass; later passes start aligned and use 2
+    iterations: int = 3               # Gauss-Newton passes
+    min_points_per_cell: int = 5      # fewer keep the cell's shift at zero (still used in the solve)
+    default_height_m: float = 8000.0
+
+    def validate(self):
+        super().validate()
+        if self.polylines not in POLYLINE_SOURCES:
+            raise ValueError(f"polylines must be one of {POLYLINE_SOURCES}")
+        if not (self.cell_size_m > 0 and self.max_segment_m > 0 and self.max_distance_m > 0
+                and self.huber_k > 0 and self.outlier_sigma > 0):
+            raise ValueError("cell_size_m, max_segment_m, max_distance_m, huber_k and "
+                             "outlier_sigma must be > 0")
+        if self.icp_iterations < 1 or self.iterations < 1:
+            raise ValueError("icp_iterations and iterations must be >= 1")
+
+    @property
+    def estimated_parameters(self):
+        # time-free: the time offset is never estimated, whatever estimate_time says
+        return [p for p in super().estimated_parameters if p != TIME_OFFSET]
+
+
+# --------------------------------------------------------------------------- figures
+
+@dataclass
+class Figure:
+    """One radar's polylines: vertices sorted by (aircraft, order along the track).
+
+    seg_ok[k]: vertices k and k+1 are joined by a segment; piece_start/piece_end: the
+    vertex is the first/last of its polyline.
+    """
+
+    xy: np.ndarray          # (nv, 2)
+    aircraft: np.ndarray    # (nv,)
+    sens: np.ndarray        # (nv, 2, n_e)  dp/db
+    cov: np.ndarray         # (nv, 2, 2)
+    seg_ok: np.ndarray      # (nv,) bool, last entry False
+    piece_start: np.ndarray
+    piece_end: np.ndarray
+
+
+def make_figure(xy, aircraft, sens, cov, max_segment_m) -> Figure:
+    """Join consecutive vertices of one aircraft into polylines, breaking at steps longer
+    than ``max_segment_m`` (missed detections, coverage gaps) and at zero-length steps."""
+    nv = xy.shape[0]
+    step = np.hypot(*(np.diff(xy, axis=0).T)) if nv > 1 else np.zeros(0)
+    seg_ok = np.zeros(nv, dtype=bool)
+    if nv > 1:
+        seg_ok[:-1] = (aircraft[1:] == aircraft[:-1]) & (step <= max_segment_m) & (step > 0)
+    piece_start = np.r_[True, ~seg_ok[:-1]] if nv else np.zeros(0, bool)
+    piece_end = ~seg_ok
+    return Figure(xy, aircraft, sens, cov, seg_ok, piece_start, piece_end)
+
+
+def nearest_segments(points, point_aircraft, fig: Figure, tree: cKDTree, group_sep: float):
+    """For each point, the nearest segment of the same aircraft's polylines.
+
+    Candidates are the segments adjacent to the two nearest vertices (the nearest point of a
+    near-straight polyline lies on one of them). Returns a dict with segment start index s,
+    parameter u in [0, 1], nearest point q, unit normal n, signed distance d = n.(p - q),
+    and ``ok`` (a segment was found and the foot is not beyond a polyline's end).
+    """
+    npts = points.shape[0]
+    nv = fig.xy.shape[0]
+    k = min(2, nv)
+    query = np.c_[points, point_aircraft * group_sep]
+    _, vi = tree.query(query, k=k)
+    vi = vi.reshape(npts, k)
+    cand = np.concatenate([vi - 1, vi], axis=1)
+    valid = (cand >= 0) & (cand < nv - 1)
+    cand = np.clip(cand, 0, max(nv - 2, 0))
+    valid &= fig.seg_ok[cand] & (fig.aircraft[cand] == point_aircraft[:, None])
+    a = fig.xy[cand]
+    dvec = fig.xy[np.minimum(cand + 1, nv - 1)] - a
+    len2 = np.einsum("nkc,nkc->nk", dvec, dvec)
+    len2 = np.where(len2 > 0, len2, 1.0)
+    u = np.clip(np.einsum("nkc,nkc->nk", points[:, None, :] - a, dvec) / len2, 0.0, 1.0)
+    q = a + u[..., None] * dvec
+    dist2 = np.einsum("nkc,nkc->nk", points[:, None, :] - q, points[:, None, :] - q)
+    dist2 = np.where(valid, dist2, np.inf)
+    best = np.argmin(dist2, axis=1)
+    rows = np.arange(npts)
+    s = cand[rows, best]
+    u = u[rows, best]
+    q = q[rows, best]
+    dv = dvec[rows, best]
+    n = np.stack([-dv[:, 1], dv[:, 0]], axis=1) / np.sqrt(len2[rows, best])[:, None]
+    ok = np.isfinite(dist2[rows, best])
+    # a foot clamped to a polyline's end is no perpendicular: the track ends there
+    ok &= ~((u <= 0.0) & fig.piece_start[s]) & ~((u >= 1.0) & fig.piece_end[s + 1 if nv > 1 else s])
+    d = np.einsum("nc,nc->n", n, points - q)
+    return {"s": s, "u": u, "q": q, "n": n, "d": d, "ok": ok}
+
+
+def solve_2x2_min_norm(normal, rhs, rcond=1e-3):
+    """Minimum-norm solutions of a stack of symmetric 2x2 systems (eigen-directions with
+    eigenvalue below rcond * largest are left at zero)."""
+    evals, evecs = np.linalg.eigh(normal)
+    top = evals[:, -1:]
+    inv = np.where((evals > rcond * top) & (top > 0), 1.0 / np.where(evals > 0, evals, 1.0), 0.0)
+    coef = np.einsum("nji,nj->ni", evecs, rhs) * inv
+    return np.einsum("nij,nj->ni", evecs, coef)
+
+
+# --------------------------------------------------------------------------- the estimator
+
+@register_estimator
+class GeometricEstimator(Estimator):
+    """Seed section 2: time-free overlay of track figures, pair difference fields, and
+    constant range/azimuth offsets (and gains) of all radars by least squares."""
+
+    name = "geometric"
+    config_class = GeometricConfig
+
+    def estimate(self, data: EstimatorInput) -> EstimateResult:
+        with Timer() as timer:
+            out = self._estimate(data)
+        out.seconds = timer.seconds
+        return out
+
+    def _vertex_table(self, data: EstimatorInput, geo: SiteFrames):
+        """Rows from which radar b's polylines are drawn: (PlotTable, aircraft ids).
+
+        Smoothed track points when asked for and available, else the plots themselves."""
+        cfg = self.config
+        sm = data.smoothed
+        if cfg.polylines == "smoothed" and sm is not None and len(sm):
+            alt = np.where(geo.reports_altitude[sm.radar], sm.altitude_m, np.nan)
+            table = PlotTable.from_arrays(radar=sm.radar, time_s=sm.time_s, range_m=sm.range_m,
+                                          azimuth_rad=sm.azimuth_rad, altitude_m=alt)
+            return table, np.asarray(sm.aircraft_id, dtype=np.int64), "smoothed"
+        return data.plots, data.aircraft_id, "raw"
+
+    def _estimate(self, data: EstimatorInput) -> EstimateResult:
+        cfg = self.config
+        sites, plots, frame = data.sites, data.plots, data.frame
+        m = len(sites)
+        est = cfg.estimated_parameters
+        n_e = len(est)
+        geo = SiteFrames(sites, frame)
+        aircraft = data.aircraft_id
+        vtab, v_air, source = self._vertex_table(data, geo)
+        h_pts = aircraft_heights(plots, aircraft, geo.reports_altitude, cfg.default_height_m)
+        h_vtx = aircraft_heights(plots, aircraft, geo.reports_altitude, cfg.default_height_m,
+                                 query=(vtab.radar, vtab.time_s, v_air, vtab.altitude_m))
+        pairs = self._radar_pairs(plots, aircraft, v_air, vtab.radar, geo)
+        b = np.zeros((m, 4))
+        info_mat = np.zeros((m * n_e, m * n_e))
+        scale2, used, diff_field, n_corr = 1.0, np.zeros(m, dtype=np.int64), [], 0
+        for it in range(cfg.iterations):
+            p_pts = plots_to_enu(sites, plots, frame, b, h_pts)[0]
+            p_vtx = plots_to_enu(sites, vtab, frame, b, h_vtx)[0]
+            info_mat = np.zeros((m * n_e, m * n_e))
+            grad = np.zeros(m * n_e)
+            z_all = []
+            used = np.zeros(m, dtype=np.int64)
+            n_corr = 0
+            for ra, rb in pairs:
+                terms = self._pair(ra, rb, plots, aircraft, p_pts, vtab, v_air, p_vtx, b, geo,
+                                   est, icp_iterations=cfg.icp_iterations if it == 0 else 2,
+                                   first_pass=(it == 0))
+                if terms is None:
+                    continue
+                rows, w, d, z, cells = terms
+                cols = np.r_[ra * n_e + np.arange(n_e), rb * n_e + np.arange(n_e)]
+                info_mat[np.ix_(cols, cols)] += np.einsum("n,ni,nj->ij", w, rows, rows)
+                grad[cols] += np.einsum("n,ni,n->i", w, rows, d)
+                z_all.append(z)
+                n_corr += int(z.size)
+                used[ra] += int(cells["points_used"])
+                used[rb] += int(cells["vertices_used"])
+                if it == 0:
+                    diff_field.append(dict(radars=(sites[ra].radar_id, sites[rb].radar_id),
+                                           **{k: v for k, v in cells.items()
+                                              if k not in ("points_used", "vertices_used")}))
+            eta = info_mat @ b[:, est].ravel() + grad
+            biases, cinfo = biases_from_information(sites, np.arange(m), est, info_mat, eta=eta,
+                                                    config=cfg, plots_used=used)
+            b = np.array([x.vector() for x in biases])
+            if z_all:
+                z = np.concatenate(z_all)
+                scale2 = max(1.0, (1.4826 * np.median(np.abs(z))) ** 2)
+        eta = info_mat @ b[:, est].ravel()
+        biases, cinfo = biases_from_information(sites, np.arange(m), est, info_mat / scale2,
+                                                eta=eta / scale2, config=cfg, plots_used=used)
+        info = dict(cinfo, polylines=source, correspondences=int(n_corr),
+                    residual_scale=float(np.sqrt(scale2)), difference_field=diff_field,
+                    radar_pairs=[(sites[a].radar_id, sites[b_].radar_id) for a, b_ in pairs],
+                    estimated_parameters=[BIAS_PARAMETERS[i] for i in est])
+        return EstimateResult(self.name, biases, info, 0.0)
+
+    @staticmethod
+    def _radar_pairs(plots, aircraft, v_air, v_radar, geo):
+        """(sampling radar a, polyline radar b) for every radar pair with a common aircraft;
+        a is the radar with the longer scan period (fewer, independent sample points)."""
+        seen_p, seen_v = {}, {}
+        for r in range(len(geo.sites)):
+            seen_p[r] = set(np.unique(aircraft[(plots.radar == r) & (aircraft >= 0)]).tolist())
+            seen_v[r] = set(np.unique(v_air[(v_radar == r) & (v_air >= 0)]).tolist())
+        period = np.array([s.scan_period_s for s in geo.sites])
+        out = []
+        for i, j in combinations(range(len(geo.sites)), 2):
+            a, b_ = (i, j) if period[i] >= period[j] else (j, i)
+            if seen_p[a] & seen_v[b_]:
+                out.append((a, b_))
+        return out
+
+    def _pair(self, ra, rb, plots, aircraft, p_pts, vtab, v_air, p_vtx, b, geo, est,
+              icp_iterations, first_pass):
+        """Correspondences, ICP shifts per cell, and the linearised rows of one radar pair.
+
+        Returns (rows (n, 2 n_e), weights (n,), distances d (n,), normalised residuals z,
+        cell summary) or None when the pair has no usable correspondences."""
+        cfg = self.config
+        ia = np.flatnonzero((plots.radar == ra) & (aircraft >= 0) & np.all(np.isfinite(p_pts), 1))
+        ib = np.flatnonzero((vtab.radar == rb) & (v_air >= 0) & np.all(np.isfinite(p_vtx), 1))
+        if ia.size == 0 or ib.size < 2:
+            return None
+        ib = ib[np.lexsort((vtab.time_s[ib], v_air[ib]))]   # order along each track only
+        zero_v = np.zeros((ib.size, 3))
+        sens_b, cov_b = position_sensitivity(geo, vtab.radar[ib], p_vtx[ib], zero_v,
+                                             b[vtab.radar[ib]], geo.frame, est)
+        fig = make_figure(p_vtx[ib, :2], v_air[ib], sens_b, cov_b, cfg.max_segment_m)
+        span = 4.0 * (np.abs(np.r_[fig.xy.ravel(), p_pts[ia, :2].ravel()]).max() + 1e5)
+        # aircraft as a third coordinate, so that one tree serves every aircraft
+        _, air_rank = np.unique(np.r_[fig.aircraft, aircraft[ia]], return_inverse=True)
+        v_rank, p_rank = air_rank[:ib.size], air_rank[ib.size:]
+        fig.aircraft = v_rank
+        tree = cKDTree(np.c_[fig.xy, v_rank * span])
+        pts = p_pts[ia, :2]
+        sens_a, cov_a = position_sensitivity(geo, plots.radar[ia], p_pts[ia], np.zeros((ia.size, 3)),
+                                             b[plots.radar[ia]], geo.frame, est)
+        # cells by sample-point position
+        cxy = np.floor(pts / cfg.cell_size_m).astype(np.int64)
+        _, cell = np.unique(cxy, axis=0, return_inverse=True)
+        cell = cell.ravel()
+        n_cells = int(cell.max()) + 1
+        shift = np.zeros((n_cells, 2))
+        for k in range(icp_iterations):
+            c = nearest_segments(pts - shift[cell], p_rank, fig, tree, span)
+            n, s, u = c["n"], c["s"], c["u"]
+            # distance of the unshifted point (the shift is along n to first order)
+            d = np.einsum("nc,nc->n", n, pts - c["q"])
+            cov_q = (1 - u)[:, None, None] ** 2 * fig.cov[s] + u[:, None, None] ** 2 * fig.cov[s + 1]
+            sigma = np.sqrt(np.einsum("ni,nij,nj->n", n, cov_a + cov_q, n))
+            resid = d - np.einsum("nc,nc->n", n, shift[cell])
+            z = resid / sigma
+            ok = c["ok"] & np.isfinite(z)
+            if first_pass and k == 0:
+                ok &= np.abs(resid) <= cfg.max_distance_m
+            else:
+                ok &= np.abs(z) <= cfg.outlier_sigma
+            w = np.where(ok, np.minimum(1.0, cfg.huber_k / np.maximum(np.abs(z), 1e-12)), 0.0) \
+                / sigma ** 2
+            nn = np.einsum("k,ki,kj->kij", w, n, n)
+            normal = np.zeros((n_cells, 2, 2))
+            rhs = np.zeros((n_cells, 2))
+            np.add.at(normal, cell, nn)
+            np.add.at(rhs, cell, (w * d)[:, None] * n)
+            count = np.bincount(cell, weights=ok.astype(float), minlength=n_cells)
+            new = solve_2x2_min_norm(normal, rhs)
+            new[count < cfg.min_points_per_cell] = 0.0
+            converged = np.max(np.abs(new - shift)) < 0.05 if n_cells else True
+            shift = new
+            if converged and k:
+                break
+        if not ok.any():
+            return None
+        centre = np.zeros((n_cells, 2))
+        np.add.at(centre, cell, pts * ok[:, None])
+        centre /= np.maximum(count, 1)[:, None]
+        # linearised rows: d = n.D_a db_a - n.D_b(q) db_b
+        sens_q = (1 - u)[:, None, None] * fig.sens[s] + u[:, None, None] * fig.sens[s + 1]
+        rows = np.concatenate([np.einsum("nc,nce->ne", n, sens_a),
+                               -np.einsum("nc,nce->ne", n, sens_q)], axis=1)
+        keep = w > 0
+        cells = {"cell_centre_m": centre[count > 0], "shift_m": shift[count > 0],
+                 "information": normal[count > 0], "points": count[count > 0],
+                 "points_used": int(keep.sum()),
+                 "vertices_used": int(np.unique(np.r_[s[keep], s[keep] + 1]).size)}
+        return rows[keep], w[keep], d[keep], z[keep], cells
