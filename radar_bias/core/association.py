@@ -1,20 +1,26 @@
-"""Per-radar plot -> track association.
+"""Per-radar plot -> track association, all radars batched together.
 
-One ``RadarTracker`` per radar. Plots are processed in time chunks of
-``scan_period / chunks_per_scan`` seconds (so each aircraft gives at most one plot per
-chunk); in each chunk:
+Tracks never mix radars, but the tracks of all radars are held in one set of arrays with
+a radar column, so that one numpy operation per chunk serves every radar (the cost per
+call of numpy dominates at a few plots per call). Plots are processed in common time
+chunks ``[k c, (k+1) c)`` with ``c = min scan period / chunks_per_scan`` (so each aircraft
+gives at most one plot per radar per chunk); in each chunk:
 
 1. Track maintenance. A confirmed track is deleted when it has had no plot for
    ``max_missed_scans + 0.5`` scans; a tentative track is deleted when N scans have passed
    since its first plot without M hits (M-of-N confirmation).
-2. Address association. A plot with a Mode S address goes to the live track carrying that
-   address (sorted-array lookup, vectorised), or starts a new one.
+2. Address association. A plot with a Mode S address goes to the live track of its radar
+   carrying that address (sorted-array lookup on radar << 32 | address), or starts one.
 3. Kinematic association of the other plots (no address): every live track not yet updated
    in this chunk is predicted to the chunk's mid time; a KD-tree over the plots' horizontal
-   positions (``scipy.spatial.cKDTree.query_ball_point``) finds candidate plots within a
+   positions (with radar index x 1e9 as a third coordinate, so only plots of the track's
+   own radar are found) (``scipy.spatial.cKDTree.query_ball_point``) finds candidate plots within a
    radius covering the gate, so the work grows with the number of tracks, not with its
    square. For each candidate pair the track is predicted to the plot's own time and the
-   EKF innovation gives d^2 = nu' S^-1 nu; pairs with d^2 < gate_chi2 enter a global
+   EKF innovation gives d^2 = nu' S^-1 nu; where a plot falls outside that gate, the
+   prediction with process noise x ``gate_q_scale`` is tried instead (a manoeuvre gate:
+   the plot is then taken, and the update made, with the wider prediction, which is how a
+   turn onset is caught before the adaptive q has reacted). Pairs with d^2 < gate_chi2 enter a global
    nearest neighbour assignment with cost d^2 + ln det S (negative log-likelihood up to a
    constant), solved by ``scipy.optimize.linear_sum_assignment`` on each connected
    component of the gating graph (components of one pair are taken directly).
@@ -26,7 +32,11 @@ chunk); in each chunk:
    [min_speed_mps, max_speed_mps] (clutter rejection: random false plots rarely make M
    hits inside the gates, and stationary clutter never moves fast enough).
 
-Track ids are global integers from a shared ``TrackIdSource``; plots keep the id of the
+A chunk is processed once every radar heard so far has sent a plot past its end, or once
+the newest plot is ``max_latency_s`` past its end (a silent radar must not stall the
+others); plots that arrive for an already processed chunk are rejected as out_of_order.
+
+Track ids are global integers from a ``TrackIdSource``; plots keep the id of the
 track they were assigned to even while it is tentative; the chain maps ids that never
 confirmed to -1.
 """
@@ -39,7 +49,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from radar_bias.core.model import PlotTable, RadarSite
-from radar_bias.core.tracking import (STATE_DIM, RadarMeasurementModel, adapt_q_scale, innovation,
+from radar_bias.core.tracking import (STATE_DIM, MultiRadarModel, adapt_q_scale, innovation,
                                       innovation_stats, predict, update)
 
 
@@ -69,6 +79,8 @@ def assign_global_nearest(track_idx, plot_idx, cost):
     ut, ti = np.unique(track_idx, return_inverse=True)
     up, pi = np.unique(plot_idx, return_inverse=True)
     nt, npl = len(ut), len(up)
+    if nt == len(cost) and npl == len(cost):      # no track or plot in two pairs: no conflict
+        return np.arange(len(cost), dtype=np.int64)
     graph = coo_matrix((np.ones(len(cost)), (ti, nt + pi)), shape=(nt + npl, nt + npl))
     _, label = connected_components(graph, directed=False)
     comp = label[ti]
@@ -93,29 +105,33 @@ def assign_global_nearest(track_idx, plot_idx, cost):
     return np.concatenate(chosen).astype(np.int64)
 
 
-class RadarTracker:
-    """Tracks of one radar; see the module docstring for the algorithm."""
+_TRACK_FIELDS = ("track_id", "radar", "x", "p", "t_last", "t_start", "hits", "confirmed", "address",
+                 "nis_avg", "q_scale")
 
-    def __init__(self, radar_index: int, site: RadarSite, frame, config, ids: TrackIdSource):
-        self.radar_index = radar_index
-        self.site = site
+
+class MultiRadarTracker:
+    """Tracks of every radar of a chain; see the module docstring for the algorithm."""
+
+    def __init__(self, sites, frame, config, ids: TrackIdSource | None = None):
+        self.sites = list(sites)
         self.config = config
         self.params = config.filter_params()
-        self.model = RadarMeasurementModel(site, frame, self.params)
-        self.ids = ids
-        self.chunk_s = site.scan_period_s / config.chunks_per_scan
-        self._pending = PlotTable.empty()
-        self._pending_chunk = None
+        self.model = MultiRadarModel(self.sites, frame, self.params)
+        self.ids = ids or TrackIdSource()
+        self.chunk_s = float(np.min(self.model.scan_period)) / config.chunks_per_scan
+        self._pending = []                         # (plots, z, r_cov, pos) not yet processed
+        self._radar_newest = np.full(len(self.sites), -np.inf)
         self._last_chunk = -np.inf
         n = 0
         self.track_id = np.zeros(n, np.int64)
+        self.radar = np.zeros(n, np.int64)
         self.x = np.zeros((n, STATE_DIM))
         self.p = np.zeros((n, STATE_DIM, STATE_DIM))
         self.t_last = np.zeros(n)
         self.t_start = np.zeros(n)
         self.hits = np.zeros(n, np.int64)
         self.confirmed = np.zeros(n, bool)
-        self.address = np.zeros(n, np.uint32)
+        self.address = np.zeros(n, np.int64)      # radar << 32 | Mode S address, 0 = none
         self.nis_avg = np.zeros(n)
         self.q_scale = np.ones(n)
         # confirmed tracks already deleted: (id, last time), kept while inside the window
@@ -124,7 +140,7 @@ class RadarTracker:
 
     # ------------------------------------------------------------------ bookkeeping
     def pending_plots(self) -> int:
-        return len(self._pending)
+        return int(sum(len(p[0]) for p in self._pending))
 
     def live_tracks(self) -> int:
         return len(self.track_id)
@@ -140,92 +156,101 @@ class RadarTracker:
         gone = ~keep & self.confirmed
         self._retired_ids = np.concatenate([self._retired_ids, self.track_id[gone]])
         self._retired_last = np.concatenate([self._retired_last, self.t_last[gone]])
-        for name in ("track_id", "x", "p", "t_last", "t_start", "hits", "confirmed", "address",
-                     "nis_avg", "q_scale"):
+        for name in _TRACK_FIELDS:
             setattr(self, name, getattr(self, name)[keep])
 
-    def _append_tracks(self, x, p, t, address):
+    def _append_tracks(self, x, p, t, radar, address):
         n = len(t)
-        new_ids = self.ids.take(n)
-        self.track_id = np.concatenate([self.track_id, new_ids])
-        self.x = np.concatenate([self.x, x])
-        self.p = np.concatenate([self.p, p])
-        self.t_last = np.concatenate([self.t_last, t])
-        self.t_start = np.concatenate([self.t_start, t])
-        self.hits = np.concatenate([self.hits, np.ones(n, np.int64)])
-        self.confirmed = np.concatenate([self.confirmed, np.zeros(n, bool)])
-        self.address = np.concatenate([self.address, address.astype(np.uint32)])
-        self.nis_avg = np.concatenate([self.nis_avg, np.ones(n)])
-        self.q_scale = np.concatenate([self.q_scale, np.ones(n)])
-        return new_ids
+        new = dict(track_id=self.ids.take(n), radar=radar, x=x, p=p, t_last=t, t_start=t,
+                   hits=np.ones(n, np.int64), confirmed=np.zeros(n, bool), address=address,
+                   nis_avg=np.ones(n), q_scale=np.ones(n))
+        for name in _TRACK_FIELDS:
+            setattr(self, name, np.concatenate([getattr(self, name), new[name]]))
+        return new["track_id"]
 
     # ------------------------------------------------------------------ input
     def add(self, plots: PlotTable):
-        """Queue plots (time ordered) and process every chunk they complete.
+        """Queue plots (each radar's in time order) and process every chunk now complete.
 
         Returns a list of (plots, track_id, filtered_enu, rejected counts) per processed chunk.
         """
         out = []
-        chunk = np.floor(plots.time_s / self.chunk_s)
-        late = chunk <= self._last_chunk
-        if late.any():
-            out.append((PlotTable.empty(), np.zeros(0, np.int64), np.zeros((0, 3)),
-                        {"out_of_order": int(late.sum())}))
-            plots, chunk = plots.select(~late), chunk[~late]
-        if len(plots) == 0:
+        if len(plots):
+            chunk = np.floor(plots.time_s / self.chunk_s)
+            late = chunk <= self._last_chunk
+            if late.any():
+                out.append((PlotTable.empty(), np.zeros(0, np.int64), np.zeros((0, 3)),
+                            {"out_of_order": int(late.sum())}))
+                plots = plots.select(~late)
+        if len(plots):
+            radar = plots.radar.astype(np.int64)
+            z, r_cov = self.model.measurement(plots.range_m, plots.azimuth_rad, plots.altitude_m, radar)
+            pos = self.model.plot_positions(z, radar)
+            reachable = np.all(np.isfinite(pos), axis=1)
+            if not reachable.all():
+                out.append((PlotTable.empty(), np.zeros(0, np.int64), np.zeros((0, 3)),
+                            {"unreachable_altitude": int((~reachable).sum())}))
+                plots, z, r_cov, pos, radar = (plots.select(reachable), z[reachable], r_cov[reachable],
+                                               pos[reachable], radar[reachable])
+            np.maximum.at(self._radar_newest, radar, plots.time_s)
+            self._pending.append((plots, z, r_cov, pos))
+        heard = np.isfinite(self._radar_newest)
+        if not heard.any():
             return out
-        allp = PlotTable.concat([self._pending, plots])
-        allc = np.floor(allp.time_s / self.chunk_s)
-        newest = allc.max()
-        done = allc < newest
-        if done.any():
-            ready = allp.select(done)
-            rc = allc[done]
-            order = np.argsort(rc, kind="stable")
-            ready, rc = ready.select(order), rc[order]
-            bounds = np.flatnonzero(np.diff(rc)) + 1
-            for idx in np.split(np.arange(len(rc)), bounds):
-                out.append(self._process_chunk(ready.select(idx)))
-                self._last_chunk = rc[idx[0]]
-        self._pending = allp.select(~done)
-        return out
+        # chunks ending at or before `ready_until` are complete
+        ready_until = max(np.min(self._radar_newest[heard]),
+                          np.max(self._radar_newest[heard]) - self.config.max_latency_s)
+        return out + self._process_until(np.floor(ready_until / self.chunk_s))
 
     def flush(self):
-        if len(self._pending) == 0:
-            return []
-        out = [self._process_chunk(self._pending)]
-        self._last_chunk = np.floor(self._pending.time_s.max() / self.chunk_s)
-        self._pending = PlotTable.empty()
+        """Process every pending plot (the last, possibly incomplete, chunks too)."""
+        return self._process_until(np.inf)
+
+    def _process_until(self, end_chunk):
+        """Process pending chunks with index < end_chunk, in time order."""
+        out = []
+        if not self._pending:
+            return out
+        plots = PlotTable.concat([q[0] for q in self._pending])
+        if len(plots) == 0:
+            self._pending = []
+            return out
+        z = np.concatenate([q[1] for q in self._pending])
+        r_cov = np.concatenate([q[2] for q in self._pending])
+        pos = np.concatenate([q[3] for q in self._pending])
+        chunk = np.floor(plots.time_s / self.chunk_s)
+        done = chunk < end_chunk
+        if done.any():
+            idx = np.flatnonzero(done)
+            idx = idx[np.lexsort((plots.time_s[idx], chunk[idx]))]
+            c = chunk[idx]
+            for grp in np.split(idx, np.flatnonzero(np.diff(c)) + 1):   # loop over chunks
+                out.append(self._process_chunk(plots.select(grp), z[grp], r_cov[grp], pos[grp]))
+                self._last_chunk = chunk[grp[0]]
+        rest = np.flatnonzero(~done)
+        self._pending = [(plots.select(rest), z[rest], r_cov[rest], pos[rest])] if len(rest) else []
         return out
 
     # ------------------------------------------------------------------ one chunk
-    def _process_chunk(self, plots: PlotTable):
+    def _process_chunk(self, plots: PlotTable, z, r_cov, pos):
         cfg = self.config
-        scan = self.site.scan_period_s
-        plots = plots.sorted_by_time()
         t = plots.time_s
-        counts = {}
-        z, r_cov = self.model.measurement(plots.range_m, plots.azimuth_rad, plots.altitude_m)
-        pos = self.model.plot_positions(z)
-        reachable = np.all(np.isfinite(pos), axis=1)
-        counts["unreachable_altitude"] = int(np.count_nonzero(~reachable))
-        if not reachable.all():
-            plots, z, r_cov, pos, t = plots.select(reachable), z[reachable], r_cov[reachable], pos[reachable], t[reachable]
         n = len(t)
-        if n == 0:
-            return plots, np.zeros(0, np.int64), np.zeros((0, 3)), counts
+        radar = plots.radar.astype(np.int64)
+        counts = {}
         t0 = float(t[0])
 
         # 1. maintenance
-        age = t0 - self.t_start
+        scan = self.model.scan_period[self.radar]
         stale = self.confirmed & (t0 - self.t_last > (cfg.max_missed_scans + 0.5) * scan)
-        failed = ~self.confirmed & (age > (cfg.confirm_n - 0.5) * scan)
+        failed = ~self.confirmed & (t0 - self.t_start > (cfg.confirm_n - 0.5) * scan)
         if (stale | failed).any():
             self._keep_tracks(~(stale | failed))
 
         assigned = np.full(n, -1, np.int64)       # index into live tracks
-        address = plots.target_address if cfg.use_address else np.zeros(n, np.uint32)
-        has_addr = address != 0
+        raw_addr = plots.target_address if cfg.use_address else np.zeros(n, np.uint32)
+        has_addr = raw_addr != 0
+        address = np.where(has_addr, (radar << 32) | raw_addr.astype(np.int64), 0)
 
         # 2. by address
         duplicate = np.zeros(n, bool)
@@ -240,47 +265,54 @@ class RadarTracker:
             if len(tracked):
                 order = np.argsort(self.address[tracked])
                 sorted_addr = self.address[tracked][order]
-                k = np.searchsorted(sorted_addr, address[addr_plots])
-                k = np.minimum(k, len(sorted_addr) - 1)
+                k = np.minimum(np.searchsorted(sorted_addr, address[addr_plots]), len(sorted_addr) - 1)
                 hit = sorted_addr[k] == address[addr_plots]
                 assigned[addr_plots[hit]] = tracked[order][k[hit]]
-        counts["duplicate_address"] = int(duplicate.sum())
+            counts["duplicate_address"] = int(duplicate.sum())
 
         # 3. kinematic, for plots without address
         free_plots = np.flatnonzero(~has_addr)
         used = np.zeros(len(self.track_id), bool)
         used[assigned[assigned >= 0]] = True
-        cand_tracks = np.flatnonzero(~used)
-        pair_x = pair_p = pair_nu = pair_h = None
-        chosen_t = chosen_p = np.zeros(0, np.int64)
+        cand_tracks = np.flatnonzero(~used & np.isin(self.radar, radar[free_plots]))
+        pair = None
         if len(free_plots) and len(cand_tracks):
             t_mid = 0.5 * (t[0] + t[-1])
             dtm = t_mid - self.t_last[cand_tracks]
             xm = self.x[cand_tracks, :2] + dtm[:, None] * self.x[cand_tracks, 3:5]
             pv = self.p[cand_tracks]
             var_pos = (pv[:, 0, 0] + pv[:, 1, 1] + dtm ** 2 * (pv[:, 3, 3] + pv[:, 4, 4])
-                       + self.q_scale[cand_tracks] * cfg.q_horizontal * np.abs(dtm) ** 3)
+                       + np.maximum(self.q_scale[cand_tracks], cfg.gate_q_scale) * cfg.q_horizontal * np.abs(dtm) ** 3)
             rng = plots.range_m[free_plots]
-            meas_var = np.max(self.site.range_sigma_m ** 2 + (rng * self.site.azimuth_sigma_rad) ** 2)
+            meas_var = np.max(self.model.range_var[radar[free_plots]]
+                              + rng ** 2 * self.model.azimuth_var[radar[free_plots]])
             radius = (np.sqrt(cfg.gate_chi2 * (var_pos + meas_var))
                       + cfg.max_speed_mps * (t[-1] - t[0]) + 1.0)
-            tree = cKDTree(pos[free_plots, :2])
-            lists = tree.query_ball_point(xm, r=radius)
+            tree = cKDTree(np.column_stack([pos[free_plots, :2], radar[free_plots] * 1.0e9]))
+            lists = tree.query_ball_point(np.column_stack([xm, self.radar[cand_tracks] * 1.0e9]), r=radius)
             lens = np.fromiter((len(l) for l in lists), np.int64, len(lists))
             if lens.sum():
                 ti = np.repeat(cand_tracks, lens)
                 pj = free_plots[np.concatenate([np.asarray(l, np.int64) for l in lists if l])]
                 dt = t[pj] - self.t_last[ti]
                 xp, pp = predict(self.x[ti], self.p[ti], dt, self.params, self.q_scale[ti])
-                zp, h = self.model.predict_measurement(xp[:, :3])
+                zp, h = self.model.predict_measurement(xp[:, :3], radar[pj])
                 nu = innovation(z[pj], zp)
                 _, _, d2, logdet = innovation_stats(pp, h, r_cov[pj], nu)
+                # manoeuvre gate: a plot outside the normal gate but inside the gate of the
+                # prediction with q x gate_q_scale is taken with that wider prediction
+                _, pw = predict(self.x[ti], self.p[ti], dt, self.params,
+                                np.maximum(self.q_scale[ti], cfg.gate_q_scale))
+                _, _, d2w, logdetw = innovation_stats(pw, h, r_cov[pj], nu)
+                wide = d2 >= cfg.gate_chi2
+                pp = np.where(wide[:, None, None], pw, pp)
+                d2, logdet = np.where(wide, d2w, d2), np.where(wide, logdetw, logdet)
                 ok = d2 < cfg.gate_chi2
-                ti, pj, xp, pp, h, nu, d2, logdet = (a[ok] for a in (ti, pj, xp, pp, h, nu, d2, logdet))
-                k = assign_global_nearest(ti, pj, d2 + logdet)
-                chosen_t, chosen_p = ti[k], pj[k]
-                pair_x, pair_p, pair_nu, pair_h = xp[k], pp[k], nu[k], h[k]
-                assigned[chosen_p] = chosen_t
+                ti, pj = ti[ok], pj[ok]
+                k = assign_global_nearest(ti, pj, (d2 + logdet)[ok])
+                sel = np.flatnonzero(ok)[k]
+                pair = [ti[k], pj[k], xp[sel], pp[sel], nu[sel], h[sel]]
+                assigned[pj[k]] = ti[k]
 
         # 4. batched EKF update: address pairs (predicted here) + kinematic pairs
         filtered = pos.copy()
@@ -288,22 +320,17 @@ class RadarTracker:
         if len(by_addr):
             ti = assigned[by_addr]
             xp, pp = predict(self.x[ti], self.p[ti], t[by_addr] - self.t_last[ti], self.params, self.q_scale[ti])
-            zp, h = self.model.predict_measurement(xp[:, :3])
-            nu = innovation(z[by_addr], zp)
-            if pair_x is None:
-                pair_x, pair_p, pair_nu, pair_h = xp, pp, nu, h
-                chosen_t, chosen_p = ti, by_addr
-            else:
-                pair_x, pair_p = np.concatenate([pair_x, xp]), np.concatenate([pair_p, pp])
-                pair_nu, pair_h = np.concatenate([pair_nu, nu]), np.concatenate([pair_h, h])
-                chosen_t, chosen_p = np.concatenate([chosen_t, ti]), np.concatenate([chosen_p, by_addr])
-        if len(chosen_t):
-            xu, pu, nis = update(pair_x, pair_p, pair_nu, pair_h, r_cov[chosen_p])
-            self.x[chosen_t], self.p[chosen_t] = xu, pu
-            self.t_last[chosen_t] = t[chosen_p]
-            self.hits[chosen_t] += 1
-            self.nis_avg[chosen_t], self.q_scale[chosen_t] = adapt_q_scale(self.nis_avg[chosen_t], nis, self.params)
-            filtered[chosen_p] = xu[:, :3]
+            zp, h = self.model.predict_measurement(xp[:, :3], radar[by_addr])
+            new = [ti, by_addr, xp, pp, innovation(z[by_addr], zp), h]
+            pair = new if pair is None else [np.concatenate([a, b]) for a, b in zip(pair, new)]
+        if pair is not None and len(pair[0]):
+            ct, cp, xp, pp, nu, h = pair
+            xu, pu, nis = update(xp, pp, nu, h, r_cov[cp])
+            self.x[ct], self.p[ct] = xu, pu
+            self.t_last[ct] = t[cp]
+            self.hits[ct] += 1
+            self.nis_avg[ct], self.q_scale[ct] = adapt_q_scale(self.nis_avg[ct], nis, self.params)
+            filtered[cp] = xu[:, :3]
 
         track_of_plot = np.full(n, -1, np.int64)
         ok = assigned >= 0
@@ -312,12 +339,12 @@ class RadarTracker:
         # 5. new tentative tracks from the remaining plots
         new = np.flatnonzero(~ok & ~duplicate)
         if len(new):
-            x0, p0 = self.model.initial_state(z[new], r_cov[new])
-            track_of_plot[new] = self._append_tracks(x0, p0, t[new], address[new])
+            x0, p0 = self.model.initial_state(pos[new], radar[new], r_cov[new])
+            track_of_plot[new] = self._append_tracks(x0, p0, t[new], radar[new], address[new])
 
         # 6. confirmation with the speed test (clutter rejection)
-        speed = np.hypot(self.x[:, 3], self.x[:, 4])
-        confirm = (~self.confirmed & (self.hits >= cfg.confirm_m)
-                   & (speed >= cfg.min_speed_mps) & (speed <= cfg.max_speed_mps))
-        self.confirmed |= confirm
+        tent = np.flatnonzero(~self.confirmed & (self.hits >= cfg.confirm_m))
+        if len(tent):
+            speed = np.hypot(self.x[tent, 3], self.x[tent, 4])
+            self.confirmed[tent] = (speed >= cfg.min_speed_mps) & (speed <= cfg.max_speed_mps)
         return plots, track_of_plot, filtered, counts

@@ -4,10 +4,10 @@
 sizes (each radar's plots in time order) and extends the tracks; ``result()`` returns a
 ``TrackedData`` over the retained window. ``track_plots`` is the one-shot equivalent.
 
-Batch independence: each radar's plots are processed in fixed time chunks
-``[k c, (k+1) c)`` with ``c = scan_period / chunks_per_scan`` aligned to absolute time,
-and a chunk is processed once a later plot of that radar (or ``flush``/``result``) shows it
-complete. So feeding a table in one call or in any batches gives identical tracks, as
+Batch independence: plots are processed in fixed time chunks ``[k c, (k+1) c)`` with
+``c = shortest scan period / chunks_per_scan`` aligned to absolute time, and a chunk is
+processed once every radar has sent a later plot (or ``max_latency_s`` has passed, or
+``flush``/``result`` is called). So feeding a table in one call or in any batches gives identical tracks, as
 long as ``result()`` is only called at the end (it flushes the pending chunk).
 
 Memory: plots (and their labels) older than ``newest time - window_s`` are dropped; live
@@ -47,12 +47,14 @@ class TrackingConfig:
     init_vspeed_sigma_mps: float = 20.0
     # plot -> track association
     gate_chi2: float = 16.0                 # Mahalanobis^2 gate (3 dof: P(miss) ~ 1e-3)
+    gate_q_scale: float = 1000.0            # manoeuvre gate: q x this when the normal gate fails
     confirm_m: int = 3                      # M of N confirmation
     confirm_n: int = 4
     max_missed_scans: float = 3.0           # confirmed track deleted after this many scans
     min_speed_mps: float = 25.0             # clutter rejection: slower tracks never confirm
     max_speed_mps: float = 400.0
-    chunks_per_scan: int = 8                # plots processed per 1/8 scan
+    chunks_per_scan: int = 2                # chunk = shortest scan period / this
+    max_latency_s: float = 30.0             # a silent radar stalls the others at most this long
     use_address: bool = True                # Mode S address association where present
     # cross-radar association (bias tolerance, before biases are known)
     max_range_offset_m: float = 500.0
@@ -74,7 +76,7 @@ class TrackingConfig:
         need(self.model in MODELS, f"model must be one of {MODELS}, not {self.model!r}")
         for name in ("q_horizontal", "q_vertical", "altitude_sigma_m", "assumed_altitude_sigma_m",
                      "init_speed_sigma_mps", "init_vspeed_sigma_mps", "gate_chi2", "window_s",
-                     "pair_sample_s", "max_speed_mps", "max_range_m"):
+                     "pair_sample_s", "max_speed_mps", "max_range_m", "max_latency_s"):
             v = getattr(self, name)
             need(np.isfinite(v) and v > 0, f"{name} must be finite and > 0 (got {v})")
         for name in ("max_range_offset_m", "max_azimuth_offset_rad", "max_time_offset_s",
@@ -82,6 +84,7 @@ class TrackingConfig:
             v = getattr(self, name)
             need(np.isfinite(v) and v >= 0, f"{name} must be finite and >= 0 (got {v})")
         need(self.q_scale_max >= 1, "q_scale_max must be >= 1")
+        need(self.gate_q_scale >= 1, "gate_q_scale must be >= 1")
         need(0 < self.nis_fading <= 1, "nis_fading must be in (0, 1]")
         need(1 <= self.confirm_m <= self.confirm_n, "need 1 <= confirm_m <= confirm_n")
         need(self.max_missed_scans >= 1, "max_missed_scans must be >= 1")
@@ -136,13 +139,12 @@ class TrackingChain:
     """Incremental plot -> track -> aircraft chain over a bounded time window."""
 
     def __init__(self, sites, config: TrackingConfig | None = None, frame: LocalFrame | None = None):
-        from radar_bias.core.association import RadarTracker, TrackIdSource
+        from radar_bias.core.association import MultiRadarTracker
 
         self.sites = list(sites)
         self.config = (config or TrackingConfig()).validate()
         self.frame = frame or default_frame(self.sites)
-        ids = TrackIdSource()
-        self.trackers = [RadarTracker(i, s, self.frame, self.config, ids) for i, s in enumerate(self.sites)]
+        self.tracker = MultiRadarTracker(self.sites, self.frame, self.config)
         self.rejected = {}
         # processed plots of the window, as lists of per-chunk pieces (concatenated lazily)
         self._pieces = []          # (PlotTable, track_id, filtered_enu)
@@ -158,18 +160,14 @@ class TrackingChain:
         counts["unknown_radar"] = int(np.count_nonzero(unknown & good))
         self._count(counts)
         plots = plots.select(good & ~unknown)
-        for i in np.unique(plots.radar):
-            sel = plots.radar == i
-            out = self.trackers[int(i)].add(plots.select(sel))
-            self._take(out)
+        self._take(self.tracker.add(plots))
         if len(plots):
             self._newest = max(self._newest, float(np.max(plots.time_s)))
         self._prune()
 
     def flush(self) -> None:
         """Process every radar's pending (possibly incomplete) chunk."""
-        for t in self.trackers:
-            self._take(t.flush())
+        self._take(self.tracker.flush())
 
     def _take(self, out):
         for table, tid, enu, counts in out:
@@ -192,8 +190,7 @@ class TrackingChain:
                 table, tid, enu = table.select(m), tid[m], enu[m]
             kept.append((table, tid, enu))
         self._pieces = kept
-        for t in self.trackers:
-            t.forget_before(cutoff)
+        self.tracker.forget_before(cutoff)
 
     # -- output
     def result(self) -> TrackedData:
@@ -207,9 +204,7 @@ class TrackingChain:
             enu = np.concatenate([p[2] for p in self._pieces])
         else:
             plots, tid, enu = PlotTable.empty(), np.zeros(0, np.int64), np.zeros((0, 3))
-        confirmed = np.zeros(0, np.int64)
-        for t in self.trackers:
-            confirmed = np.concatenate([confirmed, t.confirmed_ids()])
+        confirmed = self.tracker.confirmed_ids()
         tid = np.where(np.isin(tid, confirmed), tid, -1)
         order = np.lexsort((plots.time_s, plots.radar))
         plots, tid, enu = plots.select(order), tid[order], enu[order]
@@ -220,15 +215,16 @@ class TrackingChain:
 
     def memory_plots(self) -> int:
         """Plots held in the window (for tests of bounded memory)."""
-        return int(sum(len(p[0]) for p in self._pieces)) + sum(t.pending_plots() for t in self.trackers)
+        return int(sum(len(p[0]) for p in self._pieces)) + self.tracker.pending_plots()
 
 
 def track_plots(sites, plots: PlotTable, config: TrackingConfig | None = None,
                 frame: LocalFrame | None = None) -> TrackedData:
     """One-shot: the whole table through a fresh chain (window covering all of it)."""
     config = config or TrackingConfig()
-    if len(plots):
-        span = float(np.nanmax(plots.time_s) - np.nanmin(plots.time_s)) if np.isfinite(plots.time_s).any() else 0.0
+    fin = plots.time_s[np.isfinite(plots.time_s)]
+    if len(fin):
+        span = float(fin.max() - fin.min())
         if span >= config.window_s:
             config = TrackingConfig(**{**config.__dict__, "window_s": span + 1.0})
     chain = TrackingChain(sites, config, frame)

@@ -279,3 +279,36 @@ def _empty_grid() -> GridSamples:
     z = np.zeros(0)
     zi = np.zeros(0, np.int64)
     return GridSamples(zi, zi, zi, z, zi, np.zeros((0, 3)), np.zeros((0, 3, 3)), z, z, z)
+
+
+def smoothing_error(smoothed: SmoothedTracks, plots, true_ecef, true_biases, bias_field=None):
+    """Scoring against truth (never used by the algorithms).
+
+    For each smoothed row, the reference is the true position of its plot seen from its
+    radar with that radar's bias applied (z_r = (1 + g) r + dr, z_az = az + da), i.e. what a
+    noise-free plot would read. Errors are in metres: e = hypot(dr, r daz). Returns RMS of
+    the smoothed rows and of the raw plots over the same rows, and their ratio.
+    """
+    from radar_bias.core.geodesy import wrap_angle as _wrap
+
+    rows = smoothed.plot_index
+    real = np.all(np.isfinite(true_ecef[rows]), axis=1)
+    rows, srow = rows[real], np.flatnonzero(real)
+    ref_r = np.zeros(len(rows))
+    ref_az = np.zeros(len(rows))
+    for k, site in enumerate(smoothed.sites):
+        sel = smoothed.radar[srow] == k
+        if not sel.any():
+            continue
+        r, az, _ = site.geometry().ecef_to_polar(true_ecef[rows[sel]])
+        b = true_biases[k]
+        ref_r[sel], ref_az[sel], _ = b.apply(r, az, np.zeros(len(r)))
+        if bias_field is not None:
+            raise NotImplementedError("spatially varying bias: compare against the field yourself")
+    def err(r, az):
+        return np.hypot(r - ref_r, ref_r * _wrap(az - ref_az))
+    e_s = err(smoothed.range_m[srow], smoothed.azimuth_rad[srow])
+    e_p = err(plots.range_m[rows], plots.azimuth_rad[rows])
+    rms_s, rms_p = float(np.sqrt(np.mean(e_s ** 2))), float(np.sqrt(np.mean(e_p ** 2)))
+    return {"rms_smoothed_m": rms_s, "rms_raw_m": rms_p, "ratio": rms_s / rms_p if rms_p else float("nan"),
+            "rows": int(len(rows))}

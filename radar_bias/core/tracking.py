@@ -224,3 +224,68 @@ def rts_smooth(xf, pf, xp, pp, f):
         xs[..., k, :] = xf[..., k, :] + np.einsum("...ij,...j->...i", g, xs[..., k + 1, :] - xp[..., k + 1, :])
         ps[..., k, :, :] = pf[..., k, :, :] + g @ (ps[..., k + 1, :, :] - pp[..., k + 1, :, :]) @ np.swapaxes(g, -1, -2)
     return xs, ps
+
+
+class MultiRadarModel:
+    """``RadarMeasurementModel`` of several radars, vectorised over rows that each name
+    their radar (so the tracks of all radars are filtered in one numpy operation)."""
+
+    def __init__(self, sites, frame: LocalFrame, params: FilterParams):
+        self.models = [RadarMeasurementModel(s, frame, params) for s in sites]
+        self.frame = frame
+        self.params = params
+        n = len(self.models)
+        self.rot = np.array([m.rot for m in self.models]).reshape(n, 3, 3)
+        self.trans = np.array([m.trans for m in self.models]).reshape(n, 3)
+        self.range_var = np.array([s.range_sigma_m ** 2 for s in sites])
+        self.azimuth_var = np.array([s.azimuth_sigma_rad ** 2 for s in sites])
+        self.site_height = np.array([s.height_m for s in sites])
+        self.scan_period = np.array([s.scan_period_s for s in sites])
+
+    def to_site(self, pos, radar):
+        return np.einsum("nij,nj->ni", self.rot[radar], pos) + self.trans[radar]
+
+    def predict_measurement(self, pos, radar):
+        """pos (n, 3) common ENU, radar (n,) -> (z_pred (n, 3) = [r, az, h], H (n, 3, 6))."""
+        ps = self.to_site(pos, radar)
+        r, az, _ = enu_to_polar(ps)
+        jac = np.zeros((len(pos), MEAS_DIM, STATE_DIM))
+        jac[:, :2, :3] = polar_jacobian(ps) @ self.rot[radar]
+        lat, lon, h = ecef_to_geodetic(self.frame.enu_to_ecef(pos))
+        normal_ecef = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)],
+                               axis=-1)
+        jac[:, 2, :3] = normal_ecef @ self.frame.rotation.T
+        return np.stack([r, az, h], axis=-1), jac
+
+    def measurement(self, range_m, azimuth_rad, altitude_m, radar):
+        """As ``RadarMeasurementModel.measurement`` with per-row radar."""
+        p = self.params
+        has_alt = np.isfinite(altitude_m)
+        pseudo = np.minimum(p.assumed_altitude_m, self.site_height[radar] + 0.5 * np.asarray(range_m))
+        z = np.stack([range_m, azimuth_rad, np.where(has_alt, altitude_m, pseudo)], axis=-1)
+        r = np.zeros((len(z), MEAS_DIM, MEAS_DIM))
+        r[:, 0, 0] = self.range_var[radar]
+        r[:, 1, 1] = self.azimuth_var[radar]
+        r[:, 2, 2] = np.where(has_alt, p.altitude_sigma_m ** 2, p.assumed_altitude_sigma_m ** 2)
+        return z, r
+
+    def plot_positions(self, z, radar):
+        pos = np.full((len(z), 3), np.nan)
+        for k, m in enumerate(self.models):     # loop over radars
+            sel = radar == k
+            if sel.any():
+                pos[sel] = m.plot_positions(z[sel])
+        return pos
+
+    def initial_state(self, pos, radar, r_cov):
+        """One-point initiation at known plot positions (see RadarMeasurementModel)."""
+        n = len(pos)
+        x = np.zeros((n, STATE_DIM))
+        x[:, :3] = pos
+        _, h = self.predict_measurement(pos, radar)
+        g = np.linalg.inv(h[:, :, :3])
+        p = np.zeros((n, STATE_DIM, STATE_DIM))
+        p[:, :3, :3] = g @ r_cov @ np.swapaxes(g, -1, -2)
+        p[:, 3, 3] = p[:, 4, 4] = self.params.init_speed_sigma_mps ** 2
+        p[:, 5, 5] = self.params.init_vspeed_sigma_mps ** 2
+        return x, p

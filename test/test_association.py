@@ -1,0 +1,134 @@
+"""Plot -> track association: quality on the simulator, crossing and manoeuvring
+aircraft, bad input, incremental == one-shot, bounded memory."""
+import numpy as np
+import pytest
+
+from _tracking_fixture import (chain_order, plots_from_paths, primary_site, small_sim, straight,
+                               stripped, turning)
+from radar_bias.core.chain import TrackingChain, TrackingConfig, score_association, track_plots
+from radar_bias.core.model import PlotTable
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_purity_completeness_small_without_addresses(seed):
+    sim = small_sim(seed)
+    data = track_plots(sim.sites, stripped(sim.plots))
+    s = score_association(data)
+    # the issue's targets
+    assert s["purity"] >= 0.99, s
+    assert s["completeness"] >= 0.98, s
+    # clutter (random false plots of the primary radar) stays out of confirmed tracks
+    assert s["clutter_in_tracks"] <= 0.02, s
+
+
+def _tracks_of(data, label):
+    tid = data.track_id[data.plots.truth_id == label]
+    return tid
+
+
+def test_crossing_aircraft_same_level_primary_radar():
+    """Two aircraft crossing at 90 deg at the same height, seen by a primary radar only
+    (no address, no altitude): each keeps one pure track through the crossing."""
+    site = primary_site()
+    rng = np.random.default_rng(11)
+    # both pass the point (0, 80 km) at t = 300 s
+    a = straight([-230.0 * 300, 80e3, 9000.0], [230.0, 0.0, 0.0])
+    b = straight([0.0, 80e3 - 210.0 * 300, 9000.0], [0.0, 210.0, 0.0])
+    plots = plots_from_paths(site, [a, b], 600.0, rng)
+    data = track_plots([site], plots)
+    s = score_association(data)
+    # at the crossing itself both are inside each other's noise: one plot may go astray
+    assert s["purity"] >= 0.99, s
+    t = data.plots.time_s
+    for label in (0, 1):
+        own = data.plots.truth_id == label
+        tid = data.track_id[own]
+        main = np.bincount(tid[tid >= 0]).argmax()
+        assert np.mean(tid == main) >= 0.97
+        # no track swap: the same track before and after the crossing
+        before = data.track_id[own & (t < 250)]
+        after = data.track_id[own & (t > 350)]
+        assert np.all(after == main) and np.mean(before == main) >= 0.9
+
+
+def test_manoeuvring_aircraft_keeps_one_track():
+    """A 180 deg turn at 3 deg/s (about 1.2 g at 230 m/s) without address: one track."""
+    site = primary_site(scan=4.0)
+    rng = np.random.default_rng(5)
+    path = turning(np.array([-30e3, 60e3, 0.0]), 230.0, np.radians(90.0), np.radians(3.0), 200.0, 260.0, 8000.0)
+    plots = plots_from_paths(site, [path], 500.0, rng)
+    for model in ("adaptive", "cv"):
+        data = track_plots([site], plots, TrackingConfig(model=model))
+        tid = data.track_id
+        assert np.all(tid >= 0) or np.mean(tid >= 0) >= 0.97
+        assert len(np.unique(tid[tid >= 0])) == 1, model
+
+
+def test_bad_plots_counted_and_skipped():
+    sim = small_sim(1)
+    plots = stripped(sim.plots)
+    n = len(plots)
+    r, az, t = plots.range_m.copy(), plots.azimuth_rad.copy(), plots.time_s.copy()
+    r[10], r[20], az[30], az[40], t[50] = np.nan, -5.0, 7.0, np.nan, np.inf
+    bad = plots.with_columns(range_m=r, azimuth_rad=az, time_s=t)
+    data = track_plots(sim.sites, bad)
+    rj = data.rejected
+    assert rj["nonfinite_range"] == 1 and rj["negative_range"] == 1
+    assert rj["azimuth_out_of_range"] == 1 and rj["nonfinite_azimuth"] == 1 and rj["nonfinite_time"] == 1
+    assert len(data.plots) == n - 5
+    assert np.all(np.isfinite(data.plots.range_m)) and np.all(data.plots.range_m >= 0)
+
+
+def test_unknown_radar_index_rejected():
+    sim = small_sim(1)
+    p = stripped(sim.plots).select(np.arange(200))
+    p = p.with_columns(radar=np.where(np.arange(200) < 3, 9, p.radar).astype(np.int16))
+    data = track_plots(sim.sites, p)
+    assert data.rejected["unknown_radar"] == 3 and len(data.plots) == 197
+
+
+def test_incremental_batches_equal_one_shot():
+    sim = small_sim(2)
+    plots = stripped(sim.plots)
+    one = track_plots(sim.sites, plots)
+    chain = TrackingChain(sim.sites, TrackingConfig(window_s=1e5))
+    # feed sector batches in the order they would arrive (by their last plot's time)
+    slices = [s for i in range(len(sim.sites)) for s in sim.sector_slices(i)]
+    slices.sort(key=lambda ab: plots.time_s[ab[1] - 1])
+    for a, b in slices:
+        chain.add(plots.select(np.arange(a, b)))
+    inc = chain.result()
+    assert len(inc.plots) == len(one.plots)
+    np.testing.assert_array_equal(inc.plots.time_s, one.plots.time_s)
+    np.testing.assert_array_equal(inc.track_id, one.track_id)
+    np.testing.assert_array_equal(inc.aircraft_id, one.aircraft_id)
+
+
+def test_memory_bounded_by_window():
+    sim = small_sim(1)
+    plots = stripped(sim.plots)
+    window = 120.0
+    chain = TrackingChain(sim.sites, TrackingConfig(window_s=window, max_latency_s=10.0))
+    order = np.argsort(plots.time_s, kind="stable")
+    held = []
+    for idx in np.array_split(order, 60):
+        chain.add(plots.select(idx))
+        held.append(chain.memory_plots())
+    # plots per second of the whole scenario, times (window + latency + one chunk) with margin
+    rate = len(plots) / (plots.time_s.max() - plots.time_s.min())
+    batch_s = (plots.time_s.max() - plots.time_s.min()) / 60
+    bound = 1.5 * rate * (window + 10.0 + batch_s + 4.0)
+    assert max(held) <= bound, (max(held), bound)
+    assert max(held[30:]) <= 1.2 * max(held[10:30]) + 50   # does not grow with run time
+    res = chain.result()
+    assert res.plots.time_s.min() >= res.plots.time_s.max() - window - 1e-9
+
+
+def test_config_validate_rejects_with_reason():
+    with pytest.raises(ValueError, match="model"):
+        TrackingConfig(model="kalman").validate()
+    with pytest.raises(ValueError, match="confirm_m"):
+        TrackingConfig(confirm_m=5, confirm_n=4).validate()
+    with pytest.raises(ValueError, match="window_s"):
+        TrackingConfig(window_s=-1).validate()
+    TrackingConfig().validate()
