@@ -446,7 +446,7 @@ class TrajectoryModelConfig:
     spline_degree: int = 3          # 1 = polyline (seed), 3 = cubic B-spline
     max_gap_s: float = 60.0         # a longer gap starts a new track segment
     accel_sigma_mps2: float = 50.0  # weak prior on node accelerations (keeps empty intervals determined)
-    altitude_sigma_m: float = 10.0  # random error of reported altitude
+    altitude_sigma_m: float = 8.0   # random error of reported altitude (100 ft coding: 8.8 m)
     default_height_m: float = 8000.0  # initial height of tracks seen by primary radars only
 
 
@@ -519,7 +519,16 @@ class TrackBiasProblem:
 
     @property
     def prior_precision(self) -> np.ndarray:
-        return np.tile(1.0 / self.prior_sigma[self.estimated] ** 2, self.radar_slots.size)
+        """P0: the weak prior on every bias parameter plus, when time offsets are estimated,
+        a strong prior (sigma 1 ms) on their sum, which fixes the unobservable common time
+        offset at zero during the iterations (the nearly-null direction otherwise makes
+        Gauss-Newton crawl)."""
+        p0 = np.diag(np.tile(1.0 / self.prior_sigma[self.estimated] ** 2, self.radar_slots.size))
+        if TIME_OFFSET in self.estimated:
+            u = np.zeros(self.n_bias)
+            u[self.estimated.index(TIME_OFFSET)::self.n_est] = 1.0
+            p0 += np.outer(u, u) / 1e-3 ** 2
+        return p0
 
     def initial_state(self, biases: np.ndarray | None = None) -> np.ndarray:
         """Control points fitted to the plots converted with ``biases`` (n_sites, 4)."""
@@ -624,7 +633,7 @@ class TrackBiasProblem:
     def cost(self, x):
         f = self.evaluate(x, jacobian=False)
         xb = x[self.n_traj:]
-        return 0.5 * (f @ f + np.sum(self.prior_precision * xb * xb))
+        return 0.5 * (f @ f + xb @ self.prior_precision @ xb)
 
     def solve(self, x0, max_iterations=15, tolerance=1e-3):
         """Gauss-Newton with the Schur step and a backtracking line search.
@@ -642,7 +651,7 @@ class TrackBiasProblem:
             f, jt, jb = self.evaluate(x)
             s, g_s, lu, ainv_b, g_t, _ = self.reduced_normal(x, f, jt, jb)
             xb = x[self.n_traj:]
-            db = np.linalg.solve(s + np.diag(p0), -(g_s + p0 * xb)) if self.n_bias else db_empty()
+            db = np.linalg.solve(s + p0, -(g_s + p0 @ xb)) if self.n_bias else db_empty()
             dt = -lu.solve(g_t + (bmat_times(jt, jb, db)))
             step = np.concatenate([dt, db])
             lam = 1.0
@@ -655,6 +664,7 @@ class TrackBiasProblem:
             else:
                 break
             x, old = trial, cost
+            self.last_lambda = lam
             cost = c
             # a cost decrease far below 1 (chi^2 / 2 units) moves no estimate by a sigma
             if old - cost <= tolerance:
@@ -662,9 +672,19 @@ class TrackBiasProblem:
         f, jt, jb = self.evaluate(x)
         s, *_ = self.reduced_normal(x, f, jt, jb)
         xb = x[self.n_traj:]
-        eta = s @ xb + p0 * xb
+        eta = s @ xb + p0 @ xb
         return x, {"information": s, "eta": eta, "iterations": it, "cost": cost,
                    "residual_rms": float(np.sqrt(np.mean(f[:3 * self.n][self._active_rows()] ** 2)))}
+
+    def solve_trajectory(self, x, iterations=2):
+        """Gauss-Newton on the control points only, biases held at x's values."""
+        x = np.array(x, dtype=float)
+        for _ in range(iterations):
+            f, jt, _ = self.evaluate(x)
+            a = (jt.T @ jt).tocsc()
+            a = a + sp.identity(a.shape[0], format="csc") * (1e-12 * a.diagonal().max())
+            x[:self.n_traj] -= spla.splu(a, permc_spec="COLAMD").solve(jt.T @ f)
+        return x
 
     def _active_rows(self):
         m = np.ones((self.n, 3), dtype=bool)
