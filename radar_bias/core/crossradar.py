@@ -30,7 +30,8 @@ Candidate pairs come from a KD-tree over (e, n, grid index x 1e9) of the samples
 samples at the same grid time and within the largest gate are compared. The score of a
 pair is cost = mean (d / G)^2 over in-gate samples + (1 - in-gate fraction). Tracks are
 merged greedily in order of increasing cost (union-find); a merge is refused when it
-would put two time-overlapping tracks of one radar into one aircraft.
+would put two tracks of one radar that overlap in time (by more than the deletion delay,
+(max_missed_scans + 1) scans) into one aircraft.
 """
 from __future__ import annotations
 
@@ -160,7 +161,9 @@ def associate_tracks(data, config) -> np.ndarray:
                 for j in grp[ii + 1:]:
                     if radar[i] != radar[j]:
                         cost_of[(int(min(i, j)), int(max(i, j)))] = -1.0
-    label = _greedy_merge(cost_of, radar, t_first, t_last, n)
+    # a broken track and its successor may overlap while the old one awaits deletion
+    tol = np.array([site.scan_period_s for site in data.sites])[radar] * (config.max_missed_scans + 1.0)
+    label = _greedy_merge(cost_of, radar, t_first, t_last, n, tol)
     _, ac = np.unique(label, return_inverse=True)
     aircraft[conf] = ac[inv]
     return aircraft
@@ -199,9 +202,10 @@ def _discrepancy(a, b, s_track, s_pos, s_alt, s_speed, radar, has_alt, models, s
     return d, gate, alt_ok
 
 
-def _greedy_merge(cost_of, radar, t_first, t_last, n):
+def _greedy_merge(cost_of, radar, t_first, t_last, n, overlap_tol):
     """Union-find merge of track pairs in increasing cost, refusing merges that would put
-    two time-overlapping tracks of one radar into one aircraft."""
+    two tracks of one radar overlapping in time by more than ``overlap_tol`` (per track)
+    into one aircraft."""
     parent = np.arange(n)
     members = {i: [i] for i in range(n)}
 
@@ -218,7 +222,8 @@ def _greedy_merge(cost_of, radar, t_first, t_last, n):
         mi, mj = np.array(members[ri]), np.array(members[rj])
         same = radar[mi][:, None] == radar[mj][None, :]
         overlap = (np.minimum(t_last[mi][:, None], t_last[mj][None, :])
-                   > np.maximum(t_first[mi][:, None], t_first[mj][None, :]))
+                   - np.maximum(t_first[mi][:, None], t_first[mj][None, :])
+                   > np.minimum(overlap_tol[mi][:, None], overlap_tol[mj][None, :]))
         if np.any(same & overlap):
             continue
         parent[rj] = ri

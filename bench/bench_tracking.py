@@ -1,0 +1,98 @@
+"""Benchmark of the tracking chain: plots/s through association + filtering (TrackingChain.add
++ flush), cross-radar association and smoothing timed separately, on default.yaml and on the
+same scenario with 10x the aircraft, addresses stripped; quality scores against truth.
+
+Baseline in the same run: filterpy's ExtendedKalmanFilter stepped per plot (the reference
+filter equations, no association) over the first tracks of the default scenario.
+
+Usage: PYTHONPATH=. python bench/bench_tracking.py [--dense-duration 600] [--paris]
+Prints one JSON document.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import resource
+import sys
+import time
+
+import numpy as np
+
+from radar_bias.core.chain import (TrackingChain, TrackingConfig, score_association, score_crossradar)
+from radar_bias.core.scenario import load_scenario
+from radar_bias.core.simulation import simulate
+from radar_bias.core.smoothing import smooth_track_filterpy, smooth_tracks, smoothing_error
+
+
+def run(sim, label, cfg):
+    plots = sim.plots.with_columns(target_address=np.zeros(len(sim.plots), np.uint32))
+    order = np.lexsort((plots.time_s, plots.radar))
+    chain = TrackingChain(sim.sites, cfg)
+    t0 = time.perf_counter()
+    chain.add(plots.select(order))
+    chain.flush()
+    t_track = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    data = chain.result()
+    t_cross = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sm = smooth_tracks(data, cfg)
+    t_smooth = time.perf_counter() - t0
+    n = len(plots)
+    out = {"scenario": label, "plots": n, "aircraft": int(sim.aircraft_address.shape[0]),
+           "duration_s": float(sim.end_time_s - sim.start_time_s),
+           "association_filtering_s": t_track, "plots_per_s": n / t_track,
+           "crossradar_s": t_cross, "smoothing_s": t_smooth,
+           "association": score_association(data), "crossradar": score_crossradar(data)}
+    if sim.bias_field is None:
+        out["smoothing"] = smoothing_error(sm, data.plots, sim.true_ecef[order], sim.true_biases)
+    return out, data
+
+
+def filterpy_baseline(sim, data, cfg, max_plots=3000):
+    """plots/s of filterpy's per-plot EKF + RTS on the longest tracks (reference equations)."""
+    p = data.plots
+    done, t = 0, 0.0
+    for tid in np.unique(data.track_id[data.track_id >= 0]):
+        rows = np.flatnonzero(data.track_id == tid)
+        r = int(p.radar[rows[0]])
+        t0 = time.perf_counter()
+        smooth_track_filterpy(sim.sites[r], data.frame, p.time_s[rows], p.range_m[rows],
+                              p.azimuth_rad[rows], p.altitude_m[rows], cfg)
+        t += time.perf_counter() - t0
+        done += len(rows)
+        if done >= max_plots:
+            break
+    return {"plots": done, "seconds": t, "plots_per_s": done / t}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dense-duration", type=float, default=600.0)
+    ap.add_argument("--paris", action="store_true")
+    args = ap.parse_args(argv)
+    cfg = TrackingConfig()
+    result = {"config": {"model": cfg.model, "chunks_per_scan": cfg.chunks_per_scan}}
+    base = load_scenario("config/scenarios/default.yaml")
+    sim = simulate(base, seed=1)
+    result["default"], data = run(sim, "default.yaml", cfg)
+    result["baseline_filterpy_ekf_rts"] = filterpy_baseline(sim, data, cfg)
+    del data
+    dense = copy.deepcopy(base)
+    dense.traffic.synthetic.n_aircraft *= 10
+    dense.duration_s = args.dense_duration
+    sim = simulate(dense, seed=1)
+    result["dense_10x"], _ = run(sim, f"default.yaml x10 aircraft, {args.dense_duration:.0f} s", cfg)
+    result["cost_per_plot_ratio_dense_over_default"] = (result["default"]["plots_per_s"]
+                                                        / result["dense_10x"]["plots_per_s"])
+    if args.paris:
+        sim = simulate(load_scenario("config/scenarios/paris-adsb.yaml"), seed=1)
+        result["paris_adsb"], _ = run(sim, "paris-adsb.yaml", cfg)
+    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    json.dump(result, sys.stdout, indent=1)
+    print()
+
+
+if __name__ == "__main__":
+    main()

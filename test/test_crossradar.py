@@ -1,0 +1,37 @@
+"""Cross-radar association: tracks of different radars -> aircraft, before biases are known."""
+import numpy as np
+import pytest
+
+from _tracking_fixture import small_sim, stripped
+from radar_bias.core.chain import score_crossradar, track_plots
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_pairing_without_addresses(seed):
+    sim = small_sim(seed)
+    s = score_crossradar(track_plots(sim.sites, stripped(sim.plots)))
+    assert s["samples"] > 1000
+    assert s["pairing_correct"] >= 0.98, s          # the issue's target
+    assert s["false_pairing"] <= 0.02, s
+
+
+def test_half_degree_azimuth_offset_still_pairs():
+    """Radar A with a 0.5 deg azimuth offset (5x the EUROCONTROL limit): ~1.4 km
+    cross-range displacement at 160 km, larger than its noise; pairing must hold."""
+    sim = small_sim(1, azimuth_offset_deg_radar0=0.5)
+    s = score_crossradar(track_plots(sim.sites, stripped(sim.plots)))
+    assert s["pairing_correct"] >= 0.98, s
+    assert s["false_pairing"] <= 0.02, s
+
+
+def test_addresses_pair_secondary_radars_exactly():
+    sim = small_sim(1)
+    data = track_plots(sim.sites, sim.plots)
+    s = score_crossradar(data)
+    assert s["pairing_correct"] >= 0.99, s
+    # tracks of the two secondary radars with one address share one aircraft id
+    p = data.plots
+    ssr = (data.track_id >= 0) & (p.target_address != 0)
+    for addr in np.unique(p.target_address[ssr])[:20]:
+        ids = np.unique(data.aircraft_id[ssr & (p.target_address == addr)])
+        assert len(ids) == 1
