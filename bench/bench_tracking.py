@@ -26,8 +26,12 @@ from radar_bias.core.smoothing import smooth_track_filterpy, smooth_tracks, smoo
 
 
 def run(sim, label, cfg):
-    plots = sim.plots.with_columns(target_address=np.zeros(len(sim.plots), np.uint32))
+    # track_number (unused by the chain) carries the simulator row, to align truth afterwards
+    plots = sim.plots.with_columns(target_address=np.zeros(len(sim.plots), np.uint32),
+                                   track_number=np.arange(len(sim.plots), dtype=np.uint32))
     order = np.lexsort((plots.time_s, plots.radar))
+    span = float(sim.end_time_s - sim.start_time_s) + 60.0
+    cfg = TrackingConfig(**{**cfg.__dict__, "window_s": max(cfg.window_s, span)})
     chain = TrackingChain(sim.sites, cfg)
     t0 = time.perf_counter()
     chain.add(plots.select(order))
@@ -43,10 +47,11 @@ def run(sim, label, cfg):
     out = {"scenario": label, "plots": n, "aircraft": int(sim.aircraft_address.shape[0]),
            "duration_s": float(sim.end_time_s - sim.start_time_s),
            "association_filtering_s": t_track, "plots_per_s": n / t_track,
-           "crossradar_s": t_cross, "smoothing_s": t_smooth,
+           "crossradar_s": t_cross, "smoothing_s": t_smooth, "rejected": data.rejected,
            "association": score_association(data), "crossradar": score_crossradar(data)}
     if sim.bias_field is None:
-        out["smoothing"] = smoothing_error(sm, data.plots, sim.true_ecef[order], sim.true_biases)
+        out["smoothing"] = smoothing_error(sm, data.plots, sim.true_ecef[data.plots.track_number],
+                                           sim.true_biases)
     return out, data
 
 
