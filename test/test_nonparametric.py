@@ -1,0 +1,119 @@
+"""Nonparametric estimator and the bias-field file format (fixed seeds, small.yaml).
+
+Field accuracy is measured as in bench/bench_geometric_nonparam.py: RMS over the nodes a
+radar supports of (estimated - true total bias), divided by the RMS of (true - its mean)
+over the same nodes, pooled over radars."""
+import copy
+
+import numpy as np
+import pytest
+
+from radar_bias.core.fieldio import BiasField, load_field, save_field
+from radar_bias.core.geodesy import LocalFrame
+from radar_bias.core.scenario import BiasFieldConfig, load_scenario
+from radar_bias.core.simulation import simulate
+from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator
+
+from test_least_squares import SCENARIOS
+
+import sys
+from pathlib import Path
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from bench_geometric_nonparam import true_field_at_nodes  # noqa: E402
+
+MIN_SUPPORT = 20.0
+
+
+@pytest.fixture(scope="module")
+def field_scenario():
+    """small.yaml with smooth first-order Fourier fields on radars A and B."""
+    cfg = copy.deepcopy(load_scenario(SCENARIOS / "small.yaml"))
+    cfg.radars[0].bias.field = BiasFieldConfig(range_fourier_m=[[30.0, -20.0]],
+                                               azimuth_fourier_rad=[[np.radians(0.03), 0.0]])
+    cfg.radars[1].bias.field = BiasFieldConfig(range_fourier_m=[[-20.0, 25.0]],
+                                               azimuth_fourier_rad=[[0.0, np.radians(-0.03)]])
+    return simulate(cfg, seed=1)
+
+
+def field_ratios(scn, field):
+    tr, ta = true_field_at_nodes(scn, field)
+    err2, var2 = np.zeros(2), np.zeros(2)
+    for i in range(len(field.radar_ids)):
+        sup = field.support[i] >= MIN_SUPPORT
+        for k, (est, true) in enumerate(((field.range_offset_m[i], tr[i]),
+                                         (field.azimuth_offset_rad[i], ta[i]))):
+            err2[k] += np.sum((est[sup] - true[sup]) ** 2)
+            var2[k] += np.sum((true[sup] - true[sup].mean()) ** 2)
+    return np.sqrt(err2 / var2)
+
+
+def test_registered():
+    assert "nonparametric" in ESTIMATORS
+
+
+@pytest.fixture(scope="module")
+def field_result(field_scenario):
+    scn = field_scenario
+    data = EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame)
+    return make_estimator("nonparametric").estimate(data)
+
+
+def test_field_recovered_better_than_constant(field_scenario, field_result):
+    """The field explains most of the true variation: error well below the variation
+    itself (ratio 1 = no better than the right constant)."""
+    ratios = field_ratios(field_scenario, field_result.info["field"])
+    assert np.all(ratios <= 0.6), ratios
+
+
+@pytest.mark.xfail(strict=True, reason="issue 5 target (<= 30%) not reached yet: the "
+                   "global similarity directions are left to the smoothness criterion")
+def test_field_target(field_scenario, field_result):
+    ratios = field_ratios(field_scenario, field_result.info["field"])
+    assert np.all(ratios <= 0.30), ratios
+
+
+def test_constant_biases_recovered(field_result, field_scenario):
+    """Radar C has no field: its mean equals dr + g * (mean range) within a few metres."""
+    b = {x.radar_id: x for x in field_result.biases}
+    c = b["C_PSR"]
+    assert c.valid
+    t = field_scenario.true_biases[2]
+    mask = field_scenario.plots.radar == 2
+    mean_range = np.mean(field_scenario.plots.range_m[mask])
+    sd = np.sqrt(c.covariance[0, 0])
+    # the mean field is a support-weighted mean over nodes, not over plots: allow the
+    # gain's spread over the coverage (g * sigma of the range) besides K sigma
+    spread = abs(t.range_gain) * np.std(field_scenario.plots.range_m[mask])
+    assert abs(c.range_offset_m - (t.range_offset_m + t.range_gain * mean_range)) <= 4 * sd + spread + 15.0
+    assert abs(c.azimuth_offset_rad - t.azimuth_offset_rad) <= np.radians(0.01)
+
+
+def test_radar_without_overlap_is_invalid(field_scenario):
+    scn = field_scenario
+    air = scn.plots.truth_id.astype(np.int64).copy()
+    c = (scn.plots.radar == 2) & (air >= 0)
+    air[c] += 1_000_000
+    res = make_estimator("nonparametric").estimate(EstimatorInput(scn.sites, scn.plots, air, scn.frame))
+    b = {x.radar_id: x for x in res.biases}
+    assert not b["C_PSR"].valid and b["C_PSR"].range_offset_m == 0.0
+    assert b["A"].valid and b["B"].valid
+    assert np.all(res.info["field"].support[2] == 0)
+
+
+def test_field_file_round_trip(tmp_path):
+    east, north = np.array([0.0, 1e4, 2e4]), np.array([-1e4, 0.0])
+    ee, nn = np.meshgrid(east, north)
+    rng_field = np.stack([2.0 + 1e-3 * ee + 2e-3 * nn, -ee * 0])
+    az_field = np.stack([1e-8 * ee, 1e-8 * nn])
+    f = BiasField(["R1", "R2"], LocalFrame(0.8, 0.04, 0.0), east, north, rng_field, az_field,
+                  np.ones((2, 2, 3)))
+    # bilinear interpolation is exact for a bilinear field; outside, clamped
+    r, a = f.evaluate("R1", np.array([5e3, 1.5e4, 9e4]), np.array([-5e3, -2e3, 0.0]))
+    assert np.allclose(r, [2.0 + 5.0 - 10.0, 2.0 + 15.0 - 4.0, 2.0 + 20.0])
+    for name in ("f.npz", "f.json"):
+        g = load_field(save_field(f, tmp_path / name))
+        assert g.radar_ids == f.radar_ids and g.frame == f.frame
+        for k in ("east_m", "north_m", "range_offset_m", "azimuth_offset_rad", "support"):
+            assert np.array_equal(getattr(g, k), getattr(f, k))
+    with pytest.raises(ValueError):
+        BiasField.from_dict({"format": "something else"})
