@@ -488,7 +488,9 @@ class TrackBiasProblem:
         self.n_est = len(self.estimated)
         m_all = len(geometry.sites)
         self.fixed = np.zeros((m_all, 4)) if fixed_biases is None else np.array(fixed_biases, float)
-        self.prior_sigma = (np.array([1000.0, 1e-2, np.radians(1.0), 10.0])
+        # weak prior: a few times the EUROCONTROL bounds; keeps per-aircraft problems
+        # (where e.g. gain and offset are nearly collinear) near physical values
+        self.prior_sigma = (np.array([300.0, 1e-3, np.radians(0.3), 1.0])
                             if bias_prior_sigma is None else np.asarray(bias_prior_sigma, float))
         t = self.plots.time_s
         tmin = np.full(uniq.size, np.inf)
@@ -635,7 +637,7 @@ class TrackBiasProblem:
         xb = x[self.n_traj:]
         return 0.5 * (f @ f + xb @ self.prior_precision @ xb)
 
-    def solve(self, x0, max_iterations=15, tolerance=1e-3):
+    def solve(self, x0, max_iterations=15, tolerance=1e-2):
         """Gauss-Newton with the Schur step and a backtracking line search.
 
         Minimises 0.5 |f(x)|^2 + 0.5 b^T P0 b; stops when an iteration lowers the cost by
