@@ -4,10 +4,13 @@ Unknowns: the control points of every track segment (``TrajectorySet``: polyline
 B-spline on a fixed time grid) and the bias parameters of every radar. Under Gaussian noise
 the likelihood is maximal where the weighted residual sum of ``TrackBiasProblem`` is
 minimal (the same residuals as the parametric method, all aircraft at once). Solved with
-``scipy.optimize.least_squares`` (method 'trf', an analytic sparse Jacobian whose pattern is
-that of ``jac_sparsity``: each plot touches degree+1 control points of its own track and
-its radar's biases; ``x_scale='jac'``); ``solver: gauss-newton`` uses the package's own
-Schur-complement Gauss-Newton instead.
+the package's sparse Gauss-Newton (``solver: gauss-newton``, default: the tracks eliminated
+per step by a sparse LU of J_c^T J_c, a dense solve for the biases), or with
+``scipy.optimize.least_squares`` (``solver: least-squares``: method 'trf', an analytic sparse
+Jacobian — each plot touches degree+1 control points of its own track and its radar's
+biases, the pattern ``jac_sparsity`` would describe — ``x_scale='jac'``, lsmr trust-region
+steps). Both reach the same optimum; on default.yaml (86k plots, 60k unknowns) the first
+takes ~8 s, the second ~400 s (lsmr converges slowly through the bias columns).
 
 Covariance: with J = [J_c, J_b] at the solution, the bias information with the tracks as
 nuisance parameters is the Schur complement
@@ -35,7 +38,7 @@ SOLVERS = ("least-squares", "gauss-newton")
 
 @dataclass
 class MaximumLikelihoodConfig(EstimatorConfig, TrajectoryModelConfig):
-    solver: str = "least-squares"
+    solver: str = "gauss-newton"       # "least-squares": scipy trf+lsmr (exact same optimum, ~50x slower here)
     overlap_only: bool = True          # drop plots of aircraft-time seen by one radar only
     overlap_window_s: float = 30.0
     max_iterations: int = 50           # least_squares max_nfev / Gauss-Newton iterations
