@@ -132,7 +132,10 @@ def run_field(seeds, min_support):
                 var2[key] += float(np.sum(v ** 2))
                 d[f"{key}_rms_error"] = float(np.sqrt(np.mean(e ** 2)))
                 d[f"{key}_rms_variation"] = float(np.sqrt(np.mean(v ** 2)))
-                d[f"{key}_ratio"] = d[f"{key}_rms_error"] / max(d[f"{key}_rms_variation"], 1e-12)
+                # a radar whose true bias does not vary over space has no ratio (None)
+                d[f"{key}_ratio"] = (d[f"{key}_rms_error"] / d[f"{key}_rms_variation"]
+                                     if d[f"{key}_rms_variation"] > 1e-9 * max(np.abs(true).max(), 1e-30)
+                                     else None)
             d["nodes"] = int(sup.sum())
             per[rid] = d
         rows.append({"seed": seed, "seconds": res.seconds, "peak_memory_mb": peak,
