@@ -97,8 +97,11 @@ def _state(track, t):
 
 def make_scenario(seed=0, sites=None, biases=None, n_aircraft=20, duration_s=1800.0,
                   area_m=120e3, max_range_m=250e3, detection_probability=0.95,
-                  altitude_sigma_m=10.0, turn_fraction=0.4) -> Scenario:
+                  altitude_sigma_m=10.0, turn_fraction=0.4, noise_seed=None) -> Scenario:
+    """Traffic, phases and detections from ``seed``; measurement noise from ``noise_seed``
+    (default: the same generator), so that Monte Carlo trials can share one geometry."""
     rng = np.random.default_rng(seed)
+    noise = rng if noise_seed is None else np.random.default_rng(noise_seed)
     sites = sites if sites is not None else default_sites()
     biases = biases if biases is not None else default_biases(sites)
     frame = centroid_frame(sites)
@@ -128,14 +131,14 @@ def make_scenario(seed=0, sites=None, biases=None, n_aircraft=20, duration_s=180
                 continue
             r, az, t_true = r[seen], az[seen], t[seen]
             zr, zaz, zt = b.apply(r, az, t_true)
-            zr = zr + rng.normal(0, site.range_sigma_m, r.size)
-            zaz = np.mod(zaz + rng.normal(0, site.azimuth_sigma_rad, r.size), TWO_PI)
+            zr = zr + noise.normal(0, site.range_sigma_m, r.size)
+            zaz = np.mod(zaz + noise.normal(0, site.azimuth_sigma_rad, r.size), TWO_PI)
             h = _state(tr, t_true - T0)[2]
             cols["radar"].append(np.full(r.size, ri))
             cols["time_s"].append(zt)
             cols["range_m"].append(zr)
             cols["azimuth_rad"].append(zaz)
-            cols["altitude_m"].append(h + rng.normal(0, altitude_sigma_m, r.size)
+            cols["altitude_m"].append(h + noise.normal(0, altitude_sigma_m, r.size)
                                       if site.reports_altitude else np.full(r.size, np.nan))
             cols["target_address"].append(np.full(r.size, 0x100000 + a if site.reports_altitude else 0))
             cols["truth_id"].append(np.full(r.size, a))

@@ -239,14 +239,17 @@ class ParametricEstimator(Estimator):
                     mm[r, g * k + 2 * n_e + p] = mean[j, 1]
             normal += mm.T @ s @ mm
             rhs += mm.T @ eta
-        theta = np.linalg.lstsq(normal, rhs, rcond=1e-12)[0]
+        cov = np.linalg.pinv(normal, rcond=1e-12, hermitian=True)
+        theta = cov @ rhs
+        sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
         out = {}
         for i, site in enumerate(sites):
             if not biases[i].valid:
                 continue
-            t = theta[i * k:(i + 1) * k]
-            out[site.radar_id] = {BIAS_PARAMETERS[p]: {"at_site": float(t[j]),
-                                                        "per_100km_east": float(t[n_e + j]),
-                                                        "per_100km_north": float(t[2 * n_e + j])}
-                                  for j, p in enumerate(est)}
+            t, sg = theta[i * k:(i + 1) * k], sig[i * k:(i + 1) * k]
+            out[site.radar_id] = {BIAS_PARAMETERS[p]: {
+                "at_site": float(t[j]), "per_100km_east": float(t[n_e + j]),
+                "per_100km_north": float(t[2 * n_e + j]), "sigma_at_site": float(sg[j]),
+                "sigma_per_100km_east": float(sg[n_e + j]),
+                "sigma_per_100km_north": float(sg[2 * n_e + j])} for j, p in enumerate(est)}
         return out

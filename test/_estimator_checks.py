@@ -1,0 +1,33 @@
+"""Shared helpers of the estimator tests: truth in the published convention, z-scores."""
+import numpy as np
+from scipy.stats import chi2
+
+from radar_bias.core.bound import crlb
+
+
+def truth_matrix(true_biases, estimate_time):
+    """(m, 4) true biases with time offsets shifted to sum to zero (DESIGN.md section 1)."""
+    t = np.array([b.vector() for b in true_biases])
+    if estimate_time:
+        t[:, 3] -= t[:, 3].mean()
+    return t
+
+
+def z_scores(result, truth, bound):
+    """(error / CRLB sigma) of every estimated parameter of every radar, radar-major."""
+    from radar_bias.core.model import BIAS_PARAMETERS
+    idx = [BIAS_PARAMETERS.index(p) for p in bound.estimated_parameters]
+    est = np.array([b.vector() for b in result.biases])
+    return ((est - truth)[:, idx] / bound.sigma[:, idx])
+
+
+def rms_bound(n, p=1e-3):
+    """RMS of n standard normal z-scores exceeds this with probability p."""
+    return float(np.sqrt(chi2.ppf(1 - p, n) / n))
+
+
+def truth_bound(scenario, estimate_gain, estimate_time, frame):
+    pos = frame.ecef_to_enu(scenario.true_ecef)
+    return crlb(scenario.sites, scenario.plots, scenario.plots.truth_id, frame=frame,
+                estimate_gain=estimate_gain, estimate_time=estimate_time, positions=pos,
+                biases=scenario.true_biases)
