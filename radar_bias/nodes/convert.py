@@ -1,0 +1,86 @@
+"""Messages <-> numpy arrays for the nodes (rclpy message classes; no computation here).
+
+Sequence fields of rclpy messages are ``array.array``; converting through the buffer
+protocol keeps this O(1) Python work per message, not per plot.
+"""
+from __future__ import annotations
+
+import array
+
+import numpy as np
+
+from radar_bias.core.model import RadarBias, RadarSite
+
+PLOT_FIELDS = {"time_s": "d", "range_m": "d", "azimuth_rad": "d", "altitude_m": "d",
+               "target_address": "I", "track_number": "I"}
+_NP = {"d": np.float64, "I": np.uint32}
+SITE_FIELDS = ("radar_id", "latitude_deg", "longitude_deg", "height_m", "range_sigma_m",
+               "azimuth_sigma_rad", "scan_period_s", "reports_altitude")
+
+
+def _to_array(values, code):
+    out = array.array(code)
+    out.frombytes(np.ascontiguousarray(values, dtype=_NP[code]).tobytes())
+    return out
+
+
+def plot_batch_arrays(msg) -> dict:
+    """PlotBatch -> {field: numpy array} (copies; lengths are NOT checked here)."""
+    return {name: np.frombuffer(getattr(msg, name), dtype=_NP[code]).copy()
+            if len(getattr(msg, name)) else np.zeros(0, _NP[code])
+            for name, code in PLOT_FIELDS.items()}
+
+
+def fill_plot_batch(msg, radar_id: str, columns: dict, stamp=None):
+    """Fill a PlotBatch from numpy columns (missing columns: NaN altitude, zero ids)."""
+    n = len(columns["time_s"])
+    msg.radar_id = radar_id
+    msg.header.frame_id = radar_id
+    for name, code in PLOT_FIELDS.items():
+        col = columns.get(name)
+        if col is None:
+            col = np.full(n, np.nan) if name == "altitude_m" else np.zeros(n, _NP[code])
+        setattr(msg, name, _to_array(col, code))
+    if stamp is not None:
+        msg.header.stamp = stamp
+    elif n:
+        t = float(np.nanmax(columns["time_s"]))
+        msg.header.stamp.sec = int(np.floor(t))
+        msg.header.stamp.nanosec = int(round((t - np.floor(t)) * 1e9)) % 1_000_000_000
+    return msg
+
+
+def sites_from_msg(msg) -> list[RadarSite]:
+    return [RadarSite(**{f: getattr(s, f) for f in SITE_FIELDS}) for s in msg.sites]
+
+
+def fill_sites_msg(msg, site_cls, sites) -> object:
+    msg.sites = [site_cls(**{f: getattr(s, f) for f in SITE_FIELDS}) for s in sites]
+    return msg
+
+
+def estimates_from_msg(msg) -> list[RadarBias]:
+    return [RadarBias(radar_id=e.radar_id, valid=e.valid, range_offset_m=e.range_offset_m,
+                      range_gain=e.range_gain, azimuth_offset_rad=e.azimuth_offset_rad,
+                      time_offset_s=e.time_offset_s,
+                      covariance=np.asarray(e.covariance, dtype=float).reshape(4, 4),
+                      plots_used=e.plots_used) for e in msg.estimates]
+
+
+def fill_estimates_msg(msg, estimate_cls, method: str, biases) -> object:
+    msg.method = method
+    out = []
+    for b in biases:
+        d = b.to_dict()  # NaN-free by construction
+        e = estimate_cls()
+        e.radar_id = d["radar_id"]
+        e.valid = d["valid"]
+        e.range_offset_m = d["range_offset_m"]
+        e.range_gain = d["range_gain"]
+        e.azimuth_offset_rad = d["azimuth_offset_rad"]
+        e.time_offset_s = d["time_offset_s"]
+        e.covariance = d["covariance"]
+        e.plots_used = d["plots_used"]
+        out.append(e)
+    msg.estimates = out
+    return msg
