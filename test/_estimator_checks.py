@@ -27,7 +27,12 @@ def rms_bound(n, p=1e-3):
 
 
 def truth_bound(scenario, estimate_gain, estimate_time, frame):
-    pos = frame.ecef_to_enu(scenario.true_ecef)
+    """CRLB at the true positions, for a simulator scenario or a synthetic_traffic one."""
+    if hasattr(scenario, "true_ecef"):
+        pos, biases = frame.ecef_to_enu(scenario.true_ecef), scenario.true_biases
+    else:
+        assert scenario.frame == frame
+        pos, biases = scenario.true_enu, scenario.biases
     return crlb(scenario.sites, scenario.plots, scenario.plots.truth_id, frame=frame,
                 estimate_gain=estimate_gain, estimate_time=estimate_time, positions=pos,
-                biases=scenario.true_biases)
+                biases=biases)

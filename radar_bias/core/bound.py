@@ -18,7 +18,10 @@ plots with the given biases). The bias block with the tracks eliminated is the S
 complement S = J_b^T J_b - J_b^T J_c (J_c^T J_c)^-1 J_c^T J_b, and the bound is its
 inverse, under the constraint that the time offsets of radars linked by common aircraft sum
 to zero (a common time offset is unobservable). Radars with no information (no overlap with
-another radar) or in an unobservable direction are reported unobservable, sigma 0.
+another radar) or in an exactly unobservable direction get sigma 0; ``observable`` is the
+estimators' criterion (``EstimatorConfig.max_sigma_*``: every sigma within the EUROCONTROL
+bound of its bias), so a radar that sees aircraft alone (information from track curvature
+only, sigma of kilometres) is unobservable but keeps its finite sigma.
 """
 from __future__ import annotations
 
@@ -105,10 +108,15 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
         used[prob.radar_slots] = np.bincount(prob.slot, minlength=prob.radar_slots.size)
     out, cinfo = biases_from_information(sites, np.arange(m), est, s_full,
                                          estimate=np.zeros(m * n_e), config=cfg, plots_used=used)
+    # observable = determined by the estimators' criterion (sigma within the EUROCONTROL
+    # bounds, EstimatorConfig); the sigmas themselves are reported regardless
+    determined, _ = biases_from_information(
+        sites, np.arange(m), est, s_full, estimate=np.zeros(m * n_e),
+        config=EstimatorConfig(estimate_gain=estimate_gain, estimate_time=estimate_time))
     cov = np.array([b.covariance for b in out])
     sigma = np.sqrt(np.maximum(np.einsum("mii->mi", cov), 0.0))
     return BoundResult(radar_ids=[s.radar_id for s in sites],
                        estimated_parameters=[BIAS_PARAMETERS[i] for i in est],
-                       covariance=cov, sigma=sigma, observable=np.array([b.valid for b in out]),
+                       covariance=cov, sigma=sigma, observable=np.array([b.valid for b in determined]),
                        condition_number=cinfo["condition_number"], information=s_full,
                        plots_used=used)

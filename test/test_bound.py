@@ -1,0 +1,88 @@
+"""CRLB (core/bound.py): brute-force Monte Carlo, scaling, unobservable cases."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from radar_bias.core.bound import crlb
+from radar_bias.core.model import BIAS_PARAMETERS, RadarBias, RadarSite
+from radar_bias.estimators import EstimatorInput, make_estimator
+from synthetic_traffic import default_biases, default_sites, make_scenario
+
+N_TRIALS = 200
+
+
+def _tiny(noise_seed, estimate_time):
+    sites = default_sites(primary=(2,))[:3]
+    biases = default_biases(sites, gain=False, time=estimate_time)
+    return make_scenario(seed=2, sites=sites, biases=biases, n_aircraft=3, duration_s=300,
+                         area_m=60e3, detection_probability=1.0, turn_fraction=0.0,
+                         noise_seed=noise_seed)
+
+
+@pytest.mark.parametrize("estimate_time", [False, True])
+def test_crlb_matches_monte_carlo_of_an_efficient_estimator(estimate_time):
+    """Sample covariance of the ML estimate over N noise draws of one geometry vs the bound:
+    each variance ratio within 4 standard errors of a chi-square(N-1)/(N-1) variable."""
+    base = _tiny(0, estimate_time)
+    params = {"estimate_time": estimate_time}
+    bound = crlb(base.sites, base.plots, base.plots.truth_id, frame=base.frame,
+                 positions=base.true_enu, biases=base.biases, estimate_time=estimate_time,
+                 altitude_sigma_m=base.altitude_sigma_m)
+    est = make_estimator("maximum-likelihood", {**params, "altitude_sigma_m": base.altitude_sigma_m})
+    idx = [BIAS_PARAMETERS.index(p) for p in bound.estimated_parameters]
+    truth = np.array([b.vector() for b in base.biases])
+    if estimate_time:
+        truth[:, 3] -= truth[:, 3].mean()
+    errors = []
+    for trial in range(N_TRIALS):
+        sc = _tiny(1000 + trial, estimate_time)
+        assert len(sc.plots) == len(base.plots)   # same geometry, new noise
+        res = est.estimate(EstimatorInput(sc.sites, sc.plots, sc.plots.truth_id, frame=sc.frame))
+        errors.append((np.array([b.vector() for b in res.biases]) - truth)[:, idx].ravel())
+    errors = np.array(errors)
+    var_bound = (bound.sigma[:, idx] ** 2).ravel()
+    if estimate_time:
+        # the sum-zero convention leaves one time offset dependent: drop the last one
+        keep = np.ones(var_bound.size, bool)
+        keep[-1] = False
+        errors, var_bound = errors[:, keep], var_bound[keep]
+    ratio = errors.var(axis=0, ddof=1) / var_bound
+    tol = 4 * np.sqrt(2.0 / (N_TRIALS - 1))
+    assert np.all(np.abs(ratio - 1) < tol), ratio
+    # unbiased to within the sampling error of the mean
+    assert np.all(np.abs(errors.mean(axis=0)) < 4 * np.sqrt(var_bound / N_TRIALS))
+
+
+def test_bound_scales_with_noise():
+    sc = _tiny(0, False)
+    b1 = crlb(sc.sites, sc.plots, sc.plots.truth_id, frame=sc.frame, positions=sc.true_enu,
+              altitude_sigma_m=1e6, accel_sigma_mps2=1e5)      # altitude carries no information: pure polar noise
+    doubled = [replace(s, range_sigma_m=2 * s.range_sigma_m, azimuth_sigma_rad=2 * s.azimuth_sigma_rad)
+               for s in sc.sites]
+    b2 = crlb(doubled, sc.plots, sc.plots.truth_id, frame=sc.frame, positions=sc.true_enu,
+              altitude_sigma_m=2e6, accel_sigma_mps2=2e5)
+    np.testing.assert_allclose(b2.sigma, 2 * b1.sigma, rtol=1e-3)
+
+
+def test_time_offsets_sum_to_zero_and_isolated_radar_unobservable():
+    sites = default_sites()[:2] + [RadarSite("FAR", 47.0, 12.0, 100.0, 40.0, np.radians(0.06), 4.0, True)]
+    biases = [RadarBias(s.radar_id) for s in sites]
+    sc = make_scenario(seed=9, sites=sites, biases=biases, n_aircraft=60, duration_s=900,
+                       area_m=450e3)
+    assert np.any(sc.plots.radar == 2)
+    b = crlb(sc.sites, sc.plots, sc.plots.truth_id, frame=sc.frame, positions=sc.true_enu,
+             estimate_time=True)
+    assert list(b.observable) == [True, True, False], b.sigma
+    # seen alone: no information beyond track curvature, far beyond any useful precision
+    assert np.all(np.isfinite(b.sigma)) and b.sigma[2, 0] > 100.0
+    # linked pair under the sum-zero convention: dt_1 = -dt_0, so equal variances
+    assert b.covariance[0, 3, 3] == pytest.approx(b.covariance[1, 3, 3], rel=1e-6)
+    assert b.condition_number > 1 and np.isfinite(b.condition_number)
+
+
+def test_no_plots_at_all_is_unobservable_not_nan():
+    sc = _tiny(0, False)
+    none = np.full(len(sc.plots), -1)
+    b = crlb(sc.sites, sc.plots, none, frame=sc.frame)
+    assert not b.observable.any() and np.all(b.sigma == 0)
