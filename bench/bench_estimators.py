@@ -1,0 +1,156 @@
+"""Benchmark of every registered estimator against the CRLB, over seeds of scenarios.
+
+For each scenario and seed: simulate (radar_bias.core.simulation), run each method on the
+plots labelled with the simulator's aircraft (the estimator alone, not the tracking chain),
+compute the CRLB at the true positions, and collect error/CRLB-sigma for every radar and
+estimated parameter. Also, on the first seed of the first scenario, the parametric method's
+Hooke-Jeeves solver against its Gauss-Newton default on the same data (the same aircraft
+subset for both), and peak memory (tracemalloc) of each method.
+
+    python bench/bench_estimators.py [--seeds 20] [--scenarios default,paris-adsb]
+        [--methods all] [--hj-aircraft 20] [--out FILE]
+
+Prints one JSON document (also written to --out).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from radar_bias.core.bound import crlb                       # noqa: E402
+from radar_bias.core.model import BIAS_PARAMETERS             # noqa: E402
+from radar_bias.core.scenario import load_scenario            # noqa: E402
+from radar_bias.core.simulation import simulate               # noqa: E402
+from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator  # noqa: E402
+from radar_bias.estimators.base import centroid_frame        # noqa: E402
+
+FULL = {"estimate_gain": True, "estimate_time": True}
+
+
+def params_for(method):
+    cls = ESTIMATORS[method]
+    names = {f for f in cls.config_class.__dataclass_fields__}
+    return {k: v for k, v in FULL.items() if k in names}
+
+
+def truth_of(sc, relative_time):
+    t = np.array([b.vector() for b in sc.true_biases])
+    if relative_time:
+        t[:, 3] -= t[:, 3].mean()
+    return t
+
+
+def run_method(method, data, sc, bound, measure_memory=False):
+    est = make_estimator(method, params_for(method))
+    if measure_memory:
+        tracemalloc.start()
+    t0 = time.perf_counter()
+    res = est.estimate(data)
+    sec = time.perf_counter() - t0
+    peak = None
+    if measure_memory:
+        peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
+        tracemalloc.stop()
+    cfg = est.config
+    names = [BIAS_PARAMETERS[i] for i in cfg.estimated_parameters]
+    truth = truth_of(sc, "time_offset_s" in names)
+    z, err_r, err_a = [], [], []
+    for i, b in enumerate(res.biases):
+        if not b.valid:
+            continue
+        for p in names:
+            j = BIAS_PARAMETERS.index(p)
+            if bound.sigma[i, j] > 0:
+                z.append((b.vector()[j] - truth[i, j]) / bound.sigma[i, j])
+        err_r.append(abs(b.range_offset_m - truth[i, 0]))
+        err_a.append(abs(np.degrees(b.azimuth_offset_rad - truth[i, 2])))
+    return {"seconds": sec, "peak_mib": peak, "z": z, "valid": sum(b.valid for b in res.biases),
+            "max_range_err_m": max(err_r) if err_r else None,
+            "max_azimuth_err_deg": max(err_a) if err_a else None}, res
+
+
+def hooke_jeeves_comparison(sc, n_aircraft):
+    ids = np.unique(sc.plots.truth_id[sc.plots.truth_id >= 0])
+    if n_aircraft:
+        ids = ids[:n_aircraft]
+    keep = np.isin(sc.plots.truth_id, ids)
+    plots = sc.plots.select(keep)
+    frame = centroid_frame(sc.sites)
+    data = EstimatorInput(sc.sites, plots, plots.truth_id, frame=frame)
+    bound = crlb(sc.sites, plots, plots.truth_id, frame=frame, positions=frame.ecef_to_enu(sc.true_ecef[keep]),
+                 biases=sc.true_biases, estimate_gain=True, estimate_time=True)
+    out = {"aircraft": int(ids.size), "plots": int(len(plots))}
+    truth = truth_of(sc, True)
+    for solver in ("gauss-newton", "hooke-jeeves"):
+        est = make_estimator("parametric", {**FULL, "solver": solver})
+        t0 = time.perf_counter()
+        res = est.estimate(data)
+        sec = time.perf_counter() - t0
+        z = [(b.vector()[j] - truth[i, j]) / bound.sigma[i, j] for i, b in enumerate(res.biases)
+             if b.valid for j in range(4) if bound.sigma[i, j] > 0]
+        out[solver] = {"seconds": sec, "rms_z": float(np.sqrt(np.mean(np.square(z)))) if z else None,
+                       "evaluations": res.info.get("hooke_jeeves_evaluations")}
+    out["time_ratio_hj_over_gn"] = out["hooke-jeeves"]["seconds"] / out["gauss-newton"]["seconds"]
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--scenarios", default="default,paris-adsb")
+    ap.add_argument("--methods", default="all")
+    ap.add_argument("--hj-aircraft", type=int, default=20, help="0 = all aircraft")
+    ap.add_argument("--no-hj", action="store_true")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    methods = sorted(ESTIMATORS) if args.methods == "all" else args.methods.split(",")
+    report = {"methods": methods, "scenarios": {}}
+    for si, name in enumerate(args.scenarios.split(",")):
+        cfg = load_scenario(ROOT / "config" / "scenarios" / f"{name}.yaml")
+        acc = {m: {"z": [], "seconds": [], "peak_mib": None, "max_range_err_m": 0.0,
+                   "max_azimuth_err_deg": 0.0, "valid": []} for m in methods}
+        for seed in range(args.seeds):
+            sc = simulate(cfg, seed=seed)
+            frame = centroid_frame(sc.sites)
+            data = EstimatorInput(sc.sites, sc.plots, sc.plots.truth_id, frame=frame)
+            bound = crlb(sc.sites, sc.plots, sc.plots.truth_id, frame=frame,
+                         positions=frame.ecef_to_enu(sc.true_ecef), biases=sc.true_biases,
+                         estimate_gain=True, estimate_time=True)
+            for m in methods:
+                r, _ = run_method(m, data, sc, bound, measure_memory=(seed == 0))
+                a = acc[m]
+                a["z"] += r["z"]
+                a["seconds"].append(r["seconds"])
+                a["valid"].append(r["valid"])
+                if r["peak_mib"] is not None:
+                    a["peak_mib"] = r["peak_mib"]
+                if r["max_range_err_m"] is not None:
+                    a["max_range_err_m"] = max(a["max_range_err_m"], r["max_range_err_m"])
+                    a["max_azimuth_err_deg"] = max(a["max_azimuth_err_deg"], r["max_azimuth_err_deg"])
+            print(f"# {name} seed {seed} done", file=sys.stderr, flush=True)
+            if seed == 0 and si == 0 and not args.no_hj and "parametric" in methods:
+                report["hooke_jeeves_vs_gauss_newton"] = hooke_jeeves_comparison(sc, args.hj_aircraft)
+        report["scenarios"][name] = {
+            m: {"rms_error_over_crlb": float(np.sqrt(np.mean(np.square(a["z"])))) if a["z"] else None,
+                "n_z": len(a["z"]), "max_abs_z": float(np.max(np.abs(a["z"]))) if a["z"] else None,
+                "mean_seconds": float(np.mean(a["seconds"])), "max_seconds": float(np.max(a["seconds"])),
+                "peak_mib_seed0": a["peak_mib"], "max_range_err_m": a["max_range_err_m"],
+                "max_azimuth_err_deg": a["max_azimuth_err_deg"],
+                "min_valid_radars": int(min(a["valid"]))} for m, a in acc.items()}
+    text = json.dumps(report, indent=1)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text)
+
+
+if __name__ == "__main__":
+    main()
