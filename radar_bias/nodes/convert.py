@@ -84,3 +84,11 @@ def fill_estimates_msg(msg, estimate_cls, method: str, biases) -> object:
         out.append(e)
     msg.estimates = out
     return msg
+
+
+def message_class(msgtype: str):
+    """'pkg/msg/Name' -> the rclpy message class (rosidl_runtime_py is not in the wheels)."""
+    import importlib
+
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)

@@ -50,6 +50,8 @@ class DemoTalker(Node):
         self.timer = self.create_timer(p["period_s"], self.tick)
 
     def tick(self):
+        if self.plots_pub.get_subscription_count() == 0 and self.sent == 0:
+            return  # nobody listening yet: a volatile topic would drop the batch
         if self.params["n_batches"] and self.sent >= self.params["n_batches"]:
             # linger one period after the last batch so that reliable delivery completes
             self.done = self.sent > self.params["n_batches"]
