@@ -11,6 +11,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlotBatch.msg"
   "msg/BiasEstimate.msg"
   "msg/BiasEstimateArray.msg"
+  "msg/TrackPlots.msg"
+  "msg/TrackAircraft.msg"
+  "msg/TrackSmoothed.msg"
   DEPENDENCIES std_msgs
 )
 
