@@ -49,8 +49,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from radar_bias.core.model import PlotTable, RadarSite
-from radar_bias.core.tracking import (STATE_DIM, MultiRadarModel, adapt_q_scale, innovation,
-                                      innovation_stats, predict, update)
+from radar_bias.core.tracking import (STATE_DIM, MultiRadarModel, adapt_q_scale, axis_noise, innovation,
+                                      inv3, predict, predict_position_cov, update)
 
 
 class TrackIdSource:
@@ -65,43 +65,53 @@ class TrackIdSource:
         return ids
 
 
-def assign_global_nearest(track_idx, plot_idx, cost):
+def assign_global_nearest(track_idx, plot_idx, cost, max_dense: int = 150):
     """Global nearest neighbour over a sparse gating graph.
 
     Inputs: candidate pairs (track_idx[k], plot_idx[k]) with cost[k]. Returns the indices k
-    of the chosen pairs: a minimum-total-cost matching in which every track and every plot is
-    used at most once. Solved per connected component of the bipartite graph with
-    ``linear_sum_assignment`` (pairs outside the gate get a prohibitive cost and are
-    dropped from the answer).
+    of the chosen pairs: a matching in which every track and every plot is used at most
+    once, of largest size and, among those, of least total cost (pairs outside the gate
+    get a prohibitive cost in ``linear_sum_assignment`` and are dropped from the answer).
+
+    The problem separates over the connected components of the bipartite gating graph.
+    Pairs whose track and plot are in no other pair are taken directly (the usual case);
+    all the remaining, conflicting pairs are solved by one ``linear_sum_assignment`` over
+    their tracks x plots (exact, since the problem separates), or per connected component
+    when that matrix would exceed ``max_dense`` squared (dense traffic), so the cost stays
+    bounded by the size of the largest cluster, not by the traffic.
     """
-    if len(cost) == 0:
+    n = len(cost)
+    if n == 0:
         return np.zeros(0, np.int64)
-    ut, ti = np.unique(track_idx, return_inverse=True)
-    up, pi = np.unique(plot_idx, return_inverse=True)
-    nt, npl = len(ut), len(up)
-    if nt == len(cost) and npl == len(cost):      # no track or plot in two pairs: no conflict
-        return np.arange(len(cost), dtype=np.int64)
-    graph = coo_matrix((np.ones(len(cost)), (ti, nt + pi)), shape=(nt + npl, nt + npl))
-    _, label = connected_components(graph, directed=False)
-    comp = label[ti]
-    # components with a single pair need no solver
-    pairs_per_comp = np.bincount(comp, minlength=label.max() + 1)
-    single = pairs_per_comp[comp] == 1
-    chosen = [np.flatnonzero(single)]
-    multi = np.flatnonzero(~single)
-    if len(multi):
-        order = multi[np.argsort(comp[multi], kind="stable")]
-        bounds = np.flatnonzero(np.diff(comp[order])) + 1
-        big = 1.0e9
-        for group in np.split(order, bounds):   # loop over ambiguous clusters, not plots
-            gt, lt = np.unique(ti[group], return_inverse=True)
-            gp, lp = np.unique(pi[group], return_inverse=True)
-            mat = np.full((len(gt), len(gp)), big)
-            mat[lt, lp] = cost[group]
-            rows, cols = linear_sum_assignment(mat)
-            ok = mat[rows, cols] < big
-            pos = {(a, b): k for a, b, k in zip(lt, lp, group)}
-            chosen.append(np.array([pos[(a, b)] for a, b in zip(rows[ok], cols[ok])], np.int64))
+    per_track = np.bincount(track_idx)[track_idx]
+    per_plot = np.bincount(plot_idx)[plot_idx]
+    alone = (per_track == 1) & (per_plot == 1)
+    rest = np.flatnonzero(~alone)
+    if len(rest) == 0:
+        return np.arange(n, dtype=np.int64)
+    chosen = [np.flatnonzero(alone)]
+    ut, ti = np.unique(track_idx[rest], return_inverse=True)
+    up, pi = np.unique(plot_idx[rest], return_inverse=True)
+    if len(ut) * len(up) <= max_dense * max_dense:
+        groups = [np.arange(len(rest))]
+    else:
+        nt, npl = len(ut), len(up)
+        graph = coo_matrix((np.ones(len(rest)), (ti, nt + pi)), shape=(nt + npl, nt + npl))
+        _, label = connected_components(graph, directed=False)
+        comp = label[ti]
+        order = np.argsort(comp, kind="stable")
+        groups = np.split(order, np.flatnonzero(np.diff(comp[order])) + 1)
+    big = 1.0e9
+    for group in groups:                    # loop over clusters of conflicting pairs
+        gt, lt = np.unique(ti[group], return_inverse=True)
+        gp, lp = np.unique(pi[group], return_inverse=True)
+        mat = np.full((len(gt), len(gp)), big)
+        mat[lt, lp] = cost[rest[group]]
+        pair_of = np.full((len(gt), len(gp)), -1, np.int64)
+        pair_of[lt, lp] = rest[group]
+        rows, cols = linear_sum_assignment(mat)
+        ok = mat[rows, cols] < big
+        chosen.append(pair_of[rows[ok], cols[ok]])
     return np.concatenate(chosen).astype(np.int64)
 
 
@@ -137,6 +147,9 @@ class MultiRadarTracker:
         # confirmed tracks already deleted: (id, last time), kept while inside the window
         self._retired_ids = np.zeros(0, np.int64)
         self._retired_last = np.zeros(0)
+        self._knn = 4                              # neighbours asked of the KD-tree (grows if needed)
+        self._axis_q = axis_noise(self.params)[0]  # spectral density per axis at q_scale 1
+        self._zero_q = np.zeros((0, 3))
 
     # ------------------------------------------------------------------ bookkeeping
     def pending_plots(self) -> int:
@@ -207,59 +220,99 @@ class MultiRadarTracker:
         return self._process_until(np.inf)
 
     def _process_until(self, end_chunk):
-        """Process pending chunks with index < end_chunk, in time order."""
-        out = []
+        """Process pending chunks with index < end_chunk, in time order. Returns one
+        (plots, track_id, filtered_enu, counts) for all of them."""
         if not self._pending:
-            return out
+            return []
         plots = PlotTable.concat([q[0] for q in self._pending])
         if len(plots) == 0:
             self._pending = []
-            return out
+            return []
         z = np.concatenate([q[1] for q in self._pending])
         r_cov = np.concatenate([q[2] for q in self._pending])
         pos = np.concatenate([q[3] for q in self._pending])
         chunk = np.floor(plots.time_s / self.chunk_s)
         done = chunk < end_chunk
-        if done.any():
-            idx = np.flatnonzero(done)
-            idx = idx[np.lexsort((plots.time_s[idx], chunk[idx]))]
-            c = chunk[idx]
-            for grp in np.split(idx, np.flatnonzero(np.diff(c)) + 1):   # loop over chunks
-                out.append(self._process_chunk(plots.select(grp), z[grp], r_cov[grp], pos[grp]))
-                self._last_chunk = chunk[grp[0]]
         rest = np.flatnonzero(~done)
         self._pending = [(plots.select(rest), z[rest], r_cov[rest], pos[rest])] if len(rest) else []
-        return out
+        if not done.any():
+            return []
+        idx = np.flatnonzero(done)
+        idx = idx[np.lexsort((plots.time_s[idx], chunk[idx]))]
+        # sorted once; every chunk is then a contiguous slice (views, no copies)
+        plots, z, r_cov, pos, chunk = plots.select(idx), z[idx], r_cov[idx], pos[idx], chunk[idx]
+        t = plots.time_s
+        radar = plots.radar.astype(np.int64)
+        raw = plots.target_address if self.config.use_address else np.zeros(len(idx), np.uint32)
+        address = np.where(raw != 0, (radar << 32) | raw.astype(np.int64), 0)
+        track_of_plot = np.full(len(idx), -1, np.int64)
+        filtered = pos.copy()
+        counts = {}
+        bounds = np.r_[0, np.flatnonzero(np.diff(chunk)) + 1, len(idx)]
+        for lo, hi in zip(bounds[:-1], bounds[1:]):          # loop over chunks
+            sl = slice(lo, hi)
+            dup = self._process_chunk(t[sl], radar[sl], z[sl], r_cov[sl], pos[sl], address[sl],
+                                      track_of_plot[sl], filtered[sl])
+            if dup:
+                counts["duplicate_address"] = counts.get("duplicate_address", 0) + dup
+        self._last_chunk = chunk[-1]
+        return [(plots, track_of_plot, filtered, counts)]
 
     # ------------------------------------------------------------------ one chunk
-    def _process_chunk(self, plots: PlotTable, z, r_cov, pos):
+    def _gate(self, ti, pj, t, radar, z, r_cov, q_scales):
+        """Innovation of plot pj against track ti predicted to the plot's time, for each
+        process-noise factor in ``q_scales`` (arrays over the pairs).
+
+        Only the position block of the prediction is formed (H acts on position):
+            S(q) = Hp (A + dt (B + B') + dt^2 C) Hp' + R + q Hp diag(q_axis dt^3 / 3) Hp'
+        Returns nu, Hp, and per factor (S^-1, d^2 = nu' S^-1 nu, ln det S).
+        """
+        dt = t[pj] - self.t_last[ti]
+        x = self.x[ti]
+        zp, hp = self.model.predict_measurement_pos(x[:, :3] + dt[:, None] * x[:, 3:], radar[pj])
+        nu = innovation(z[pj], zp)
+        hpt = np.swapaxes(hp, 1, 2)
+        s_base = hp @ predict_position_cov(self.p[ti], dt, self._zero_q[:len(dt)]) @ hpt + r_cov[pj]
+        s_q = (hp * (self._axis_q * (dt ** 3 / 3.0)[:, None])[:, None, :]) @ hpt
+        m = len(dt)
+        s = np.concatenate([s_base + q[:, None, None] * s_q for q in q_scales])
+        s_inv, det = inv3(s)
+        nu2 = np.concatenate([nu] * len(q_scales))
+        d2 = (nu2[:, None, :] @ s_inv @ nu2[:, :, None])[:, 0, 0]
+        logdet = np.log(det)
+        return nu, hp, [(s_inv[k * m:(k + 1) * m], d2[k * m:(k + 1) * m], logdet[k * m:(k + 1) * m])
+                        for k in range(len(q_scales))]
+
+    def _process_chunk(self, t, radar, z, r_cov, pos, address, track_of_plot, filtered):
+        """One chunk (arrays are views of the chunk's plots, in time order); fills
+        track_of_plot and filtered in place and returns the number of duplicate-address plots."""
         cfg = self.config
-        t = plots.time_s
         n = len(t)
-        radar = plots.radar.astype(np.int64)
-        counts = {}
         t0 = float(t[0])
+        if len(self._zero_q) < n + len(self.track_id):
+            self._zero_q = np.zeros((2 * (n + len(self.track_id)), 3))
 
         # 1. maintenance
         scan = self.model.scan_period[self.radar]
-        stale = self.confirmed & (t0 - self.t_last > (cfg.max_missed_scans + 0.5) * scan)
-        failed = ~self.confirmed & (t0 - self.t_start > (cfg.confirm_n - 0.5) * scan)
-        if (stale | failed).any():
-            self._keep_tracks(~(stale | failed))
+        age = t0 - np.where(self.confirmed, self.t_last, self.t_start)
+        limit = np.where(self.confirmed, cfg.max_missed_scans + 0.5, cfg.confirm_n - 0.5) * scan
+        gone = age > limit
+        if gone.any():
+            self._keep_tracks(~gone)
 
         assigned = np.full(n, -1, np.int64)       # index into live tracks
-        raw_addr = plots.target_address if cfg.use_address else np.zeros(n, np.uint32)
-        has_addr = raw_addr != 0
-        address = np.where(has_addr, (radar << 32) | raw_addr.astype(np.int64), 0)
+        has_addr = address != 0
 
         # 2. by address
         duplicate = np.zeros(n, bool)
+        n_dup = 0
         if has_addr.any():
             addr_plots = np.flatnonzero(has_addr)
             _, first = np.unique(address[addr_plots], return_index=True)
             dup = np.ones(len(addr_plots), bool)
             dup[first] = False
             duplicate[addr_plots[dup]] = True
+            n_dup = int(dup.sum())
             addr_plots = addr_plots[~dup]
             tracked = np.flatnonzero(self.address != 0)
             if len(tracked):
@@ -268,71 +321,54 @@ class MultiRadarTracker:
                 k = np.minimum(np.searchsorted(sorted_addr, address[addr_plots]), len(sorted_addr) - 1)
                 hit = sorted_addr[k] == address[addr_plots]
                 assigned[addr_plots[hit]] = tracked[order][k[hit]]
-            counts["duplicate_address"] = int(duplicate.sum())
+
+        pairs = []          # (track idx, plot idx, q_scale used, nu, Hp, S^-1, d^2) to update
+        by_addr = np.flatnonzero(assigned >= 0)
+        if len(by_addr):
+            ti = assigned[by_addr]
+            nu, hp, ((s_inv, d2, _),) = self._gate(ti, by_addr, t, radar, z, r_cov, [self.q_scale[ti]])
+            pairs.append((ti, by_addr, self.q_scale[ti], nu, hp, s_inv, d2))
 
         # 3. kinematic, for plots without address
         free_plots = np.flatnonzero(~has_addr)
-        used = np.zeros(len(self.track_id), bool)
-        used[assigned[assigned >= 0]] = True
-        cand_tracks = np.flatnonzero(~used & np.isin(self.radar, radar[free_plots]))
-        pair = None
-        if len(free_plots) and len(cand_tracks):
-            t_mid = 0.5 * (t[0] + t[-1])
-            dtm = t_mid - self.t_last[cand_tracks]
-            xm = self.x[cand_tracks, :2] + dtm[:, None] * self.x[cand_tracks, 3:5]
-            pv = self.p[cand_tracks]
-            var_pos = (pv[:, 0, 0] + pv[:, 1, 1] + dtm ** 2 * (pv[:, 3, 3] + pv[:, 4, 4])
-                       + np.maximum(self.q_scale[cand_tracks], cfg.gate_q_scale) * cfg.q_horizontal * np.abs(dtm) ** 3)
-            rng = plots.range_m[free_plots]
-            meas_var = np.max(self.model.range_var[radar[free_plots]]
-                              + rng ** 2 * self.model.azimuth_var[radar[free_plots]])
-            radius = (np.sqrt(cfg.gate_chi2 * (var_pos + meas_var))
-                      + cfg.max_speed_mps * (t[-1] - t[0]) + 1.0)
-            tree = cKDTree(np.column_stack([pos[free_plots, :2], radar[free_plots] * 1.0e9]))
-            lists = tree.query_ball_point(np.column_stack([xm, self.radar[cand_tracks] * 1.0e9]), r=radius)
-            lens = np.fromiter((len(l) for l in lists), np.int64, len(lists))
-            if lens.sum():
-                ti = np.repeat(cand_tracks, lens)
-                pj = free_plots[np.concatenate([np.asarray(l, np.int64) for l in lists if l])]
-                dt = t[pj] - self.t_last[ti]
-                xp, pp = predict(self.x[ti], self.p[ti], dt, self.params, self.q_scale[ti])
-                zp, h = self.model.predict_measurement(xp[:, :3], radar[pj])
-                nu = innovation(z[pj], zp)
-                _, _, d2, logdet = innovation_stats(pp, h, r_cov[pj], nu)
+        cand_tracks = np.zeros(0, np.int64)
+        if len(free_plots) and len(self.track_id):
+            present = np.zeros(len(self.sites), bool)
+            present[radar[free_plots]] = True
+            cand = present[self.radar]
+            cand[assigned[by_addr]] = False
+            cand_tracks = np.flatnonzero(cand)
+        if len(cand_tracks):
+            ti, pj = self._candidates(cand_tracks, free_plots, t, radar, z, pos)
+            if len(ti):
+                qs = self.q_scale[ti]
+                qw = np.maximum(qs, cfg.gate_q_scale)
+                nu, hp, ((si_n, d2_n, ld_n), (si_w, d2_w, ld_w)) = self._gate(ti, pj, t, radar, z, r_cov,
+                                                                                 [qs, qw])
                 # manoeuvre gate: a plot outside the normal gate but inside the gate of the
                 # prediction with q x gate_q_scale is taken with that wider prediction
-                _, pw = predict(self.x[ti], self.p[ti], dt, self.params,
-                                np.maximum(self.q_scale[ti], cfg.gate_q_scale))
-                _, _, d2w, logdetw = innovation_stats(pw, h, r_cov[pj], nu)
-                wide = d2 >= cfg.gate_chi2
-                pp = np.where(wide[:, None, None], pw, pp)
-                d2, logdet = np.where(wide, d2w, d2), np.where(wide, logdetw, logdet)
-                ok = d2 < cfg.gate_chi2
-                ti, pj = ti[ok], pj[ok]
-                k = assign_global_nearest(ti, pj, (d2 + logdet)[ok])
-                sel = np.flatnonzero(ok)[k]
-                pair = [ti[k], pj[k], xp[sel], pp[sel], nu[sel], h[sel]]
-                assigned[pj[k]] = ti[k]
+                wide = d2_n >= cfg.gate_chi2
+                d2 = np.where(wide, d2_w, d2_n)
+                ok = np.flatnonzero(d2 < cfg.gate_chi2)
+                if len(ok):
+                    cost = d2[ok] + np.where(wide, ld_w, ld_n)[ok]
+                    sel = ok[assign_global_nearest(ti[ok], pj[ok], cost)]
+                    w = wide[sel]
+                    pairs.append((ti[sel], pj[sel], np.where(w, qw[sel], qs[sel]), nu[sel], hp[sel],
+                                  np.where(w[:, None, None], si_w[sel], si_n[sel]), d2[sel]))
+                    assigned[pj[sel]] = ti[sel]
 
-        # 4. batched EKF update: address pairs (predicted here) + kinematic pairs
-        filtered = pos.copy()
-        by_addr = np.flatnonzero((assigned >= 0) & has_addr)
-        if len(by_addr):
-            ti = assigned[by_addr]
-            xp, pp = predict(self.x[ti], self.p[ti], t[by_addr] - self.t_last[ti], self.params, self.q_scale[ti])
-            zp, h = self.model.predict_measurement(xp[:, :3], radar[by_addr])
-            new = [ti, by_addr, xp, pp, innovation(z[by_addr], zp), h]
-            pair = new if pair is None else [np.concatenate([a, b]) for a, b in zip(pair, new)]
-        if pair is not None and len(pair[0]):
-            ct, cp, xp, pp, nu, h = pair
-            xu, pu, nis = update(xp, pp, nu, h, r_cov[cp])
+        # 4. batched EKF update of every assigned track, all in one go
+        if pairs:
+            ct, cp, q_used, nu, hp, s_inv = (np.concatenate([pr[k] for pr in pairs]) for k in range(6))
+            xp, pp = predict(self.x[ct], self.p[ct], t[cp] - self.t_last[ct], self.params, q_used)
+            xu, pu, nis = update(xp, pp, nu, hp, r_cov[cp], s_inv)
             self.x[ct], self.p[ct] = xu, pu
             self.t_last[ct] = t[cp]
             self.hits[ct] += 1
             self.nis_avg[ct], self.q_scale[ct] = adapt_q_scale(self.nis_avg[ct], nis, self.params)
             filtered[cp] = xu[:, :3]
 
-        track_of_plot = np.full(n, -1, np.int64)
         ok = assigned >= 0
         track_of_plot[ok] = self.track_id[assigned[ok]]
 
@@ -347,4 +383,35 @@ class MultiRadarTracker:
         if len(tent):
             speed = np.hypot(self.x[tent, 3], self.x[tent, 4])
             self.confirmed[tent] = (speed >= cfg.min_speed_mps) & (speed <= cfg.max_speed_mps)
-        return plots, track_of_plot, filtered, counts
+        return n_dup
+
+    def _candidates(self, cand_tracks, free_plots, t, radar, z, pos):
+        """KD-tree pre-gate: (track, plot) pairs whose horizontal distance at the chunk's
+        mid time is within a radius covering the (manoeuvre) gate, same radar only."""
+        cfg = self.config
+        t_mid = 0.5 * (t[0] + t[-1])
+        dtm = t_mid - self.t_last[cand_tracks]
+        xc = self.x[cand_tracks]
+        xm = xc[:, :2] + dtm[:, None] * xc[:, 3:5]
+        pv = self.p[cand_tracks]
+        var_pos = (pv[:, 0, 0] + pv[:, 1, 1] + dtm ** 2 * (pv[:, 3, 3] + pv[:, 4, 4])
+                   + np.maximum(self.q_scale[cand_tracks], cfg.gate_q_scale) * cfg.q_horizontal
+                   * np.abs(dtm) ** 3)
+        rf = radar[free_plots]
+        meas_var = np.max(self.model.range_var[rf] + z[free_plots, 0] ** 2 * self.model.azimuth_var[rf])
+        radius = (np.sqrt(cfg.gate_chi2 * (var_pos + meas_var)) + cfg.max_speed_mps * (t[-1] - t[0]) + 1.0)
+        tree = cKDTree(np.column_stack([pos[free_plots, :2], rf * 1.0e9]))
+        query = np.column_stack([xm, self.radar[cand_tracks] * 1.0e9])
+        r_max = float(radius.max())
+        k = min(self._knn, len(free_plots))
+        while True:
+            d, j = tree.query(query, k=k, distance_upper_bound=r_max)
+            if k == 1:
+                d, j = d[:, None], j[:, None]
+            # a row whose k-th neighbour is still inside its radius may have more
+            if k >= len(free_plots) or not np.any(d[:, -1] <= radius):
+                break
+            k = min(2 * k, len(free_plots))
+            self._knn = max(self._knn, k)
+        row, col = np.nonzero(d <= radius[:, None])
+        return cand_tracks[row], free_plots[j[row, col]]

@@ -53,7 +53,7 @@ class TrackingConfig:
     max_missed_scans: float = 3.0           # confirmed track deleted after this many scans
     min_speed_mps: float = 25.0             # clutter rejection: slower tracks never confirm
     max_speed_mps: float = 400.0
-    chunks_per_scan: int = 2                # chunk = shortest scan period / this
+    chunks_per_scan: float = 1.25           # chunk = shortest scan period / this (> 1)
     max_latency_s: float = 30.0             # a silent radar stalls the others at most this long
     use_address: bool = True                # Mode S address association where present
     # cross-radar association (bias tolerance, before biases are known)
@@ -88,7 +88,7 @@ class TrackingConfig:
         need(0 < self.nis_fading <= 1, "nis_fading must be in (0, 1]")
         need(1 <= self.confirm_m <= self.confirm_n, "need 1 <= confirm_m <= confirm_n")
         need(self.max_missed_scans >= 1, "max_missed_scans must be >= 1")
-        need(self.chunks_per_scan >= 2, "chunks_per_scan must be >= 2 (one plot per aircraft per chunk)")
+        need(self.chunks_per_scan > 1, "chunks_per_scan must be > 1 (one plot per aircraft per radar per chunk)")
         need(self.min_speed_mps < self.max_speed_mps, "min_speed_mps must be < max_speed_mps")
         need(self.pair_min_samples >= 1, "pair_min_samples must be >= 1")
         need(0 < self.pair_min_fraction <= 1, "pair_min_fraction must be in (0, 1]")

@@ -43,7 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from radar_bias.core.geodesy import LocalFrame, ecef_to_geodetic, enu_to_polar, polar_jacobian, wrap_angle
+from radar_bias.core.geodesy import (WGS84_A, WGS84_B, WGS84_E2, WGS84_EP2, LocalFrame, enu_to_polar,
+                                     wrap_angle)
 from radar_bias.core.model import RadarSite
 
 STATE_DIM = 6
@@ -88,18 +89,125 @@ def cv_process_noise(dt, q_horizontal, q_vertical, q_scale=1.0):
     return q
 
 
+def axis_noise(params: FilterParams, q_scale=1.0):
+    """Spectral density per axis (e, n, u) times the track's q_scale, shape (n, 3)."""
+    q_scale = np.atleast_1d(np.asarray(q_scale, dtype=float))
+    return q_scale[:, None] * np.array([params.q_horizontal, params.q_horizontal, params.q_vertical])
+
+
 def predict(x, p, dt, params: FilterParams, q_scale=1.0):
     """Batched CV prediction over dt (n,). Returns (x_pred, P_pred).
 
-    x_pred = F x ;  P_pred = F P F' + Q   (written out for the block structure of F).
+    x_pred = F x ;  P_pred = F P F' + Q, written out for the block structure
+    F = [[I, dt I], [0, I]] (P = [[A, B], [B', C]] in 3x3 blocks):
+
+        A' = A + dt (B + B') + dt^2 C + q dt^3/3 ;  B' = B + dt C + q dt^2/2 ;  C' = C + q dt
     """
     dt = np.asarray(dt, dtype=float)
+    q = axis_noise(params, np.broadcast_to(np.asarray(q_scale, dtype=float), dt.shape))
     xp = x.copy()
     xp[:, :3] += dt[:, None] * x[:, 3:]
-    f = cv_transition(dt)
-    pp = f @ p @ np.swapaxes(f, -1, -2) + cv_process_noise(dt, params.q_horizontal,
-                                                            params.q_vertical, q_scale)
+    d = dt[:, None, None]
+    a, b, c = p[:, :3, :3], p[:, :3, 3:], p[:, 3:, 3:]
+    bt = np.swapaxes(b, 1, 2)
+    pp = np.empty_like(p)
+    pp[:, :3, :3] = a + d * (b + bt) + (d * d) * c
+    pp[:, :3, 3:] = b + d * c
+    pp[:, 3:, :3] = np.swapaxes(pp[:, :3, 3:], 1, 2)
+    pp[:, 3:, 3:] = c
+    i = np.arange(3)
+    dt1 = dt[:, None]
+    pp[:, i, i] += q * dt1 ** 3 / 3.0
+    pp[:, i, i + 3] += q * dt1 ** 2 / 2.0
+    pp[:, i + 3, i] += q * dt1 ** 2 / 2.0
+    pp[:, i + 3, i + 3] += q * dt1
     return xp, pp
+
+
+def predict_position_cov(p, dt, q_axis):
+    """Position block of the CV prediction, A + dt (B + B') + dt^2 C + diag(q) dt^3/3,
+    with q_axis (n, 3) the per-axis spectral densities (for gating, without the full 6x6)."""
+    d = dt[:, None, None]
+    b = p[:, :3, 3:]
+    a = p[:, :3, :3] + d * (b + np.swapaxes(b, 1, 2)) + (d * d) * p[:, 3:, 3:]
+    i = np.arange(3)
+    a[:, i, i] += q_axis * (dt ** 3 / 3.0)[:, None]
+    return a
+
+
+def inv3(m):
+    """Inverse and determinant of a stack of 3x3 matrices (n, 3, 3), by cofactors
+    (a few elementwise operations: much cheaper than LAPACK on small batches).
+
+        M^-1 = adj(M) / det M ,  det M = m00 c00 + m01 c01 + m02 c02  (c = cofactors)
+    """
+    a, b, c = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    d, e, f = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    g, h, k = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+    c00 = e * k - f * h
+    c01 = f * g - d * k
+    c02 = d * h - e * g
+    det = a * c00 + b * c01 + c * c02
+    adj = np.stack([c00, c * h - b * k, b * f - c * e,
+                    c01, a * k - c * g, c * d - a * f,
+                    c02, b * g - a * h, a * e - b * d], axis=-1).reshape(m.shape)
+    return adj / det[:, None, None], det
+
+
+def height_and_normal(ecef):
+    """Height above the WGS-84 ellipsoid and the unit ellipsoid normal (dh/d ECEF) at
+    ECEF points (n, 3), without trigonometric calls: one Bowring (1976) step from the
+    parametric latitude beta, tan beta = a z / (b p), p = hypot(x, y):
+
+        tan lat = (z + e'^2 b sin^3 beta) / (p - e^2 a cos^3 beta)
+        h = p cos lat + z sin lat - a^2 / N ,  N = a / sqrt(1 - e^2 sin^2 lat)
+        normal = (cos lat x / p, cos lat y / p, sin lat)
+
+    For points within tens of kilometres of the surface Bowring's single step is accurate
+    to far below a millimetre (the test compares with ``geodesy.ecef_to_geodetic``).
+    """
+    x, y, z = ecef[:, 0], ecef[:, 1], ecef[:, 2]
+    p = np.sqrt(x * x + y * y)
+    zb, pb = z * WGS84_A, p * WGS84_B
+    rb = np.sqrt(zb * zb + pb * pb)
+    sb, cb = zb / rb, pb / rb
+    num = z + WGS84_EP2 * WGS84_B * sb ** 3
+    den = p - WGS84_E2 * WGS84_A * cb ** 3
+    rl = np.sqrt(num * num + den * den)
+    slat, clat = num / rl, den / rl
+    h = p * clat + z * slat - WGS84_A * np.sqrt(1.0 - WGS84_E2 * slat * slat)
+    normal = np.stack([clat * x / p, clat * y / p, slat], axis=-1)
+    return h, normal
+
+
+def polar_height_measurement(pos, rot, trans, frame: LocalFrame):
+    """h(x) and its position Jacobian for positions ``pos`` (n, 3) in the common frame
+    seen from radars with p_site = rot @ p + trans (rot (n, 3, 3) or (3, 3)).
+
+    Returns (z_pred (n, 3) = [slant range, azimuth, height], Hp (n, 3, 3) = dz/dp):
+        dr/dp_site = p_site / r ;  daz/dp_site = (n, -e, 0) / (e^2 + n^2) ;  dh/dp = R normal
+    """
+    ps = (rot @ pos[:, :, None])[:, :, 0] + trans
+    e, n, u = ps[:, 0], ps[:, 1], ps[:, 2]
+    g2 = e * e + n * n
+    r = np.sqrt(g2 + u * u)
+    jl = np.zeros((len(pos), 3, 3))
+    jl[:, 0, :] = ps / r[:, None]
+    jl[:, 1, 0] = n / g2
+    jl[:, 1, 1] = -e / g2
+    hp = jl @ rot
+    frot = frame.rotation
+    h, normal = height_and_normal(pos @ frot + frame.origin_ecef)
+    hp[:, 2, :] = normal @ frot.T
+    zp = np.stack([r, np.mod(np.arctan2(e, n), 2.0 * np.pi), h], axis=-1)
+    return zp, hp
+
+
+def pad_jacobian(hp):
+    """Position Jacobian (n, 3, 3) -> H (n, 3, 6) with zeros for the velocity."""
+    h = np.zeros((hp.shape[0], MEAS_DIM, STATE_DIM))
+    h[:, :, :3] = hp
+    return h
 
 
 class RadarMeasurementModel:
@@ -118,15 +226,8 @@ class RadarMeasurementModel:
 
     def predict_measurement(self, pos):
         """pos (n, 3) common ENU -> (z_pred (n, 3) = [r, az, h], H (n, 3, 6))."""
-        ps = self.to_site(pos)
-        r, az, _ = enu_to_polar(ps)
-        jac = np.zeros(pos.shape[:-1] + (MEAS_DIM, STATE_DIM))
-        jac[..., :2, :3] = polar_jacobian(ps) @ self.rot
-        lat, lon, h = ecef_to_geodetic(self.frame.enu_to_ecef(pos))
-        normal_ecef = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)],
-                               axis=-1)
-        jac[..., 2, :3] = normal_ecef @ self.frame.rotation.T
-        return np.stack([r, az, h], axis=-1), jac
+        zp, hp = polar_height_measurement(np.asarray(pos, float), self.rot, self.trans, self.frame)
+        return zp, pad_jacobian(hp)
 
     def measurement(self, range_m, azimuth_rad, altitude_m):
         """Plot columns -> (z (n, 3), R (n, 3, 3)); pseudo height where altitude is NaN."""
@@ -175,25 +276,34 @@ def innovation(z, z_pred):
 
 
 def innovation_stats(p, h, r_cov, nu):
-    """S = H P H' + R, and the squared Mahalanobis distance nu' S^-1 nu and ln det S."""
-    s = h @ p @ np.swapaxes(h, -1, -2) + r_cov
-    s_inv = np.linalg.inv(s)
-    d2 = np.einsum("...i,...ij,...j->...", nu, s_inv, nu)
-    _, logdet = np.linalg.slogdet(s)
-    return s, s_inv, d2, logdet
+    """S = H P H' + R, and the squared Mahalanobis distance nu' S^-1 nu and ln det S.
+
+    H acts on the position only (h[..., 3:] = 0), so S = Hp P_pos Hp' + R with 3x3 blocks.
+    """
+    hp = h[:, :, :3]
+    s = hp @ p[:, :3, :3] @ np.swapaxes(hp, 1, 2) + r_cov
+    s_inv, det = inv3(s)
+    d2 = (nu[:, None, :] @ s_inv @ nu[:, :, None])[:, 0, 0]
+    return s, s_inv, d2, np.log(det)
 
 
-def update(x, p, nu, h, r_cov):
+def update(x, p, nu, h, r_cov, s_inv=None):
     """Batched EKF update. Returns (x_post, P_post, nis).
 
     K = P H' S^-1 ;  x+ = x + K nu ;  P+ = (I - K H) P (I - K H)' + K R K'  (Joseph form).
+    H acts on the position only; ``s_inv`` may be passed when S^-1 is already known.
     """
-    s, s_inv, d2, _ = innovation_stats(p, h, r_cov, nu)
-    ht = np.swapaxes(h, -1, -2)
-    k = p @ ht @ s_inv
-    xu = x + np.einsum("...ij,...j->...i", k, nu)
-    ikh = np.eye(STATE_DIM) - k @ h
-    pu = ikh @ p @ np.swapaxes(ikh, -1, -2) + k @ r_cov @ np.swapaxes(k, -1, -2)
+    hp = h[:, :, :3]
+    pht = p[:, :, :3] @ np.swapaxes(hp, 1, 2)                  # P H'  (n, 6, 3)
+    if s_inv is None:
+        s_inv, _ = inv3(hp @ pht[:, :3, :] + r_cov)
+    k = pht @ s_inv
+    xu = x + (k @ nu[:, :, None])[:, :, 0]
+    ikh = np.broadcast_to(np.eye(STATE_DIM), p.shape).copy()
+    ikh[:, :, :3] -= k @ hp
+    kt = np.swapaxes(k, 1, 2)
+    pu = ikh @ p @ np.swapaxes(ikh, 1, 2) + k @ r_cov @ kt
+    d2 = (nu[:, None, :] @ s_inv @ nu[:, :, None])[:, 0, 0]
     return xu, pu, d2
 
 
@@ -243,19 +353,16 @@ class MultiRadarModel:
         self.scan_period = np.array([s.scan_period_s for s in sites])
 
     def to_site(self, pos, radar):
-        return np.einsum("nij,nj->ni", self.rot[radar], pos) + self.trans[radar]
+        return (self.rot[radar] @ pos[:, :, None])[:, :, 0] + self.trans[radar]
 
     def predict_measurement(self, pos, radar):
         """pos (n, 3) common ENU, radar (n,) -> (z_pred (n, 3) = [r, az, h], H (n, 3, 6))."""
-        ps = self.to_site(pos, radar)
-        r, az, _ = enu_to_polar(ps)
-        jac = np.zeros((len(pos), MEAS_DIM, STATE_DIM))
-        jac[:, :2, :3] = polar_jacobian(ps) @ self.rot[radar]
-        lat, lon, h = ecef_to_geodetic(self.frame.enu_to_ecef(pos))
-        normal_ecef = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)],
-                               axis=-1)
-        jac[:, 2, :3] = normal_ecef @ self.frame.rotation.T
-        return np.stack([r, az, h], axis=-1), jac
+        zp, hp = self.predict_measurement_pos(pos, radar)
+        return zp, pad_jacobian(hp)
+
+    def predict_measurement_pos(self, pos, radar):
+        """As ``predict_measurement`` with the position Jacobian only, Hp (n, 3, 3)."""
+        return polar_height_measurement(pos, self.rot[radar], self.trans[radar], self.frame)
 
     def measurement(self, range_m, azimuth_rad, altitude_m, radar):
         """As ``RadarMeasurementModel.measurement`` with per-row radar."""
@@ -282,8 +389,8 @@ class MultiRadarModel:
         n = len(pos)
         x = np.zeros((n, STATE_DIM))
         x[:, :3] = pos
-        _, h = self.predict_measurement(pos, radar)
-        g = np.linalg.inv(h[:, :, :3])
+        _, hp = self.predict_measurement_pos(pos, radar)
+        g, _ = inv3(hp)
         p = np.zeros((n, STATE_DIM, STATE_DIM))
         p[:, :3, :3] = g @ r_cov @ np.swapaxes(g, -1, -2)
         p[:, 3, 3] = p[:, 4, 4] = self.params.init_speed_sigma_mps ** 2
