@@ -126,7 +126,13 @@ def main(argv=None):
                          positions=frame.ecef_to_enu(sc.true_ecef), biases=sc.true_biases,
                          estimate_gain=True, estimate_time=True)
             for m in methods:
-                r, _ = run_method(m, data, sc, bound, measure_memory=(seed == 0))
+                try:
+                    r, _ = run_method(m, data, sc, bound, measure_memory=(seed == 0))
+                except Exception as exc:     # one method's failure must not hide the others
+                    if tracemalloc.is_tracing():
+                        tracemalloc.stop()
+                    acc[m].setdefault("errors", []).append(f"seed {seed}: {type(exc).__name__}: {exc}")
+                    continue
                 a = acc[m]
                 a["z"] += r["z"]
                 a["seconds"].append(r["seconds"])
@@ -140,12 +146,13 @@ def main(argv=None):
             if seed == 0 and si == 0 and not args.no_hj and "parametric" in methods:
                 report["hooke_jeeves_vs_gauss_newton"] = hooke_jeeves_comparison(sc, args.hj_aircraft)
         report["scenarios"][name] = {
-            m: {"rms_error_over_crlb": float(np.sqrt(np.mean(np.square(a["z"])))) if a["z"] else None,
+            m: {"errors": a.get("errors", []),"rms_error_over_crlb": float(np.sqrt(np.mean(np.square(a["z"])))) if a["z"] else None,
                 "n_z": len(a["z"]), "max_abs_z": float(np.max(np.abs(a["z"]))) if a["z"] else None,
-                "mean_seconds": float(np.mean(a["seconds"])), "max_seconds": float(np.max(a["seconds"])),
+                "mean_seconds": float(np.mean(a["seconds"])) if a["seconds"] else None,
+                "max_seconds": float(np.max(a["seconds"])) if a["seconds"] else None,
                 "peak_mib_seed0": a["peak_mib"], "max_range_err_m": a["max_range_err_m"],
                 "max_azimuth_err_deg": a["max_azimuth_err_deg"],
-                "min_valid_radars": int(min(a["valid"]))} for m, a in acc.items()}
+                "min_valid_radars": int(min(a["valid"])) if a["valid"] else 0} for m, a in acc.items()}
     text = json.dumps(report, indent=1)
     print(text)
     if args.out:
