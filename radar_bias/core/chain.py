@@ -28,6 +28,7 @@ from radar_bias.core.model import PlotTable, RadarSite, validate_plots
 from radar_bias.core.tracking import FilterParams
 
 MODELS = ("cv", "adaptive")
+SMOOTHERS = ("manoeuvre", "filter")
 
 
 @dataclass
@@ -65,7 +66,11 @@ class TrackingConfig:
     pair_sample_s: float = 10.0             # time step of track-to-track comparison
     pair_min_samples: int = 3
     pair_min_fraction: float = 0.8          # of overlapping samples that must be in the gate
-    # memory / smoothing
+    # smoothing: "manoeuvre" = two-pass NIS-driven adaptive q (smoothing.manoeuvre_q_schedule),
+    # "filter" = the tracking filter's own model (cv or adaptive) forward, then RTS
+    smoother: str = "manoeuvre"
+    smoother_half_window: int = 4           # rows each side of the NIS window
+    # memory
     window_s: float = 3600.0
     max_range_m: float = 1.0e6
 
@@ -74,6 +79,8 @@ class TrackingConfig:
             if not cond:
                 raise ValueError(f"TrackingConfig: {why}")
         need(self.model in MODELS, f"model must be one of {MODELS}, not {self.model!r}")
+        need(self.smoother in SMOOTHERS, f"smoother must be one of {SMOOTHERS}, not {self.smoother!r}")
+        need(self.smoother_half_window >= 0, "smoother_half_window must be >= 0")
         for name in ("q_horizontal", "q_vertical", "altitude_sigma_m", "assumed_altitude_sigma_m",
                      "init_speed_sigma_mps", "init_vspeed_sigma_mps", "gate_chi2", "window_s",
                      "pair_sample_s", "max_speed_mps", "max_range_m", "max_latency_s"):

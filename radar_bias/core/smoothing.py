@@ -27,13 +27,13 @@ by a dt^2 / 8).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from radar_bias.core.geodesy import LocalFrame, ecef_to_geodetic, enu_to_polar
-from radar_bias.core.tracking import (STATE_DIM, RadarMeasurementModel, adapt_q_scale, cv_transition,
-                                      innovation, predict, update)
+from radar_bias.core.tracking import (MEAS_DIM, STATE_DIM, RadarMeasurementModel, adapt_q_scale,
+                                      cv_transition, innovation, predict, update)
 
 SMOOTH_BATCH_PLOTS = 40000   # bounds the memory of one batch of tracks (~35 MB)
 
@@ -99,38 +99,83 @@ def _polar_and_height(models, radar, enu, frame):
     return rng, az, h
 
 
-def _smooth_batch(model, params, t, z, r_cov, start, length):
-    """Forward EKF + RTS over a batch of tracks laid out contiguously in the plot arrays:
-    track j holds rows start[j] .. start[j] + length[j] - 1, in time order."""
+def _forward(model, params, t, z, r_cov, start, length, q_rows=None):
+    """Forward EKF over a batch of tracks laid out contiguously in the plot arrays (track j
+    holds rows start[j] .. start[j] + length[j] - 1, in time order), step k of every track
+    in one numpy operation. Process noise: the filter's own (CV or adaptive q) when
+    ``q_rows`` is None, else q x q_rows[row] on the prediction to each row.
+    Returns filtered (xf, pf), predicted (xp, pp) and the NIS of every row (1 at track starts)."""
     n = len(t)
     xf = np.zeros((n, STATE_DIM))
     pf = np.zeros((n, STATE_DIM, STATE_DIM))
     xp = np.zeros((n, STATE_DIM))
     pp = np.zeros((n, STATE_DIM, STATE_DIM))
-    fk = np.zeros((n, STATE_DIM, STATE_DIM))
-    rows = start.copy()
-    x0, p0 = model.initial_state(z[rows], r_cov[rows])
-    xf[rows], pf[rows] = x0, p0
+    nis_rows = np.full(n, float(MEAS_DIM))
+    x0, p0 = model.initial_state(z[start], r_cov[start])
+    xf[start], pf[start] = x0, p0
     nis_avg = np.ones(len(start))
     q_scale = np.ones(len(start))
     for k in range(1, int(length.max())):
         act = np.flatnonzero(length > k)
-        cur, prev = start[act] + k, start[act] + k - 1
+        cur = start[act] + k
+        prev = cur - 1
         dt = t[cur] - t[prev]
-        x_pred, p_pred = predict(xf[prev], pf[prev], dt, params, q_scale[act])
+        q = q_scale[act] if q_rows is None else q_rows[cur]
+        x_pred, p_pred = predict(xf[prev], pf[prev], dt, params, q)
         zp, h = model.predict_measurement(x_pred[:, :3])
         xu, pu, nis = update(x_pred, p_pred, innovation(z[cur], zp), h, r_cov[cur])
-        nis_avg[act], q_scale[act] = adapt_q_scale(nis_avg[act], nis, params)
-        xp[cur], pp[cur], fk[cur] = x_pred, p_pred, cv_transition(dt)
+        if q_rows is None:
+            nis_avg[act], q_scale[act] = adapt_q_scale(nis_avg[act], nis, params)
+        xp[cur], pp[cur], nis_rows[cur] = x_pred, p_pred, nis
         xf[cur], pf[cur] = xu, pu
+    return xf, pf, xp, pp, nis_rows
+
+
+def _rts(t, xf, pf, xp, pp, start, length):
+    """Rauch-Tung-Striebel backward pass over the batch laid out as in ``_forward``."""
     xs, ps = xf.copy(), pf.copy()
     for k in range(int(length.max()) - 2, -1, -1):
         act = np.flatnonzero(length > k + 1)
-        cur, nxt = start[act] + k, start[act] + k + 1
-        g = pf[cur] @ np.swapaxes(fk[nxt], -1, -2) @ np.linalg.inv(pp[nxt])
-        xs[cur] = xf[cur] + np.einsum("nij,nj->ni", g, xs[nxt] - xp[nxt])
+        cur = start[act] + k
+        nxt = cur + 1
+        g = pf[cur] @ np.swapaxes(cv_transition(t[nxt] - t[cur]), 1, 2) @ np.linalg.inv(pp[nxt])
+        xs[cur] = xf[cur] + (g @ (xs[nxt] - xp[nxt])[:, :, None])[:, :, 0]
         ps[cur] = pf[cur] + g @ (ps[nxt] - pp[nxt]) @ np.swapaxes(g, -1, -2)
     return xs, ps
+
+
+def manoeuvre_q_schedule(nis, start, length, half_window, q_scale_max):
+    """Non-causal process-noise factor per row from the NIS of a forward CV pass.
+
+    Over the centred window of +-``half_window`` rows of the same track,
+        m_k = mean(NIS) / dim z ,   q_k = clip(m_k, 1, q_scale_max) ** 2
+    (the adaptive rule of ``tracking.adapt_q_scale``, but seeing the innovations after row k
+    too, so the noise rises at the onset of a manoeuvre and not a few scans late). Under
+    constant velocity E[NIS] = dim z, so m_k ~ 1 and the schedule stays at 1. Vectorised
+    with cumulative sums; windows are clipped to their own track.
+    """
+    n = len(nis)
+    track_of_row = np.repeat(np.arange(len(start)), length)
+    lo_t = start[track_of_row]
+    hi_t = lo_t + length[track_of_row] - 1
+    rows = np.arange(n)
+    lo = np.maximum(rows - half_window, lo_t)
+    hi = np.minimum(rows + half_window, hi_t)
+    csum = np.r_[0.0, np.cumsum(nis)]
+    mean = (csum[hi + 1] - csum[lo]) / (hi - lo + 1) / MEAS_DIM
+    return np.clip(mean, 1.0, q_scale_max) ** 2
+
+
+def _smooth_batch(model, params, t, z, r_cov, start, length, smoother="manoeuvre", half_window=2):
+    """Fixed-interval smoothing of a batch of tracks (see ``smooth_tracks``)."""
+    if smoother == "manoeuvre":
+        cv = replace(params, model="cv")
+        *_, nis = _forward(model, cv, t, z, r_cov, start, length)
+        q_rows = manoeuvre_q_schedule(nis, start, length, half_window, params.q_scale_max)
+        xf, pf, xp, pp, _ = _forward(model, cv, t, z, r_cov, start, length, q_rows)
+    else:
+        xf, pf, xp, pp, _ = _forward(model, params, t, z, r_cov, start, length)
+    return _rts(t, xf, pf, xp, pp, start, length)
 
 
 def smooth_tracks(data, config) -> SmoothedTracks:
@@ -161,7 +206,8 @@ def smooth_tracks(data, config) -> SmoothedTracks:
                 lo, hi = starts[tb[0]], starts[tb[-1]] + lengths[tb[-1]]
                 rows = order[lo:hi]
                 z, r_cov = m.measurement(p.range_m[rows], p.azimuth_rad[rows], p.altitude_m[rows])
-                xs, ps = _smooth_batch(m, params, t[lo:hi], z, r_cov, starts[tb] - lo, lengths[tb])
+                xs, ps = _smooth_batch(m, params, t[lo:hi], z, r_cov, starts[tb] - lo, lengths[tb],
+                                       config.smoother, config.smoother_half_window)
                 enu[lo:hi], vel[lo:hi], cov[lo:hi] = xs[:, :3], xs[:, 3:], ps[:, :3, :3]
     rng, az, h = _polar_and_height(models, radar, enu, data.frame)
     return SmoothedTracks(track_id=tid, radar=radar, aircraft_id=data.aircraft_id[order], time_s=t,

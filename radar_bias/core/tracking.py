@@ -27,7 +27,9 @@ ENU frame is related to the common frame by p_site = R p + t,
     H    = [d(r, az)/dp_site @ R ; normal(p)^T]  padded with zeros for the velocity.
 
 Plots without altitude (primary radars) get a pseudo-measurement of height
-``assumed_altitude_m`` with a large sigma, which keeps the unobservable height bounded
+h_p = min(``assumed_altitude_m``, site height + r / 2) with sigma
+min(``assumed_altitude_sigma_m``, (h_p - site height) / 2 + 300 m) (near the radar the beam
+cannot put the target high, and a loose height there would wreck the geometry), which keeps the unobservable height bounded
 while range and azimuth carry the information. The azimuth innovation is wrapped to
 [-pi, pi).
 
@@ -239,7 +241,10 @@ class RadarMeasurementModel:
         r = np.zeros(z.shape[:-1] + (MEAS_DIM, MEAS_DIM))
         r[..., 0, 0] = self.site.range_sigma_m ** 2
         r[..., 1, 1] = self.site.azimuth_sigma_rad ** 2
-        r[..., 2, 2] = np.where(has_alt, p.altitude_sigma_m ** 2, p.assumed_altitude_sigma_m ** 2)
+        # the beam cannot put the target much higher than about half its range: the pseudo
+        # height's sigma shrinks with it (near the radar a loose height wrecks the geometry)
+        pseudo_sigma = np.minimum(p.assumed_altitude_sigma_m, 0.5 * (pseudo - self.site.height_m) + 300.0)
+        r[..., 2, 2] = np.where(has_alt, p.altitude_sigma_m ** 2, pseudo_sigma ** 2)
         return z, r
 
     def plot_positions(self, z):
@@ -303,6 +308,9 @@ def update(x, p, nu, h, r_cov, s_inv=None):
     ikh[:, :, :3] -= k @ hp
     kt = np.swapaxes(k, 1, 2)
     pu = ikh @ p @ np.swapaxes(ikh, 1, 2) + k @ r_cov @ kt
+    # exact symmetry: the block-form prediction reads only the upper blocks, so rounding
+    # asymmetry would otherwise accumulate over hundreds of scans
+    pu = 0.5 * (pu + np.swapaxes(pu, 1, 2))
     d2 = (nu[:, None, :] @ s_inv @ nu[:, :, None])[:, 0, 0]
     return xu, pu, d2
 
@@ -373,7 +381,9 @@ class MultiRadarModel:
         r = np.zeros((len(z), MEAS_DIM, MEAS_DIM))
         r[:, 0, 0] = self.range_var[radar]
         r[:, 1, 1] = self.azimuth_var[radar]
-        r[:, 2, 2] = np.where(has_alt, p.altitude_sigma_m ** 2, p.assumed_altitude_sigma_m ** 2)
+        pseudo_sigma = np.minimum(p.assumed_altitude_sigma_m,
+                                  0.5 * (pseudo - self.site_height[radar]) + 300.0)
+        r[:, 2, 2] = np.where(has_alt, p.altitude_sigma_m ** 2, pseudo_sigma ** 2)
         return z, r
 
     def plot_positions(self, z, radar):
