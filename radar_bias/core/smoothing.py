@@ -217,38 +217,56 @@ def smooth_tracks(data, config) -> SmoothedTracks:
 
 def smooth_track_filterpy(site, frame, time_s, range_m, azimuth_rad, altitude_m, config):
     """Reference: one track through filterpy's ExtendedKalmanFilter and
-    KalmanFilter.rts_smoother with the same model. Returns (xs (n, 6), Ps (n, 6, 6))."""
+    KalmanFilter.rts_smoother with the same model and smoother (``config.smoother``: for
+    "manoeuvre" a first CV pass gives the NIS, ``manoeuvre_q_schedule`` the q factors of the
+    second pass). Returns (xs (n, 6), Ps (n, 6, 6))."""
     from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+
+    from radar_bias.core.tracking import cv_process_noise
 
     params = config.filter_params()
     model = RadarMeasurementModel(site, frame, params)
     z, r_cov = model.measurement(np.asarray(range_m, float), np.asarray(azimuth_rad, float),
                                  np.asarray(altitude_m, float))
-    x0, p0 = model.initial_state(z[:1], r_cov[:1])
-    ekf = ExtendedKalmanFilter(dim_x=STATE_DIM, dim_z=3)
-    ekf.x, ekf.P = x0[0].copy(), p0[0].copy()
+    n = len(time_s)
     hx = lambda x: model.predict_measurement(x[None, :3])[0][0]
     hjac = lambda x: model.predict_measurement(x[None, :3])[1][0]
 
     def residual(a, b):
         return innovation(np.asarray(a, float)[None], np.asarray(b, float)[None])[0]
 
-    n = len(time_s)
-    xs, ps = [ekf.x.copy()], [ekf.P.copy()]
-    fs, qs = [np.eye(STATE_DIM)], [np.zeros((STATE_DIM, STATE_DIM))]
-    nis_avg, q_scale = np.ones(1), np.ones(1)
-    from radar_bias.core.tracking import cv_process_noise
-    for k in range(1, n):
-        dt = time_s[k] - time_s[k - 1]
-        ekf.F = cv_transition(np.array([dt]))[0]
-        ekf.Q = cv_process_noise(np.array([dt]), params.q_horizontal, params.q_vertical, q_scale)[0]
-        ekf.predict()
-        ekf.update(z[k], hjac, hx, R=r_cov[k], residual=residual)
-        nis = float(ekf.y @ np.linalg.solve(ekf.S, ekf.y))
-        nis_avg, q_scale = adapt_q_scale(nis_avg, np.array([nis]), params)
-        xs.append(ekf.x.copy()); ps.append(ekf.P.copy()); fs.append(ekf.F.copy()); qs.append(ekf.Q.copy())
+    def run(prm, q_rows=None):
+        x0, p0 = model.initial_state(z[:1], r_cov[:1])
+        ekf = ExtendedKalmanFilter(dim_x=STATE_DIM, dim_z=3)
+        ekf.x, ekf.P = x0[0].copy(), p0[0].copy()
+        xs, ps = [ekf.x.copy()], [ekf.P.copy()]
+        fs, qs = [np.eye(STATE_DIM)], [np.zeros((STATE_DIM, STATE_DIM))]
+        nis_rows = [float(MEAS_DIM)]
+        nis_avg, q_scale = np.ones(1), np.ones(1)
+        for k in range(1, n):
+            dt = time_s[k] - time_s[k - 1]
+            q = q_scale if q_rows is None else q_rows[k:k + 1]
+            ekf.F = cv_transition(np.array([dt]))[0]
+            ekf.Q = cv_process_noise(np.array([dt]), prm.q_horizontal, prm.q_vertical, q)[0]
+            ekf.predict()
+            ekf.update(z[k], hjac, hx, R=r_cov[k], residual=residual)
+            nis = float(ekf.y @ np.linalg.solve(ekf.S, ekf.y))
+            if q_rows is None:
+                nis_avg, q_scale = adapt_q_scale(nis_avg, np.array([nis]), prm)
+            nis_rows.append(nis)
+            xs.append(ekf.x.copy()); ps.append(ekf.P.copy()); fs.append(ekf.F.copy()); qs.append(ekf.Q.copy())
+        return np.array(xs), np.array(ps), np.array(fs), np.array(qs), np.array(nis_rows)
+
+    if config.smoother == "manoeuvre":
+        cv = replace(params, model="cv")
+        nis = run(cv)[4]
+        q_rows = manoeuvre_q_schedule(nis, np.array([0]), np.array([n]), config.smoother_half_window,
+                                      params.q_scale_max)
+        xs, ps, fs, qs, _ = run(cv, q_rows)
+    else:
+        xs, ps, fs, qs, _ = run(params)
     kf = KalmanFilter(dim_x=STATE_DIM, dim_z=3)
-    xsm, psm, _, _ = kf.rts_smoother(np.array(xs), np.array(ps), np.array(fs), np.array(qs))
+    xsm, psm, _, _ = kf.rts_smoother(xs, ps, fs, qs)
     return xsm, psm
 
 
