@@ -5,10 +5,18 @@ same scenario with 10x the aircraft, addresses stripped; quality scores against 
 Baseline in the same run: filterpy's ExtendedKalmanFilter stepped per plot (the reference
 filter equations, no association) over the first tracks of the default scenario.
 
-Usage: PYTHONPATH=. python bench/bench_tracking.py [--dense-duration 600] [--paris]
+Speed is CPU time of this process (time.process_time: one core, BLAS/OpenMP limited to one
+thread below; wall time is reported too, it depends on the machine's other load).
+
+Usage: PYTHONPATH=. taskset -c 0 python bench/bench_tracking.py [--dense-duration 600] [--no-paris]
 Prints one JSON document.
 """
 from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 
 import argparse
 import copy
@@ -33,10 +41,10 @@ def run(sim, label, cfg):
     span = float(sim.end_time_s - sim.start_time_s) + 60.0
     cfg = TrackingConfig(**{**cfg.__dict__, "window_s": max(cfg.window_s, span)})
     chain = TrackingChain(sim.sites, cfg)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     chain.add(plots.select(order))
     chain.flush()
-    t_track = time.perf_counter() - t0
+    t_track, c_track = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     data = chain.result()
     t_cross = time.perf_counter() - t0
@@ -46,7 +54,8 @@ def run(sim, label, cfg):
     n = len(plots)
     out = {"scenario": label, "plots": n, "aircraft": int(sim.aircraft_address.shape[0]),
            "duration_s": float(sim.end_time_s - sim.start_time_s),
-           "association_filtering_s": t_track, "plots_per_s": n / t_track,
+           "association_filtering_cpu_s": c_track, "plots_per_s": n / c_track,
+           "association_filtering_wall_s": t_track, "plots_per_s_wall": n / t_track,
            "crossradar_s": t_cross, "smoothing_s": t_smooth, "rejected": data.rejected,
            "association": score_association(data), "crossradar": score_crossradar(data)}
     if sim.bias_field is None:
@@ -56,16 +65,17 @@ def run(sim, label, cfg):
 
 
 def filterpy_baseline(sim, data, cfg, max_plots=3000):
-    """plots/s of filterpy's per-plot EKF + RTS on the longest tracks (reference equations)."""
+    """plots/s (CPU) of filterpy's per-plot EKF + RTS (same model and smoother as the chain:
+    two forward passes + RTS for the manoeuvre smoother) on the first tracks."""
     p = data.plots
     done, t = 0, 0.0
     for tid in np.unique(data.track_id[data.track_id >= 0]):
         rows = np.flatnonzero(data.track_id == tid)
         r = int(p.radar[rows[0]])
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         smooth_track_filterpy(sim.sites[r], data.frame, p.time_s[rows], p.range_m[rows],
                               p.azimuth_rad[rows], p.altitude_m[rows], cfg)
-        t += time.perf_counter() - t0
+        t += time.process_time() - t0
         done += len(rows)
         if done >= max_plots:
             break
@@ -75,10 +85,11 @@ def filterpy_baseline(sim, data, cfg, max_plots=3000):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--dense-duration", type=float, default=600.0)
-    ap.add_argument("--paris", action="store_true")
+    ap.add_argument("--no-paris", action="store_true", help="skip the paris-adsb scenario")
     args = ap.parse_args(argv)
     cfg = TrackingConfig()
-    result = {"config": {"model": cfg.model, "chunks_per_scan": cfg.chunks_per_scan}}
+    result = {"config": {"model": cfg.model, "smoother": cfg.smoother, "chunks_per_scan": cfg.chunks_per_scan,
+                         "cpu_affinity": sorted(os.sched_getaffinity(0))}}
     base = load_scenario("config/scenarios/default.yaml")
     sim = simulate(base, seed=1)
     result["default"], data = run(sim, "default.yaml", cfg)
@@ -91,7 +102,10 @@ def main(argv=None):
     result["dense_10x"], _ = run(sim, f"default.yaml x10 aircraft, {args.dense_duration:.0f} s", cfg)
     result["cost_per_plot_ratio_dense_over_default"] = (result["default"]["plots_per_s"]
                                                         / result["dense_10x"]["plots_per_s"])
-    if args.paris:
+    b = result["baseline_filterpy_ekf_rts"]["plots_per_s"]
+    result["speedup_over_filterpy"] = {"default": result["default"]["plots_per_s"] / b,
+                                       "dense_10x": result["dense_10x"]["plots_per_s"] / b}
+    if not args.no_paris:
         sim = simulate(load_scenario("config/scenarios/paris-adsb.yaml"), seed=1)
         result["paris_adsb"], _ = run(sim, "paris-adsb.yaml", cfg)
     result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
