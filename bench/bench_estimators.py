@@ -51,13 +51,13 @@ def truth_of(sc, relative_time):
 
 def run_method(method, data, sc, bound, measure_memory=False):
     est = make_estimator(method, params_for(method))
-    if measure_memory:
-        tracemalloc.start()
     t0 = time.perf_counter()
     res = est.estimate(data)
     sec = time.perf_counter() - t0
     peak = None
-    if measure_memory:
+    if measure_memory:   # a second, traced run: tracemalloc slows numpy code, so not timed
+        tracemalloc.start()
+        est.estimate(data)
         peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
         tracemalloc.stop()
     cfg = est.config
