@@ -487,3 +487,123 @@ def correction_error(sites, plots, aircraft_id, frame, estimated, truth_biases,
 
 def _row_bias(radar_id, row) -> RadarBias:
     return RadarBias(radar_id, float(row[0]), float(row[1]), float(row[2]), float(row[3]), True)
+
+
+# --------------------------------------------------------------------------- recorded pipeline
+
+ESTIMATES_TOPIC = "/bias/estimates"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
+
+@dataclass
+class EstimateHistory:
+    """The /bias/estimates messages of a recording, in time order."""
+
+    time_s: np.ndarray          # (k,) header stamp of each message
+    method: list                # (k,) method of each message
+    biases: list                # (k,) list of RadarBias per message
+
+    def __len__(self):
+        return len(self.time_s)
+
+    def final(self) -> list:
+        """Per radar the last valid estimate (what the corrector applies at the end);
+        radars never valid: their last message's entry."""
+        out = {}
+        for biases in self.biases:
+            for b in biases:
+                if b.valid or b.radar_id not in out or not out[b.radar_id].valid:
+                    out[b.radar_id] = b
+        return list(out.values())
+
+    def series(self, radar_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(values (k, m, 4), sigmas (k, m, 4), valid (k, m)) in ``radar_ids`` order; NaN
+        where a message has no entry for a radar."""
+        k, m = len(self.time_s), len(radar_ids)
+        vals = np.full((k, m, 4), np.nan)
+        sig = np.full((k, m, 4), np.nan)
+        valid = np.zeros((k, m), bool)
+        index = {r: i for i, r in enumerate(radar_ids)}
+        for n, biases in enumerate(self.biases):
+            for b in biases:
+                i = index.get(b.radar_id)
+                if i is None:
+                    continue
+                vals[n, i] = b.vector()
+                sig[n, i] = np.sqrt(np.maximum(np.diag(b.covariance), 0.0))
+                valid[n, i] = b.valid
+        return vals, sig, valid
+
+
+@dataclass
+class PipelineRecord:
+    """What ``radar-bias pipeline --record`` wrote: estimates over time, corrected plots
+    (radar index into ``sites``), and the number of /diagnostics messages."""
+
+    estimates: EstimateHistory
+    corrected: object           # PlotTable
+    diagnostics: int
+    topics: dict                # topic -> message count
+
+
+def read_record(path, sites) -> PipelineRecord:
+    """Read a pipeline recording (rosbag2 directory) against the radars ``sites``."""
+    from radar_bias.core.bagio import (BIAS_ARRAY, PLOT_BATCH, iter_raw, msg_to_biases,
+                                       msg_to_plots, stamp_to_s, typestore)
+    from radar_bias.core.model import PlotTable
+    store = typestore()
+    index = {s.radar_id: i for i, s in enumerate(sites)}
+    times, methods, biases, parts = [], [], [], []
+    counts = {}
+    diagnostics = 0
+    for topic, msgtype, _, raw in iter_raw(path):
+        counts[topic] = counts.get(topic, 0) + 1
+        if topic == ESTIMATES_TOPIC and msgtype == BIAS_ARRAY:
+            msg = store.deserialize_cdr(raw, msgtype)
+            times.append(stamp_to_s(msg.header.stamp))
+            methods.append(msg.method)
+            biases.append(msg_to_biases(msg))
+        elif msgtype == PLOT_BATCH and topic.endswith("/plots_corrected"):
+            msg = store.deserialize_cdr(raw, msgtype)
+            if msg.radar_id in index:
+                parts.append(msg_to_plots(msg, index[msg.radar_id]))
+        elif topic == DIAGNOSTICS_TOPIC:
+            diagnostics += 1
+    order = np.argsort(np.asarray(times, float), kind="stable")
+    history = EstimateHistory(np.asarray(times, float)[order], [methods[i] for i in order],
+                              [biases[i] for i in order])
+    corrected = PlotTable.concat(parts) if parts else PlotTable.empty()
+    if len(corrected):
+        corrected = corrected.select(np.lexsort((corrected.time_s, corrected.radar)))
+    return PipelineRecord(history, corrected, diagnostics, counts)
+
+
+def match_plots(raw, corrected, max_time_s: float = 1.0, max_shift_m: float = 1500.0) -> np.ndarray:
+    """For each corrected plot, the row of ``raw`` it came from (-1 if none): nearest raw
+    plot of the same radar in (time, horizontal position), where a correction moves a plot
+    by less than ``max_time_s`` and ``max_shift_m``. Two plots of one radar that close in
+    both are one aircraft, so the match is unique in practice."""
+    from scipy.spatial import cKDTree
+    out = np.full(len(corrected), -1, np.int64)
+
+    def features(t):
+        # the polar position as a planar point: robust to the 0/2pi wrap of azimuth
+        x = t.range_m * np.sin(t.azimuth_rad) / max_shift_m
+        y = t.range_m * np.cos(t.azimuth_rad) / max_shift_m
+        return np.column_stack([t.time_s / max_time_s, x, y])
+
+    for i in np.unique(corrected.radar):
+        rr = np.flatnonzero(raw.radar == i)
+        cr = np.flatnonzero(corrected.radar == i)
+        if len(rr) == 0:
+            continue
+        f_raw = features(raw.select(rr))
+        f_cor = features(corrected.select(cr))
+        ok = np.all(np.isfinite(f_cor), axis=1)
+        good_raw = np.all(np.isfinite(f_raw), axis=1)
+        tree = cKDTree(f_raw[good_raw])
+        dist, k = tree.query(f_cor[ok], distance_upper_bound=np.sqrt(3.0))
+        hit = np.isfinite(dist)
+        rows = np.flatnonzero(ok)[hit]
+        out[cr[rows]] = rr[np.flatnonzero(good_raw)[k[hit]]]
+    return out
