@@ -92,3 +92,41 @@ def message_class(msgtype: str):
 
     pkg, kind, name = msgtype.split("/")
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+# ---------------------------------------------------------------- internal track messages
+TRACK_PLOT_FIELDS = {"radar_index": "H", "time_s": "d", "range_m": "d", "azimuth_rad": "d",
+                     "altitude_m": "d", "target_address": "I", "track_number": "I",
+                     "track_id": "q", "east_m": "d", "north_m": "d", "up_m": "d"}
+TRACK_SMOOTHED_FIELDS = {"radar_index": "H", "time_s": "d", "range_m": "d", "azimuth_rad": "d",
+                         "altitude_m": "d", "target_address": "I", "track_number": "I",
+                         "track_id": "q", "aircraft_id": "q", "east_m": "d", "north_m": "d",
+                         "up_m": "d", "east_mps": "d", "north_mps": "d", "up_mps": "d",
+                         "position_covariance": "d", "smoothed_range_m": "d",
+                         "smoothed_azimuth_rad": "d", "smoothed_altitude_m": "d"}
+_NP.update({"H": np.uint16, "q": np.int64})
+
+
+def fill_arrays(msg, spec: dict, columns: dict):
+    """Set the array fields named in ``spec`` ({field: array code}) from numpy columns."""
+    for name, code in spec.items():
+        setattr(msg, name, _to_array(columns[name], code))
+    return msg
+
+
+def read_arrays(msg, spec: dict) -> dict:
+    """{field: numpy array} of the array fields in ``spec`` (copies)."""
+    return {name: np.frombuffer(getattr(msg, name), dtype=_NP[code]).copy()
+            if len(getattr(msg, name)) else np.zeros(0, _NP[code]) for name, code in spec.items()}
+
+
+def set_frame(msg, frame) -> None:
+    msg.frame_latitude_rad = float(frame.lat_rad)
+    msg.frame_longitude_rad = float(frame.lon_rad)
+    msg.frame_height_m = float(frame.height_m)
+
+
+def stamp_from_s(stamp, t: float) -> None:
+    sec = int(np.floor(t))
+    stamp.sec = sec
+    stamp.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)

@@ -1,0 +1,50 @@
+# Parameters of the live pipeline nodes (ROS parameter file: --ros-args --params-file).
+# Every parameter is declared by its node with a description and range; `radar-bias param
+# get NODE NAME` shows the value in force. Floats are written with a decimal point
+# (a ROS double parameter rejects an integer value).
+association:
+  ros__parameters:
+    max_batch_plots: 2000         # queued plots that trigger one chain step
+    max_delay_s: 0.2              # longest a queued plot waits [s, wall clock]
+    cross_radar_period_s: 5.0     # cross-radar association period [s, wall clock]
+    silence_scans: 3.0            # a radar is reported silent after this many scans
+    # tracking chain (core/chain.py TrackingConfig)
+    model: adaptive
+    q_horizontal: 1.0
+    q_vertical: 0.5
+    gate_chi2: 16.0
+    gate_q_scale: 1000.0
+    confirm_m: 3
+    confirm_n: 4
+    max_missed_scans: 3.0
+    max_latency_s: 30.0
+    max_range_offset_m: 500.0
+    max_azimuth_offset_rad: 0.008726646259971648   # 0.5 deg
+    max_time_offset_s: 0.5
+    window_s: 3600.0
+tracker:
+  ros__parameters:
+    window_s: 300.0               # smoothing window per track [s, data time]
+    lag_s: 60.0                   # rows become final this long behind their track's head
+    end_s: 60.0                   # a track silent this long is final
+    period_s: 1.0                 # smoothing period [s, wall clock]
+    model: adaptive
+    q_horizontal: 1.0
+    q_vertical: 0.5
+estimator:
+  ros__parameters:
+    method: least-squares         # parametric | geometric | nonparametric | least-squares | maximum-likelihood
+    period_s: 30.0                # estimation period [s, wall clock]
+    window_s: 3600.0              # sliding window of smoothed tracks [s, data time]
+    min_rows: 200
+    state_file: ""                # e.g. /var/lib/radar_bias/estimator-state.json
+corrector:
+  ros__parameters:
+    max_range_m: 1000000.0
+replay:
+  ros__parameters:
+    rate: 1.0
+    wait_subscribers: 1
+record:
+  ros__parameters:
+    storage: sqlite3

@@ -1,0 +1,254 @@
+"""``radar-bias pipeline --replay BAG --record OUT [--rate R] [--params config/pipeline.yaml]``
+
+Runs the live pipeline over a bag, every node as its own process (own process group):
+
+    replay -> /radar/<id>/plots -> association -> /tracks/plots, /tracks/aircraft
+           -> tracker -> /tracks/smoothed -> estimator -> /bias/estimates
+    /radar/<id>/plots + /bias/estimates -> corrector -> /radar/<id>/plots_corrected
+    record: /bias/estimates, every plots_corrected, /diagnostics -> OUT (rosbag2)
+
+Order: record, estimator, tracker, association and corrector start first; the replay
+waits until every plot topic has its two subscribers (association, corrector) and every
+recorded topic shows a publisher and a subscriber, then plays at ``--rate`` (1 = real
+time, 0 = as fast as possible). Each stage passes an end-of-stream marker on
+/pipeline/end once it has processed everything of its upstream (runtime.EndOfStream); the
+estimator's comes after its final estimate, and the recorder exits once it has written
+everything announced. Then the other nodes get SIGINT (then SIGTERM, then SIGKILL) and
+the command prints the final estimates. A node that exits early is reported with its name
+and exit code, and everything else is stopped; Ctrl-C stops every node. Node logs:
+``OUT.logs/<node>.log``.
+
+Environment: each run uses its own ``ROS_DOMAIN_ID`` unless the caller set one, and
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, so that runs on one machine do
+not hear each other or the network.
+
+Running nodes on different machines. The nodes talk over DDS only (topics, parameters
+and end markers), so any node can run on another host:
+
+* give every process the same ``ROS_DOMAIN_ID`` (e.g. ``export ROS_DOMAIN_ID=42``) and
+  ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` (the default LOCALHOST of ``scripts/run``
+  keeps traffic on the loopback interface);
+* discovery uses UDP multicast on the subnet; where multicast is blocked, list the other
+  hosts in ``ROS_STATIC_PEERS="hostA;hostB"`` (IP addresses or names, ``;``-separated) on
+  every machine; open UDP ports 7400 + 250 * domain and up (the RTPS ports) in firewalls;
+* start each node with its parameters, e.g. on host A ``scripts/run replay --ros-args
+  --params-file config/pipeline.yaml -p bag:=/data/x`` and on host B ``scripts/run
+  association --ros-args --params-file config/pipeline.yaml``; ``radar-bias param
+  get estimator method`` works from any host of the domain;
+* the clocks of the hosts do not matter to the estimates (plot times travel in the
+  messages); they matter to latency figures only.
+"""
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+NODES_BEFORE_REPLAY = ("record", "estimator", "tracker", "association", "corrector")
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser("pipeline", help="run the live node pipeline over a bag")
+    p.add_argument("--replay", required=True, metavar="BAG", help="bag to play")
+    p.add_argument("--record", required=True, metavar="OUT", help="rosbag2 directory to write")
+    p.add_argument("--rate", type=float, default=0.0,
+                   help="replay rate: 1 = real time, 0 = as fast as possible (default)")
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="ROS parameter file (default: config/pipeline.yaml of the package)")
+    p.add_argument("--method", default=None, help="estimator method (overrides the file)")
+    p.add_argument("--state-file", default=None, help="estimator state file")
+    p.add_argument("--timeout", type=float, default=0.0, help="give up after this many s (0 = never)")
+    p.add_argument("--storage", default="sqlite3", choices=("sqlite3", "mcap"))
+    p.set_defaults(func=run)
+    return p
+
+
+def default_params() -> str | None:
+    here = Path(__file__).resolve().parents[2] / "config" / "pipeline.yaml"
+    if here.is_file():
+        return str(here)
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        cand = Path(prefix) / "share" / "radar_bias" / "config" / "pipeline.yaml"
+        if prefix and cand.is_file():
+            return str(cand)
+    return None
+
+
+def pipeline_env(base=None) -> dict:
+    env = dict(os.environ if base is None else base)
+    if not env.get("ROS_DOMAIN_ID"):
+        # 1..101 are valid on every OS; keep clear of 0 (everyone's default)
+        env["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 101))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def bag_radar_ids(bag: str) -> list[str]:
+    from radar_bias.core.bagio import SITES_TOPIC, deserialize, iter_raw
+    for _, msgtype, _, raw in iter_raw(bag, [SITES_TOPIC]):
+        return [s.radar_id for s in deserialize(raw, msgtype).sites]
+    raise ValueError(f"{bag}: no /radar/sites message")
+
+
+def node_command(name: str, params_file: str | None, overrides: dict) -> list[str]:
+    cmd = [sys.executable, "-m", f"radar_bias.nodes.{name}", "--ros-args"]
+    if params_file:
+        cmd += ["--params-file", params_file]
+    for k, v in overrides.items():
+        if isinstance(v, (list, tuple)):
+            v = "[" + ",".join(f"'{x}'" for x in v) + "]"
+        elif isinstance(v, bool):
+            v = str(v).lower()
+        cmd += ["-p", f"{k}:={v}"]
+    return cmd
+
+
+class Supervisor:
+    """Node processes in their own process groups; everything is stopped on ``stop``."""
+
+    def __init__(self, env, log_dir: Path):
+        self.env, self.log_dir = env, log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs = {}
+
+    def start(self, name, cmd):
+        log = open(self.log_dir / f"{name}.log", "w")
+        self.logs[name] = log
+        self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
+                                            start_new_session=True)
+
+    def exited(self):
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self, grace_s: float = 5.0):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            alive = [p for p in self.procs.values() if p.poll() is None]
+            if not alive:
+                break
+            for p in alive:
+                try:
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + grace_s
+            while time.monotonic() < deadline and any(p.poll() is None for p in alive):
+                time.sleep(0.05)
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.wait()
+            try:   # children of a node (none expected) go with its group
+                os.killpg(p.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        for log in self.logs.values():
+            log.close()
+
+
+def run(args) -> int:
+    out = Path(args.record)
+    if out.exists():
+        print(f"pipeline: {out} exists", file=sys.stderr)
+        return 2
+    try:
+        radar_ids = bag_radar_ids(args.replay)
+    except (ValueError, OSError) as exc:
+        print(f"pipeline: {exc}", file=sys.stderr)
+        return 2
+    params = args.params or default_params()
+    env = pipeline_env()
+    log_dir = Path(str(out) + ".logs")
+    if log_dir.exists():
+        shutil.rmtree(log_dir)
+    log_dir.mkdir(parents=True)
+    corrected = [f"/radar/{r}/plots_corrected" for r in radar_ids]
+    topics = ["/bias/estimates", *corrected, "/diagnostics"]
+    overrides = {
+        "record": {"output": str(out), "topics": topics, "end_stages": ["estimator", "corrector"],
+                   "storage": args.storage},
+        "estimator": {},
+        "tracker": {}, "association": {}, "corrector": {"radar_ids": radar_ids},
+        "replay": {"bag": args.replay, "rate": float(args.rate), "wait_subscribers": 2,
+                   "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"],
+                   "exit_when_done": False},
+    }
+    if args.method:
+        overrides["estimator"]["method"] = args.method
+    if args.state_file:
+        overrides["estimator"]["state_file"] = args.state_file
+    sup = Supervisor(env, log_dir)
+    print(f"pipeline: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} "
+          f"ROS_AUTOMATIC_DISCOVERY_RANGE={env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, logs in {log_dir}",
+          flush=True)
+    interrupted = []
+    old_int = signal.signal(signal.SIGINT, lambda *_: interrupted.append(signal.SIGINT))
+    old_term = signal.signal(signal.SIGTERM, lambda *_: interrupted.append(signal.SIGTERM))
+    code = 0
+    t0 = time.monotonic()
+    try:
+        for name in NODES_BEFORE_REPLAY + ("replay",):
+            sup.start(name, node_command(name, params, overrides[name]))
+        while True:
+            if interrupted:
+                print("pipeline: interrupted; stopping every node", file=sys.stderr)
+                code = 130
+                break
+            done = sup.exited()
+            if "record" in done and done["record"] == 0:
+                break
+            crashed = {n: c for n, c in done.items()}
+            if crashed:
+                for n, c in crashed.items():
+                    print(f"pipeline: node {n} exited with code {c} (log {log_dir / (n + '.log')})",
+                          file=sys.stderr)
+                    _tail(log_dir / f"{n}.log")
+                code = 1
+                break
+            if args.timeout and time.monotonic() - t0 > args.timeout:
+                print(f"pipeline: timeout after {args.timeout} s", file=sys.stderr)
+                code = 124
+                break
+            time.sleep(0.1)
+    finally:
+        sup.stop()
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+    if code == 0:
+        print(f"pipeline: done in {time.monotonic() - t0:.1f} s, recorded {out}")
+        _print_final(out)
+    return code
+
+
+def _tail(path: Path, lines: int = 15):
+    try:
+        text = path.read_text(errors="replace").splitlines()[-lines:]
+    except OSError:
+        return
+    for line in text:
+        print(f"    {line}", file=sys.stderr)
+
+
+def final_estimates(bag) -> tuple[str, list]:
+    """(method, [RadarBias]) of the last /bias/estimates message of a recorded bag."""
+    from radar_bias.core.bagio import deserialize, iter_raw, msg_to_biases
+    last = None
+    for _, msgtype, _, raw in iter_raw(bag, ["/bias/estimates"]):
+        last = deserialize(raw, msgtype)
+    if last is None:
+        return "", []
+    return last.method, msg_to_biases(last)
+
+
+def _print_final(out):
+    import numpy as np
+    method, biases = final_estimates(out)
+    print(f"final estimates ({method}):")
+    for b in biases:
+        print(f"  {b.radar_id:<12} valid={str(b.valid):<5} range_offset_m={b.range_offset_m:9.2f} "
+              f"range_gain={b.range_gain:10.3e} azimuth_offset_deg={np.degrees(b.azimuth_offset_rad):9.5f} "
+              f"time_offset_s={b.time_offset_s:8.4f}")

@@ -1,0 +1,280 @@
+"""association: per-radar plot -> track and cross-radar association of the live plot streams.
+
+Learns the radars from ``/radar/sites`` (latched) or from the ``sites`` parameter (one
+string per radar: ``id,lat_deg,lon_deg,height_m,range_sigma_m,azimuth_sigma_rad,
+scan_period_s,reports_altitude``), subscribes to every ``/radar/<id>/plots`` and runs the
+core ``StreamingChain`` (core/stream.py). Publishes
+
+* ``/tracks/plots`` (TrackPlots): every processed plot with its per-radar track id and
+  filtered position, as soon as its chunk is complete;
+* ``/tracks/aircraft`` (TrackAircraft, latched): every ``cross_radar_period_s`` the
+  cross-radar association of the window (confirmed track -> aircraft label).
+
+A PlotBatch callback only checks and queues the batch (``core.intake.PlotIntake``: unequal
+lengths, unknown radar, duplicates, time going backwards); the queue goes through the chain
+in one call once it holds ``max_batch_plots`` plots or is ``max_delay_s`` old, so the
+executor is never blocked for long and the numpy work is done on batches, not on 5-plot
+sectors (the chain's result does not depend on how plots are batched).
+Diagnostics: received batches/plots per second, rejected plots by reason, silent radars.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import fields
+
+import numpy as np
+from rclpy.node import Node
+
+from radar_bias.core.chain import TrackingConfig
+from radar_bias.core.intake import PlotIntake
+from radar_bias.core.model import PlotTable, RadarSite
+from radar_bias.nodes import convert, qos
+from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
+from radar_bias.nodes.params import (TRACKING_DOC, TRACKING_READ_ONLY, ParameterGuard, declare,
+                                     declare_config)
+from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias_msgs.msg import PlotBatch, RadarSiteArray, TrackAircraft, TrackPlots
+
+NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "silence_scans",
+               "diagnostics_period_s")
+
+
+def sites_from_strings(items) -> list[RadarSite]:
+    """Parse the ``sites`` parameter (module docstring); raises ValueError with the reason."""
+    out = []
+    for s in items:
+        parts = [p.strip() for p in s.split(",")]
+        if len(parts) != 8:
+            raise ValueError(f"site {s!r}: need 8 comma-separated fields")
+        out.append(RadarSite(parts[0], *map(float, parts[1:7]),
+                             reports_altitude=parts[7].lower() in ("1", "true", "yes")))
+    return out
+
+
+def check_node_params(v: dict) -> None:
+    if not v["max_batch_plots"] >= 1:
+        raise ValueError("max_batch_plots must be >= 1")
+    for k in ("max_delay_s", "cross_radar_period_s", "silence_scans", "diagnostics_period_s"):
+        if not (np.isfinite(v[k]) and v[k] > 0):
+            raise ValueError(f"{k} must be finite and > 0")
+
+
+class Association(Node):
+    def __init__(self):
+        super().__init__("association")
+        p = {}
+        p["sites"] = declare(self, "sites", [], "radars as 'id,lat,lon,h,range_sigma,az_sigma_rad,"
+                             "scan_s,alt'; empty = learn them from /radar/sites", read_only=True)
+        p["max_batch_plots"] = declare(self, "max_batch_plots", 2000,
+                                       "queued plots that trigger a chain step", value_range=(1, 10**7))
+        p["max_delay_s"] = declare(self, "max_delay_s", 0.2, "longest a queued plot waits [s, wall]",
+                                   value_range=(1e-3, 60.0))
+        p["cross_radar_period_s"] = declare(self, "cross_radar_period_s", 5.0,
+                                            "period of the cross-radar association [s, wall]",
+                                            value_range=(0.01, 3600.0))
+        p["silence_scans"] = declare(self, "silence_scans", 3.0,
+                                     "a radar is silent after this many scan periods without a batch",
+                                     value_range=(1.0, 1000.0))
+        p["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 1.0,
+                                            "diagnostics period [s]", value_range=(0.05, 3600.0))
+        self.p = p
+        self.tracking = declare_config(self, TrackingConfig, docs=TRACKING_DOC,
+                                       read_only=TRACKING_READ_ONLY)
+        self.config = TrackingConfig(**self.tracking).validate()
+        self.guard = ParameterGuard(self, self._check, self._apply)
+        self.chain = None
+        self.intake = None
+        self.pending = []
+        self.pending_plots = 0
+        self.pending_since = None
+        self.received = {}            # topic -> messages
+        self.plots_in = 0
+        self.published = {qos.TRACK_PLOTS_TOPIC: 0, qos.TRACK_AIRCRAFT_TOPIC: 0}
+        self.process_seconds = 0.0
+        self.diag = Diagnostics(self, p["diagnostics_period_s"], self._status,
+                                rate_keys=("batches", "plots", "tracked_plots"))
+        self.tracks_pub = self.create_publisher(TrackPlots, qos.TRACK_PLOTS_TOPIC, qos.STREAM)
+        self.aircraft_pub = self.create_publisher(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, qos.LATCHED)
+        self.end = EndOfStream(self, "association")
+        self.subs = {}
+        self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
+        if p["sites"]:
+            self._start(sites_from_strings(p["sites"]), "parameter sites")
+        self.flush_timer = self.create_timer(p["max_delay_s"], self.on_flush_timer)
+        self.cross_timer = self.create_timer(p["cross_radar_period_s"], self.publish_aircraft)
+
+    # -- parameters
+    def _check(self, v):
+        check_node_params(v)
+        TrackingConfig(**{f.name: v[f.name] for f in fields(TrackingConfig)}).validate()
+
+    def _apply(self, v, changed):
+        self.config = TrackingConfig(**{f.name: v[f.name] for f in fields(TrackingConfig)}).validate()
+        if self.chain is not None:
+            from radar_bias.core.tracking import MultiRadarModel
+            t = self.chain.tracker
+            self.chain.config = t.config = self.config
+            t.params = self.config.filter_params()
+            t.model = MultiRadarModel(t.sites, self.chain.frame, t.params)
+        for k in NODE_PARAMS:
+            self.p[k] = v[k]
+        if "max_delay_s" in changed:
+            self.flush_timer.cancel()
+            self.flush_timer = self.create_timer(v["max_delay_s"], self.on_flush_timer)
+        if "cross_radar_period_s" in changed:
+            self.cross_timer.cancel()
+            self.cross_timer = self.create_timer(v["cross_radar_period_s"], self.publish_aircraft)
+        if "diagnostics_period_s" in changed:
+            self.diag.set_period(v["diagnostics_period_s"])
+        if self.intake is not None:
+            self.intake.silence_scans = self.p["silence_scans"]
+
+    # -- sites
+    def on_sites(self, msg):
+        try:
+            sites = convert.sites_from_msg(msg)
+        except ValueError as exc:
+            self.diag.count("bad_sites_messages")
+            self.get_logger().error(f"bad /radar/sites message: {exc}")
+            return
+        if self.chain is None:
+            self._start(sites, "/radar/sites")
+        elif [s.radar_id for s in sites] != [s.radar_id for s in self.chain.sites]:
+            # the chain's radar set is structural; a restart takes a new one
+            self.diag.count("sites_changed_ignored")
+            self.get_logger().error("/radar/sites changed; keeping the radars of the running chain")
+
+    def _start(self, sites, source):
+        from radar_bias.core.stream import StreamingChain
+        self.chain = StreamingChain(sites, self.config)
+        self.intake = PlotIntake(sites, silence_scans=self.p["silence_scans"])
+        self.radar_ids = [s.radar_id for s in sites]
+        for rid in self.radar_ids:
+            topic = qos.plots_topic(rid)
+            self.subs[rid] = self.create_subscription(
+                PlotBatch, topic, lambda m, t=topic: self.on_plots(m, t), qos.STREAM)
+        self.get_logger().info(f"tracking {len(sites)} radars from {source}: {', '.join(self.radar_ids)}")
+
+    # -- plots
+    def on_plots(self, msg, topic):
+        self.received[topic] = self.received.get(topic, 0) + 1
+        self.diag.count("batches")
+        cols = convert.plot_batch_arrays(msg)
+        rid = topic.split("/")[2]
+        if msg.radar_id != rid:
+            n = max(len(c) for c in cols.values())
+            self.intake.counts["unknown_radar"] += n
+            self.get_logger().error(f"{topic}: batch carries radar_id {msg.radar_id!r}; rejected")
+            return
+        before = dict(self.intake.counts)
+        table = self.intake.accept(rid, cols, now=time.monotonic())
+        if self.intake.counts != before:
+            bad = {k: v - before[k] for k, v in self.intake.counts.items() if v != before[k]}
+            self.get_logger().error(f"{topic}: rejected {bad}")
+        self.diag.count("plots", max(len(c) for c in cols.values()))
+        if len(table):
+            self.pending.append(table)
+            self.pending_plots += len(table)
+            if self.pending_since is None:
+                self.pending_since = time.monotonic()
+            if self.pending_plots >= self.p["max_batch_plots"]:
+                self.process()
+
+    def on_flush_timer(self):
+        if self.pending and time.monotonic() - self.pending_since >= 0.5 * self.p["max_delay_s"]:
+            self.process()
+        self._check_end()
+
+    def process(self, flush=False):
+        if self.chain is None:
+            return
+        t0 = time.perf_counter()
+        if self.pending:
+            table = PlotTable.concat(self.pending)
+            self.pending, self.pending_plots, self.pending_since = [], 0, None
+            before = dict(self.chain.rejected)
+            self.chain.add(table)
+            bad = {k: v - before.get(k, 0) for k, v in self.chain.rejected.items() if v != before.get(k, 0)}
+            if bad:
+                self.get_logger().error(f"rejected plots: {bad}")
+        if flush:
+            self.chain.flush()
+        plots, tid, enu = self.chain.take_new()
+        step = self.p["max_batch_plots"]
+        for a in range(0, len(plots), step):    # bounded messages
+            sl = slice(a, a + step)
+            self.publish_tracks(plots.select(sl), tid[sl], enu[sl])
+        self.process_seconds += time.perf_counter() - t0
+
+    def publish_tracks(self, plots, tid, enu):
+        msg = TrackPlots()
+        msg.radar_ids = self.radar_ids
+        convert.set_frame(msg, self.chain.frame)
+        convert.stamp_from_s(msg.header.stamp, float(np.nanmax(plots.time_s)))
+        convert.fill_arrays(msg, convert.TRACK_PLOT_FIELDS, {
+            "radar_index": plots.radar, "time_s": plots.time_s, "range_m": plots.range_m,
+            "azimuth_rad": plots.azimuth_rad, "altitude_m": plots.altitude_m,
+            "target_address": plots.target_address, "track_number": plots.track_number,
+            "track_id": tid, "east_m": enu[:, 0], "north_m": enu[:, 1], "up_m": enu[:, 2]})
+        self.tracks_pub.publish(msg)
+        self.published[qos.TRACK_PLOTS_TOPIC] += 1
+        self.diag.count("tracked_plots", len(plots))
+
+    def publish_aircraft(self):
+        if self.chain is None:
+            return
+        t0 = time.perf_counter()
+        tracks, labels = self.chain.aircraft_map()
+        msg = TrackAircraft()
+        # stamp: the newest plot (data time) the map covers
+        convert.stamp_from_s(msg.header.stamp, max(self.chain._newest, 0.0))
+        # sequence number: a latched depth-1 reader may skip maps, the end check needs the last
+        msg.header.frame_id = f"aircraft_map/{self.published[qos.TRACK_AIRCRAFT_TOPIC] + 1}"
+        msg.track_id = convert._to_array(tracks, "q")
+        msg.aircraft_id = convert._to_array(labels, "q")
+        self.aircraft_pub.publish(msg)
+        self.published[qos.TRACK_AIRCRAFT_TOPIC] += 1
+        self.cross_seconds = time.perf_counter() - t0
+
+    # -- end of stream
+    def _check_end(self):
+        if self.end.sent or self.chain is None:
+            return
+        topics = {qos.plots_topic(r) for r in self.radar_ids}
+        if self.end.ready("replay", self.received, topics):
+            self.process(flush=True)
+            self.publish_aircraft()
+            self.end.send(dict(self.published))
+
+    def _status(self):
+        if self.chain is None:
+            return WARN, "waiting for /radar/sites", {}
+        rejected = {**self.intake.counts, **self.chain.rejected}
+        extra = {f"rejected_{k}": v for k, v in rejected.items()}
+        extra["rejected_total"] = sum(rejected.values())
+        extra["unsorted_batches"] = self.intake.unsorted_batches
+        extra["process_seconds"] = f"{self.process_seconds:.3f}"
+        extra["live_tracks"] = self.chain.tracker.live_tracks()
+        extra["window_plots"] = self.chain.memory_plots()
+        extra["queued_plots"] = self.pending_plots
+        for t, n in self.received.items():
+            extra[f"received {t}"] = n
+        if "replay" in self.end.markers:
+            missing = self.end.missing("replay", self.received,
+                                       {qos.plots_topic(r) for r in self.radar_ids})
+            extra["missing_batches"] = sum(missing.values())
+        silent = self.intake.silent_radars()
+        extra["silent_radars"] = ",".join(silent)
+        if silent:
+            return WARN, f"silent radars: {', '.join(silent)}", extra
+        if extra["rejected_total"]:
+            return WARN, f"{extra['rejected_total']} plots rejected", extra
+        return OK, "tracking", extra
+
+
+def main(args=None):
+    return spin_node(Association, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,139 @@
+"""corrector: applies the latest bias estimates to every PlotBatch.
+
+Subscribes ``/bias/estimates`` (latched) and every ``/radar/<id>/plots`` (radars from
+``/radar/sites`` or the ``radar_ids`` parameter) and publishes, inside the same callback,
+``/radar/<id>/plots_corrected`` with the same header:
+
+    r = (z_r - dr) / (1 + g),   az = (z_az - da) mod 2 pi,   t = t_reported - dt
+
+(``RadarBias.correct``). A radar without a valid estimate yet is passed through unchanged
+(counted as ``uncorrected_plots``). Plots failing the per-plot input checks
+(``model.validate_plots``: NaN, negative or absurd range, azimuth outside [0, 2 pi), ...)
+are left out of the corrected batch and counted by reason; a batch with arrays of unequal
+length or a radar id that disagrees with its topic is dropped whole and counted. The work
+per batch is a handful of numpy operations (O(1) Python per message).
+"""
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+
+from radar_bias.core.model import REJECT_REASONS, validate_plots
+from radar_bias.nodes import convert, qos
+from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
+from radar_bias.nodes.params import ParameterGuard, declare
+from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias_msgs.msg import BiasEstimateArray, PlotBatch, RadarSiteArray
+
+
+class Corrector(Node):
+    def __init__(self):
+        super().__init__("corrector")
+        self.p = {
+            "radar_ids": declare(self, "radar_ids", [], "radars to correct; empty = from /radar/sites",
+                                 read_only=True),
+            "max_range_m": declare(self, "max_range_m", 1.0e6, "plots beyond this range are rejected [m]",
+                                   value_range=(1.0, 1e7)),
+            "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
+                                            value_range=(0.05, 3600.0)),
+        }
+        self.guard = ParameterGuard(self, self._check, self._apply)
+        self.biases = {}
+        self.method = ""
+        self.pubs, self.subs = {}, {}
+        self.received, self.published = {}, {}
+        self.rejected = dict.fromkeys(REJECT_REASONS + ("unequal_lengths", "radar_id_mismatch"), 0)
+        self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
+                                rate_keys=("batches", "plots"))
+        self.end = EndOfStream(self, "corrector")
+        self.create_subscription(BiasEstimateArray, qos.ESTIMATES_TOPIC, self.on_estimates, qos.LATCHED)
+        self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
+        if self.p["radar_ids"]:
+            self._add_radars(self.p["radar_ids"])
+        self.end_timer = self.create_timer(0.1, self._check_end)
+
+    def _check(self, v):
+        if not (np.isfinite(v["max_range_m"]) and v["max_range_m"] > 0):
+            raise ValueError("max_range_m must be finite and > 0")
+        if not v["diagnostics_period_s"] > 0:
+            raise ValueError("diagnostics_period_s must be > 0")
+
+    def _apply(self, v, changed):
+        self.p.update({k: v[k] for k in ("max_range_m", "diagnostics_period_s")})
+        if "diagnostics_period_s" in changed:
+            self.diag.set_period(v["diagnostics_period_s"])
+
+    def on_sites(self, msg):
+        self._add_radars([s.radar_id for s in msg.sites])
+
+    def _add_radars(self, ids):
+        for rid in ids:
+            if rid in self.subs or not rid:
+                continue
+            topic = qos.plots_topic(rid)
+            self.pubs[rid] = self.create_publisher(PlotBatch, qos.corrected_topic(rid), qos.PLOTS)
+            self.subs[rid] = self.create_subscription(
+                PlotBatch, topic, lambda m, r=rid, t=topic: self.on_plots(m, r, t), qos.STREAM)
+            self.received[topic] = 0
+            self.published[qos.corrected_topic(rid)] = 0
+
+    def on_estimates(self, msg):
+        new = {b.radar_id: b for b in convert.estimates_from_msg(msg) if b.valid}
+        self.biases.update(new)
+        self.method = msg.method
+        self.diag.count("estimate_updates")
+
+    def on_plots(self, msg, rid, topic):
+        self.received[topic] += 1
+        self.diag.count("batches")
+        cols = convert.plot_batch_arrays(msg)
+        lengths = {len(v) for v in cols.values()}
+        if len(lengths) != 1:
+            self.rejected["unequal_lengths"] += max(lengths)
+            self.get_logger().error(f"{topic}: arrays of unequal length; batch dropped")
+            return
+        if msg.radar_id != rid:
+            self.rejected["radar_id_mismatch"] += lengths.pop()
+            self.get_logger().error(f"{topic}: radar_id {msg.radar_id!r}; batch dropped")
+            return
+        n = len(cols["time_s"])
+        self.diag.count("plots", n)
+        good, counts = validate_plots(cols["time_s"], cols["range_m"], cols["azimuth_rad"],
+                                      cols["altitude_m"], self.p["max_range_m"])
+        if not good.all():
+            for k, c in counts.items():
+                self.rejected[k] += c
+            cols = {k: v[good] for k, v in cols.items()}
+        b = self.biases.get(rid)
+        if b is not None:
+            cols["range_m"], cols["azimuth_rad"], cols["time_s"] = b.correct(
+                cols["range_m"], cols["azimuth_rad"], cols["time_s"])
+        else:
+            self.diag.count("uncorrected_plots", len(cols["time_s"]))
+        out = convert.fill_plot_batch(PlotBatch(), rid, cols, stamp=msg.header.stamp)
+        out.header.frame_id = msg.header.frame_id
+        self.pubs[rid].publish(out)
+        self.published[qos.corrected_topic(rid)] += 1
+
+    def _check_end(self):
+        if not self.end.sent and self.subs and self.end.ready("replay", self.received, set(self.received)):
+            self.end.send(dict(self.published))
+
+    def _status(self):
+        extra = {f"rejected_{k}": v for k, v in self.rejected.items()}
+        extra["method"] = self.method
+        extra["corrected_radars"] = ",".join(sorted(self.biases))
+        total = sum(self.rejected.values())
+        if not self.subs:
+            return WARN, "waiting for /radar/sites", extra
+        if total:
+            return WARN, f"{total} plots rejected", extra
+        return OK, f"correcting {len(self.biases)} of {len(self.subs)} radars", extra
+
+
+def main(args=None):
+    return spin_node(Corrector, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,277 @@
+"""estimator: bias estimation on a timer over a sliding window of smoothed tracks.
+
+Subscribes ``/tracks/smoothed`` (TrackSmoothed) and ``/tracks/aircraft`` (latched), keeps
+the last ``window_s`` seconds in a ``core.window.EstimateWindow`` and every ``period_s``
+(wall clock) runs the method named by ``method`` (parametric | geometric | nonparametric |
+least-squares | maximum-likelihood; each method's own settings are parameters
+``<method with _>.<field>``, e.g. ``least_squares.iterations``). The estimation runs in a
+worker thread so that the node keeps taking messages and answering parameter requests.
+
+Publishes ``/bias/estimates`` (BiasEstimateArray, transient local) after every run. The
+published estimates are stable (``core.state.EstimateState``): a radar's estimate is
+replaced only by a new *valid* one, and every change is logged. The valid estimates are
+saved to ``state_file`` after each run and restored (and published at once) on start.
+
+At the end of a replay (the tracker's end-of-stream marker, see runtime.EndOfStream) the
+node runs one final estimate over everything received, publishes it and sends its own
+marker, which the pipeline waits for.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import time
+import traceback
+
+import numpy as np
+from rclpy.node import Node
+
+from radar_bias.core.geodesy import LocalFrame
+from radar_bias.core.state import EstimateState, describe_change
+from radar_bias.core.window import EstimateWindow
+from radar_bias.estimators import ESTIMATORS, METHODS, make_estimator
+from radar_bias.nodes import convert, qos
+from radar_bias.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
+from radar_bias.nodes.params import ParameterGuard, declare, declare_config, prefixed
+from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias.nodes.tracker import map_sequence
+from radar_bias_msgs.msg import (BiasEstimate, BiasEstimateArray, RadarSiteArray, TrackAircraft,
+                                 TrackSmoothed)
+
+
+def param_prefix(method: str) -> str:
+    return method.replace("-", "_")
+
+
+def method_params(values: dict, method: str) -> dict:
+    """Flat parameter dict for ``make_estimator(method, ...)`` from the node's values."""
+    return {f"{method}.{k}": v for k, v in prefixed(values, param_prefix(method)).items()}
+
+
+class Estimator(Node):
+    def __init__(self):
+        super().__init__("estimator")
+        self.p = {
+            "method": declare(self, "method", "least-squares", "estimator: " + " | ".join(METHODS)),
+            "period_s": declare(self, "period_s", 30.0, "estimation period [s, wall]",
+                                value_range=(0.05, 86400.0)),
+            "window_s": declare(self, "window_s", 3600.0, "sliding window of smoothed tracks [s, data time]",
+                                value_range=(1.0, 7 * 86400.0)),
+            "min_rows": declare(self, "min_rows", 200, "no estimate before this many smoothed rows",
+                                value_range=(1, 10**9)),
+            "state_file": declare(self, "state_file", "", "JSON file of the last valid estimates "
+                                  "(restored on start); empty = none", read_only=True),
+            "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
+                                            value_range=(0.05, 3600.0)),
+        }
+        for m in METHODS:
+            if m in ESTIMATORS:
+                declare_config(self, ESTIMATORS[m].config_class, prefix=param_prefix(m))
+        values = {name: prm.value for name, prm in self._parameters.items()}
+        self._check(values)
+        self.guard = ParameterGuard(self, self._check, self._apply)
+        self.state = EstimateState()
+        self.window = None
+        self.sites = None
+        self.aircraft = None
+        self.received = {qos.TRACK_SMOOTHED_TOPIC: 0, qos.TRACK_AIRCRAFT_TOPIC: 0}
+        self.published = {qos.ESTIMATES_TOPIC: 0}
+        self.runs = self.failures = 0
+        self.last_error = ""
+        self.last_seconds = 0.0
+        self.last_method = ""
+        self.worker = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+        self.future = None
+        self.final_pending = False
+        self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status, rate_keys=("rows_in",))
+        self.pub = self.create_publisher(BiasEstimateArray, qos.ESTIMATES_TOPIC, qos.LATCHED)
+        self.end = EndOfStream(self, "estimator")
+        if self.p["state_file"]:
+            why = self.state.load(self.p["state_file"])
+            if why is None:
+                self.get_logger().info(f"restored {len(self.state.current)} estimates "
+                                       f"({self.state.method}) from {self.p['state_file']}")
+                self.publish()
+            else:
+                self.get_logger().info(why)
+        self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
+        self.create_subscription(TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC, self.on_smoothed, qos.STREAM)
+        self.create_subscription(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, self.on_aircraft, qos.LATCHED)
+        self.timer = self.create_timer(self.p["period_s"], self.start_run)
+        self.poll_timer = self.create_timer(0.05, self.poll)
+
+    # -- parameters
+    def _check(self, v):
+        if v["method"] not in ESTIMATORS:
+            raise ValueError(f"unknown method {v['method']!r}; known: {sorted(ESTIMATORS)}")
+        for k in ("period_s", "window_s", "diagnostics_period_s"):
+            if not (np.isfinite(v[k]) and v[k] > 0):
+                raise ValueError(f"{k} must be finite and > 0")
+        if v["min_rows"] < 1:
+            raise ValueError("min_rows must be >= 1")
+        for m in ESTIMATORS:          # every method's settings must build (validate())
+            make_estimator(m, method_params(v, m))
+
+    def _apply(self, v, changed):
+        old_method = self.p["method"]
+        self.values = v
+        for k in self.p:
+            self.p[k] = v[k]
+        if self.window is not None:
+            self.window.window_s = v["window_s"]
+        if "period_s" in changed:
+            self.timer.cancel()
+            self.timer = self.create_timer(v["period_s"], self.start_run)
+        if "diagnostics_period_s" in changed:
+            self.diag.set_period(v["diagnostics_period_s"])
+        if v["method"] != old_method:
+            self.get_logger().info(f"method {old_method} -> {v['method']}")
+
+    # -- input
+    def on_sites(self, msg):
+        if self.sites is not None:
+            return
+        try:
+            self.sites = convert.sites_from_msg(msg)
+        except ValueError as exc:
+            self.get_logger().error(f"bad /radar/sites message: {exc}")
+            return
+        self.state.set_radars([s.radar_id for s in self.sites])
+
+    def on_aircraft(self, msg):
+        tracks = np.frombuffer(msg.track_id, np.int64) if len(msg.track_id) else np.zeros(0, np.int64)
+        labels = np.frombuffer(msg.aircraft_id, np.int64) if len(msg.aircraft_id) else np.zeros(0, np.int64)
+        if len(tracks) != len(labels):
+            self.diag.count("rejected_aircraft_maps")
+            return
+        self.received[qos.TRACK_AIRCRAFT_TOPIC] = max(self.received[qos.TRACK_AIRCRAFT_TOPIC],
+                                                      map_sequence(msg))
+        self.aircraft = (tracks.copy(), labels.copy())
+        if self.window is not None:
+            self.window.aircraft.update(*self.aircraft)
+
+    def on_smoothed(self, msg):
+        self.received[qos.TRACK_SMOOTHED_TOPIC] += 1
+        if self.sites is None:
+            self.diag.count("rows_before_sites", len(msg.time_s))
+            self.get_logger().error("smoothed tracks before /radar/sites: dropped")
+            return
+        if self.window is None:
+            frame = LocalFrame(msg.frame_latitude_rad, msg.frame_longitude_rad, msg.frame_height_m)
+            self.window = EstimateWindow(self.sites, frame, self.p["window_s"])
+            if self.aircraft is not None:
+                self.window.aircraft.update(*self.aircraft)
+        a = convert.read_arrays(msg, convert.TRACK_SMOOTHED_FIELDS)
+        n = len(a["time_s"])
+        if any(len(v) != (6 * n if k == "position_covariance" else n) for k, v in a.items()):
+            self.diag.count("rejected_unequal_lengths", n)
+            self.get_logger().error("TrackSmoothed with arrays of unequal length rejected")
+            return
+        kept = self.window.add(list(msg.radar_ids), a["radar_index"], a)
+        self.diag.count("rows_in", kept)
+
+    # -- estimation
+    def start_run(self, final=False):
+        if self.future is not None or self.window is None:
+            return False
+        if not final and len(self.window) < self.p["min_rows"]:
+            return False
+        method = self.p["method"]
+        try:
+            estimator = make_estimator(method, method_params(self._values(), method))
+            data = self.window.estimator_input()
+        except Exception as exc:   # a bad window must not take the node down
+            self._failed(method, exc)
+            return False
+        self.last_method = method
+        self.future = self.worker.submit(self._run, estimator, data)
+        return True
+
+    def _values(self):
+        return {name: prm.value for name, prm in self._parameters.items()}
+
+    @staticmethod
+    def _run(estimator, data):
+        t0 = time.perf_counter()
+        result = estimator.estimate(data)
+        return result, time.perf_counter() - t0
+
+    def _failed(self, method, exc):
+        self.failures += 1
+        self.last_error = f"{method}: {type(exc).__name__}: {exc}"
+        self.get_logger().error(f"estimation failed: {self.last_error}\n{traceback.format_exc(limit=3)}")
+
+    def poll(self):
+        if self.future is not None and self.future.done():
+            fut, self.future = self.future, None
+            try:
+                result, seconds = fut.result()
+            except Exception as exc:
+                self._failed(self.last_method, exc)
+            else:
+                self.runs += 1
+                self.last_seconds = seconds
+                self.last_error = ""
+                changes = self.state.merge(result.method, result.biases)
+                for rid, old, new in changes:
+                    if old is None or not np.array_equal(old.vector(), new.vector()):
+                        self.get_logger().info(describe_change(rid, old, new))
+                invalid = [b.radar_id for b in result.biases if not b.valid]
+                if invalid:
+                    self.get_logger().info(f"{result.method}: not valid this run (kept the last "
+                                           f"valid estimate): {', '.join(invalid)}")
+                if self.p["state_file"] and self.state.current:
+                    try:
+                        self.state.save(self.p["state_file"])
+                    except OSError as exc:
+                        self.diag.count("state_save_errors")
+                        self.get_logger().error(f"cannot save state: {exc}")
+                self.publish()
+            if self.final_pending:
+                self.final_pending = False
+                self.end.send(dict(self.published), runs=self.runs,
+                              rows=0 if self.window is None else len(self.window))
+        self._check_end()
+
+    def publish(self):
+        msg = convert.fill_estimates_msg(BiasEstimateArray(), BiasEstimate,
+                                         self.state.method or self.p["method"], self.state.published())
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub.publish(msg)
+        self.published[qos.ESTIMATES_TOPIC] += 1
+
+    def _check_end(self):
+        if self.end.sent or self.final_pending or self.future is not None:
+            return
+        if self.end.ready("tracker", self.received) and \
+                self.received[qos.TRACK_AIRCRAFT_TOPIC] >= self.end.markers.get("association", {}).get(
+                    qos.TRACK_AIRCRAFT_TOPIC, 0):
+            self.get_logger().info("end of stream: final estimate")
+            if self.start_run(final=True):
+                self.final_pending = True
+            else:
+                self.end.send(dict(self.published), runs=self.runs,
+                              rows=0 if self.window is None else len(self.window))
+
+    def _status(self):
+        extra = {"method": self.p["method"], "runs": self.runs, "failures": self.failures,
+                 "last_run_seconds": f"{self.last_seconds:.3f}", "running": self.future is not None,
+                 "valid_radars": ",".join(sorted(self.state.current)),
+                 "window_rows": 0 if self.window is None else len(self.window),
+                 "received_batches": self.received[qos.TRACK_SMOOTHED_TOPIC]}
+        if self.last_error:
+            extra["last_error"] = self.last_error
+            return ERROR, f"estimation failed: {self.last_error[:120]}", extra
+        if not self.state.current:
+            return WARN, "no valid estimate yet", extra
+        return OK, f"{len(self.state.current)} radars estimated ({self.state.method})", extra
+
+    def close(self):
+        self.worker.shutdown(wait=False, cancel_futures=True)
+
+
+def main(args=None):
+    return spin_node(Estimator, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,159 @@
+"""record: writes chosen topics to a rosbag2 directory with rosbags (serialized bytes as
+received: subscriptions with ``raw=True``, nothing is deserialized).
+
+Parameters: ``output`` (directory, must not exist), ``topics`` (list), ``storage``
+(sqlite3 | mcap), ``end_stages`` (stop once these stages' end-of-stream markers have come
+and every message they announced on a recorded topic has been written, or
+``end_timeout_s`` after the last marker; empty = record until shut down).
+
+Message types: the contract's by topic name (``/radar/<id>/plots*`` PlotBatch,
+``/bias/*`` BiasEstimateArray, ``/radar/sites``, ``/diagnostics``, ``/tracks/*``); any
+other topic is typed from the ROS graph once a publisher appears. Latched topics are
+subscribed transient local, so their last message is recorded even if it came first.
+Bag timestamps are the receive times (node clock, i.e. /clock under use_sim_time).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from radar_bias.nodes import qos
+from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
+from radar_bias.nodes.params import ParameterGuard, declare
+from radar_bias.nodes.replay import message_class
+from radar_bias.nodes.runtime import EndOfStream, spin_node
+
+PKG = "radar_bias_msgs/msg"
+KNOWN = {"/radar/sites": f"{PKG}/RadarSiteArray", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+         "/tracks/plots": f"{PKG}/TrackPlots", "/tracks/aircraft": f"{PKG}/TrackAircraft",
+         "/tracks/smoothed": f"{PKG}/TrackSmoothed", "/clock": "rosgraph_msgs/msg/Clock",
+         "/pipeline/end": "std_msgs/msg/String"}
+LATCHED = ("/radar/sites", "/bias/estimates", "/bias/truth", "/tracks/aircraft", "/pipeline/end")
+RECORD_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_ALL,
+                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def topic_type(topic: str) -> str | None:
+    if topic in KNOWN:
+        return KNOWN[topic]
+    if topic.startswith("/radar/") and (topic.endswith("/plots") or topic.endswith("/plots_corrected")):
+        return f"{PKG}/PlotBatch"
+    if topic.startswith("/truth/") and topic.endswith("/plots"):
+        return f"{PKG}/PlotBatch"
+    if topic.startswith("/bias/"):
+        return f"{PKG}/BiasEstimateArray"
+    return None
+
+
+def record_typestore():
+    """Jazzy types + every radar_bias_msgs .msg (contract and internal)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from radar_bias.core.bagio import msg_dir
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for f in sorted(Path(msg_dir()).glob("*.msg")):
+        types.update(get_types_from_msg(f.read_text(), f"{PKG}/{f.stem}"))
+    store.register(types)
+    return store
+
+
+class Record(Node):
+    def __init__(self):
+        super().__init__("record")
+        self.p = {
+            "output": declare(self, "output", "", "rosbag2 directory to write (must not exist)",
+                              read_only=True),
+            "topics": declare(self, "topics", [], "topics to record", read_only=True),
+            "storage": declare(self, "storage", "sqlite3", "sqlite3 | mcap", read_only=True),
+            "end_stages": declare(self, "end_stages", [], "stop after these stages' end markers",
+                                  read_only=True),
+            "end_timeout_s": declare(self, "end_timeout_s", 10.0, "stop this long after the last "
+                                     "marker even if messages are missing [s]", value_range=(0.0, 3600.0)),
+        }
+        self.guard = ParameterGuard(self, lambda v: None, lambda v, c: self.p.update(
+            end_timeout_s=v["end_timeout_s"]))
+        if not self.p["output"] or not self.p["topics"]:
+            raise SystemExit("record: parameters 'output' and 'topics' are required")
+        if self.p["storage"] not in ("sqlite3", "mcap"):
+            raise SystemExit("record: storage must be sqlite3 or mcap")
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        self.store = record_typestore()
+        plugin = StoragePlugin.SQLITE3 if self.p["storage"] == "sqlite3" else StoragePlugin.MCAP
+        self.writer = Writer(Path(self.p["output"]), version=9, storage_plugin=plugin)
+        self.writer.open()
+        self.closed = False
+        self.conns, self.subs = {}, {}
+        self.received = {}
+        self.end = EndOfStream(self, "record")
+        self.diag = Diagnostics(self, 1.0, self._status, rate_keys=("messages",))
+        self.t_all_markers = None
+        for t in self.p["topics"]:
+            self._subscribe(t, topic_type(t))
+        self.timer = self.create_timer(0.1, self.tick)
+
+    def _subscribe(self, topic, msgtype):
+        if msgtype is None or topic in self.subs:
+            return
+        from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                        QosReliability, QosTime)
+        latched = topic in LATCHED
+        zero = QosTime(0, 0)
+        offered = [Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
+                       zero, zero, QosLiveliness.AUTOMATIC, zero, False)] if latched else ()
+        self.conns[topic] = self.writer.add_connection(topic, msgtype, typestore=self.store,
+                                                       offered_qos_profiles=offered)
+        profile = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL) if latched else RECORD_QOS
+        self.received[topic] = 0
+        self.subs[topic] = self.create_subscription(
+            message_class(msgtype), topic, lambda raw, t=topic: self.on_message(raw, t), profile, raw=True)
+
+    def on_message(self, raw, topic):
+        if self.closed:
+            return
+        self.writer.write(self.conns[topic], self.get_clock().now().nanoseconds, bytes(raw))
+        self.received[topic] += 1
+        self.diag.count("messages")
+
+    def tick(self):
+        for t in self.p["topics"]:
+            if t not in self.subs:
+                types = dict(self.get_topic_names_and_types()).get(t)
+                if types:
+                    self._subscribe(t, types[0])
+        stages = self.p["end_stages"]
+        if not stages or self.closed:
+            return
+        if all(s in self.end.markers for s in stages):
+            if self.t_all_markers is None:
+                self.t_all_markers = time.monotonic()
+            complete = all(self.end.ready(s, self.received, set(self.received)) for s in stages)
+            if complete or time.monotonic() - self.t_all_markers > self.p["end_timeout_s"]:
+                if not complete:
+                    missing = {s: self.end.missing(s, self.received, set(self.received)) for s in stages}
+                    self.get_logger().warning(f"closing with messages missing: {missing}")
+                    self.exit_code = 3
+                self.close()
+                self.done = True
+
+    def close(self):
+        if not self.closed:
+            self.closed = True
+            self.writer.close()
+            self.get_logger().info(f"wrote {self.p['output']}: {self.received}")
+
+    def _status(self):
+        return (OK if self.subs else WARN), f"recording {len(self.subs)} topics", \
+            {f"recorded {t}": n for t, n in self.received.items()}
+
+
+def main(args=None):
+    return spin_node(Record, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,181 @@
+"""replay: plays a rosbag2 directory onto its topics (the raw CDR bytes, not re-built messages).
+
+Parameters: ``bag`` (required), ``rate`` (1.0 = real time, 10 = ten times faster, 0 = as
+fast as possible), ``topics`` (empty = every topic), ``clock`` (publish /clock for
+``use_sim_time``), ``wait_subscribers`` (before the first message, wait until every plot
+topic has that many matched subscribers), ``wait_topics`` (topics that must also show a
+publisher and a subscriber in the graph, e.g. the corrected topics a recorder reads),
+``start_delay_s``, ``exit_when_done``.
+
+Publishing is done from a timer in slices of at most ~50 ms of work, so the executor stays
+responsive; at a finite rate every message goes out when its bag time (relative to the
+first message) divided by the rate has passed. Plot topics are published reliable
+KEEP_ALL, so with the pipeline's KEEP_ALL subscribers a busy consumer slows the replay
+down instead of losing messages. Latched topics of the bag (/radar/sites, /bias/truth)
+are published transient local. At the end the node publishes its end-of-stream marker
+(message counts per topic, runtime.EndOfStream).
+"""
+from __future__ import annotations
+
+import importlib
+import time
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from radar_bias.core.bagio import iter_raw
+from radar_bias.nodes import qos
+from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
+from radar_bias.nodes.params import ParameterGuard, declare
+from radar_bias.nodes.runtime import EndOfStream, spin_node
+
+LATCHED_TOPICS = ("/radar/sites", "/bias/truth", "/bias/estimates")
+PUBLISH_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_ALL,
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def message_class(msgtype: str):
+    """'pkg/msg/Name' -> the rclpy message class."""
+    pkg, _, name = msgtype.rpartition("/")
+    return getattr(importlib.import_module(pkg.replace("/", ".")), name)
+
+
+class Replay(Node):
+    def __init__(self):
+        super().__init__("replay")
+        self.p = {
+            "bag": declare(self, "bag", "", "rosbag2 directory to play", read_only=True),
+            "rate": declare(self, "rate", 1.0, "playback rate (1 = real time, 0 = as fast as possible)",
+                            value_range=(0.0, 1e6)),
+            "topics": declare(self, "topics", [], "topics to play; empty = all", read_only=True),
+            "clock": declare(self, "clock", False, "publish /clock from the bag time", read_only=True),
+            "wait_subscribers": declare(self, "wait_subscribers", 1, "matched subscribers every plot "
+                                        "topic needs before playing", value_range=(0, 1000)),
+            "wait_topics": declare(self, "wait_topics", [], "topics needing a publisher and a "
+                                   "subscriber in the graph before playing", read_only=True),
+            "wait_timeout_s": declare(self, "wait_timeout_s", 60.0, "longest wait for subscribers [s]",
+                                      value_range=(0.0, 3600.0)),
+            "start_delay_s": declare(self, "start_delay_s", 0.5, "pause after the wait [s]",
+                                     value_range=(0.0, 3600.0)),
+            "exit_when_done": declare(self, "exit_when_done", True, "exit after the end marker"),
+        }
+        self.guard = ParameterGuard(self, self._check, self._apply)
+        if not self.p["bag"]:
+            raise SystemExit("replay: parameter 'bag' is required")
+        self.messages = iter_raw(self.p["bag"], self.p["topics"] or None)
+        self.pubs = {}
+        self.counts = {}
+        self.clock_pub = None
+        if self.p["clock"]:
+            from rosgraph_msgs.msg import Clock
+            self._clock_cls = Clock
+            self.clock_pub = self.create_publisher(Clock, "/clock", 10)
+        self.end = EndOfStream(self, "replay")
+        self.diag = Diagnostics(self, 1.0, self._status, rate_keys=("messages",))
+        self._next = next(self.messages, None)
+        self._prepare_publishers()
+        # latched messages at the head of the bag (the sites) go out before the wait, since
+        # the nodes learn from them which plot topics to subscribe to
+        while self._next is not None and self._next[0] in LATCHED_TOPICS:
+            self.pubs[self._next[0]].publish(bytes(self._next[3]))
+            self.counts[self._next[0]] += 1
+            self._next = next(self.messages, None)
+        self.state = "waiting"
+        self.t_wait = time.monotonic()
+        self.t0_wall = self.t0_bag = None
+        self.t_done = None
+        self.timer = self.create_timer(0.002, self.tick)
+
+    def _check(self, v):
+        if not v["rate"] >= 0:
+            raise ValueError("rate must be >= 0")
+
+    def _apply(self, v, changed):
+        if "rate" in changed and self.t0_wall is not None and self._next is not None:
+            # keep the current position: restart the clock at the next message
+            self.t0_wall, self.t0_bag = time.monotonic(), self._next[2]
+        self.p.update({k: v[k] for k in ("rate", "wait_subscribers", "wait_timeout_s",
+                                         "start_delay_s", "exit_when_done")})
+
+    def _prepare_publishers(self):
+        """Publishers for every connection of the bag (read once from the metadata)."""
+        from rosbags.rosbag2 import Reader
+        from pathlib import Path
+        with Reader(Path(self.p["bag"])) as reader:
+            for c in reader.connections:
+                if self.p["topics"] and c.topic not in self.p["topics"]:
+                    continue
+                if c.topic in self.pubs:
+                    continue
+                profile = qos.LATCHED if c.topic in LATCHED_TOPICS else PUBLISH_QOS
+                self.pubs[c.topic] = self.create_publisher(message_class(c.msgtype), c.topic, profile)
+                self.counts[c.topic] = 0
+
+    def _ready(self) -> bool:
+        n = self.p["wait_subscribers"]
+        plots = [p for t, p in self.pubs.items() if t.endswith("/plots") and t.startswith("/radar/")]
+        if any(p.get_subscription_count() < n for p in plots):
+            return False
+        for t in self.p["wait_topics"]:
+            if self.count_publishers(t) < 1 or self.count_subscribers(t) < 1:
+                return False
+        return True
+
+    def tick(self):
+        now = time.monotonic()
+        if self.state == "waiting":
+            if self._ready() or now - self.t_wait > self.p["wait_timeout_s"]:
+                if not self._ready():
+                    self.get_logger().warning("subscribers missing after wait_timeout_s; playing anyway")
+                self.state, self.t_wait = "delay", now
+            return
+        if self.state == "delay":
+            if now - self.t_wait >= self.p["start_delay_s"]:
+                self.state = "playing"
+                self.t0_wall = now
+                self.t0_bag = self._next[2] if self._next else 0
+                self.get_logger().info(f"playing {self.p['bag']} at rate {self.p['rate']}")
+            return
+        if self.state == "playing":
+            deadline = now + 0.05
+            rate = self.p["rate"]
+            while self._next is not None:
+                topic, _, stamp_ns, raw = self._next
+                if rate > 0 and (stamp_ns - self.t0_bag) * 1e-9 / rate > time.monotonic() - self.t0_wall:
+                    break
+                if self.clock_pub is not None:
+                    c = self._clock_cls()
+                    c.clock.sec, c.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+                    self.clock_pub.publish(c)
+                self.pubs[topic].publish(bytes(raw))
+                self.counts[topic] += 1
+                self.diag.count("messages")
+                self._next = next(self.messages, None)
+                if time.monotonic() > deadline:
+                    break
+            if self._next is None:
+                self.state = "done"
+                self.seconds = time.monotonic() - self.t0_wall
+                from rclpy.duration import Duration
+                for p in self.pubs.values():   # reliable delivery of the tail before the marker
+                    p.wait_for_all_acked(Duration(seconds=5.0))
+                self.end.send(dict(self.counts), seconds=self.seconds)
+                self.get_logger().info(f"replay done: {sum(self.counts.values())} messages in "
+                                       f"{self.seconds:.2f} s")
+                self.t_done = time.monotonic()
+            return
+        if self.state == "done" and self.p["exit_when_done"] and time.monotonic() - self.t_done > 1.0:
+            self.done = True
+
+    def _status(self):
+        extra = {f"published {t}": n for t, n in self.counts.items()}
+        extra["state"] = self.state
+        return (OK if self.state in ("playing", "done") else WARN), self.state, extra
+
+
+def main(args=None):
+    return spin_node(Replay, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,209 @@
+"""tracker: Kalman filtering and windowed RTS smoothing of the association's tracks.
+
+Subscribes ``/tracks/plots`` (TrackPlots) and ``/tracks/aircraft`` (TrackAircraft,
+latched), keeps them in a ``core.window.SmoothingWindow`` and every ``period_s`` (wall
+clock) smooths the confirmed tracks over their last ``window_s`` seconds and publishes the
+rows that became final (older than ``lag_s`` before their track's newest plot, or the whole
+track once it has been silent for ``end_s``) on ``/tracks/smoothed`` (TrackSmoothed). The
+filter's noise settings are the tracking chain's (same parameter names as the association
+node) and can change at run time.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import fields
+
+import numpy as np
+from rclpy.node import Node
+
+from radar_bias.core.chain import TrackingConfig
+from radar_bias.core.geodesy import LocalFrame
+from radar_bias.core.model import PlotTable
+from radar_bias.core.tracking import FilterParams
+from radar_bias.core.window import SmoothingWindow
+from radar_bias.nodes import convert, qos
+from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
+from radar_bias.nodes.params import TRACKING_DOC, ParameterGuard, declare, declare_config
+from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias_msgs.msg import RadarSiteArray, TrackAircraft, TrackPlots, TrackSmoothed
+
+FILTER_NAMES = tuple(f.name for f in fields(FilterParams))
+
+
+def map_sequence(msg) -> int:
+    """Sequence number of a TrackAircraft message (header.frame_id 'aircraft_map/<n>')."""
+    try:
+        return int(msg.header.frame_id.rpartition("/")[2])
+    except ValueError:
+        return 0
+
+
+class Tracker(Node):
+    def __init__(self):
+        super().__init__("tracker")
+        self.p = {
+            "window_s": declare(self, "window_s", 300.0, "smoothing window per track [s, data time]",
+                                value_range=(1.0, 86400.0)),
+            "lag_s": declare(self, "lag_s", 60.0, "rows are final this long before their track's "
+                             "newest plot [s]", value_range=(0.0, 86400.0)),
+            "end_s": declare(self, "end_s", 60.0, "a track silent this long is final [s]",
+                             value_range=(0.1, 86400.0)),
+            "period_s": declare(self, "period_s", 1.0, "smoothing period [s, wall]",
+                                value_range=(0.01, 3600.0)),
+            "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
+                                            value_range=(0.05, 3600.0)),
+            "max_rows_per_message": declare(self, "max_rows_per_message", 2000,
+                                            "rows per TrackSmoothed message", value_range=(1, 10**7)),
+        }
+        self.filter = declare_config(self, FilterParams, docs=TRACKING_DOC)
+        self.config = TrackingConfig(**self.filter).validate()
+        self.guard = ParameterGuard(self, self._check, self._apply)
+        self.window = None
+        self.received = {qos.TRACK_PLOTS_TOPIC: 0, qos.TRACK_AIRCRAFT_TOPIC: 0}
+        self.published = {qos.TRACK_SMOOTHED_TOPIC: 0}
+        self.smooth_seconds = 0.0
+        self.unknown_radar_rows = 0
+        self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
+                                rate_keys=("plots_in", "rows_out"))
+        self.pub = self.create_publisher(TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC, qos.STREAM)
+        self.end = EndOfStream(self, "tracker")
+        self.sites = None
+        self.waiting = []          # TrackPlots that came before /radar/sites
+        self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
+        self.create_subscription(TrackPlots, qos.TRACK_PLOTS_TOPIC, self.on_tracks, qos.STREAM)
+        self.create_subscription(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, self.on_aircraft, qos.LATCHED)
+        self.timer = self.create_timer(self.p["period_s"], self.step)
+
+    def _config_from(self, v):
+        return TrackingConfig(**{n: v[n] for n in FILTER_NAMES}).validate()
+
+    def _check(self, v):
+        self._config_from(v)
+        if not 0 <= v["lag_s"] < v["window_s"]:
+            raise ValueError("need 0 <= lag_s < window_s")
+        if v["max_rows_per_message"] < 1:
+            raise ValueError("max_rows_per_message must be >= 1")
+        for k in ("period_s", "end_s", "diagnostics_period_s"):
+            if not (np.isfinite(v[k]) and v[k] > 0):
+                raise ValueError(f"{k} must be finite and > 0")
+
+    def _apply(self, v, changed):
+        self.config = self._config_from(v)
+        for k in self.p:
+            self.p[k] = v[k]
+        if self.window is not None:
+            self.window.config = self.config
+            self.window.set_timing(v["window_s"], v["lag_s"], v["end_s"])
+        if "period_s" in changed:
+            self.timer.cancel()
+            self.timer = self.create_timer(v["period_s"], self.step)
+        if "diagnostics_period_s" in changed:
+            self.diag.set_period(v["diagnostics_period_s"])
+
+    def on_sites(self, msg):
+        if self.sites is not None:
+            return
+        try:
+            self.sites = convert.sites_from_msg(msg)
+        except ValueError as exc:
+            self.get_logger().error(f"bad /radar/sites message: {exc}")
+            return
+        self.index = {s.radar_id: i for i, s in enumerate(self.sites)}
+        self.get_logger().info(f"{len(self.sites)} radars: {', '.join(self.index)}")
+        for m in self.waiting:
+            self.on_tracks(m, counted=True)
+        self.waiting = []
+
+    def on_tracks(self, msg, counted=False):
+        if not counted:
+            self.received[qos.TRACK_PLOTS_TOPIC] += 1
+        if self.sites is None:
+            self.waiting.append(msg)
+            return
+        if self.window is None:
+            frame = LocalFrame(msg.frame_latitude_rad, msg.frame_longitude_rad, msg.frame_height_m)
+            self.window = SmoothingWindow(self.sites, frame, self.config, self.p["window_s"],
+                                          self.p["lag_s"], self.p["end_s"])
+        a = convert.read_arrays(msg, convert.TRACK_PLOT_FIELDS)
+        if len({len(v) for v in a.values()}) != 1:
+            self.diag.count("rejected_unequal_lengths", max(len(v) for v in a.values()))
+            self.get_logger().error("TrackPlots with arrays of unequal length rejected")
+            return
+        lut = np.array([self.index.get(r, -1) for r in msg.radar_ids] or [-1])
+        ri = a["radar_index"].astype(np.int64)
+        radar = np.where(ri < len(msg.radar_ids), lut[np.minimum(ri, len(lut) - 1)], -1)
+        good = radar >= 0
+        if not good.all():
+            self.diag.count("rejected_unknown_radar", int((~good).sum()))
+        plots = PlotTable.from_arrays(radar=radar[good], time_s=a["time_s"][good],
+                                      range_m=a["range_m"][good], azimuth_rad=a["azimuth_rad"][good],
+                                      altitude_m=a["altitude_m"][good],
+                                      target_address=a["target_address"][good],
+                                      track_number=a["track_number"][good])
+        self.window.add(plots, a["track_id"][good])
+        self.diag.count("plots_in", len(plots))
+
+    def on_aircraft(self, msg):
+        tracks = np.frombuffer(msg.track_id, np.int64) if len(msg.track_id) else np.zeros(0, np.int64)
+        labels = np.frombuffer(msg.aircraft_id, np.int64) if len(msg.aircraft_id) else np.zeros(0, np.int64)
+        if len(tracks) != len(labels):
+            self.diag.count("rejected_aircraft_maps")
+            self.get_logger().error("TrackAircraft with arrays of unequal length rejected")
+            return
+        self.received[qos.TRACK_AIRCRAFT_TOPIC] = max(self.received[qos.TRACK_AIRCRAFT_TOPIC],
+                                                      map_sequence(msg))
+        self.aircraft = (tracks.copy(), labels.copy(),
+                         msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+
+    def step(self, final=False):
+        if self.window is None:
+            self._check_end()
+            return
+        if getattr(self, "aircraft", None) is not None:
+            self.window.set_aircraft(*self.aircraft)
+            self.aircraft = None
+        t0 = time.perf_counter()
+        rows = self.window.step(final)
+        self.smooth_seconds += time.perf_counter() - t0
+        n = len(rows["time_s"])
+        rows["radar_index"] = rows["radar"]
+        # bounded messages (large samples fragment badly in DDS); rows of a track may span two
+        for a in range(0, n, self.p["max_rows_per_message"]):
+            part = {k: (v[6 * a:6 * (a + self.p["max_rows_per_message"])] if k == "position_covariance"
+                        else v[a:a + self.p["max_rows_per_message"]]) for k, v in rows.items()}
+            msg = TrackSmoothed()
+            msg.radar_ids = [s.radar_id for s in self.sites]
+            convert.set_frame(msg, self.window.frame)
+            convert.stamp_from_s(msg.header.stamp, float(np.nanmax(part["time_s"])))
+            convert.fill_arrays(msg, convert.TRACK_SMOOTHED_FIELDS, part)
+            self.pub.publish(msg)
+            self.published[qos.TRACK_SMOOTHED_TOPIC] += 1
+        self.diag.count("rows_out", n)
+        if not final:
+            self._check_end()
+
+    def _check_end(self):
+        if self.end.sent:
+            return
+        if self.end.ready("association", self.received):
+            if self.window is not None:
+                self.step(final=True)
+            self.end.send(dict(self.published))
+
+    def _status(self):
+        extra = {"smooth_seconds": f"{self.smooth_seconds:.3f}",
+                 "received_batches": self.received[qos.TRACK_PLOTS_TOPIC],
+                 "published_batches": self.published[qos.TRACK_SMOOTHED_TOPIC]}
+        if self.window is None:
+            return WARN, "waiting for tracks", extra
+        extra["window_rows"] = self.window.held_rows()
+        extra["known_tracks"] = len(self.window.aircraft)
+        return OK, "smoothing", extra
+
+
+def main(args=None):
+    return spin_node(Tracker, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
