@@ -97,6 +97,7 @@ class Association(Node):
         self.aircraft_pub = self.create_publisher(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, qos.LATCHED)
         self.end = EndOfStream(self, "association")
         self.subs = {}
+        self.silent = set()
         self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
         if p["sites"]:
             self._start(sites_from_strings(p["sites"]), "parameter sites")
@@ -183,7 +184,20 @@ class Association(Node):
     def on_flush_timer(self):
         if self.pending and time.monotonic() - self.pending_since >= 0.5 * self.p["max_delay_s"]:
             self.process()
+        self._watch_silence()
         self._check_end()
+
+    def _watch_silence(self):
+        if self.intake is None:
+            return
+        silent = set(self.intake.silent_radars())
+        for rid in sorted(silent - self.silent):
+            self.diag.count("silence_events")
+            self.get_logger().warning(f"radar {rid} silent (no plot for {self.p['silence_scans']} scans "
+                                      f"of data time); the others go on after max_latency_s")
+        for rid in sorted(self.silent - silent):
+            self.get_logger().info(f"radar {rid} back")
+        self.silent = silent
 
     def process(self, flush=False):
         if self.chain is None:

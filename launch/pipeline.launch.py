@@ -1,0 +1,51 @@
+"""Launch the live pipeline on a system ROS 2 install (same graph as ``radar-bias pipeline``):
+
+    ros2 launch radar_bias pipeline.launch.py bag:=/path/to/bag out:=/path/to/record \\
+        radar_ids:="[A, B, C_PSR]" rate:=1.0 params:=/path/to/pipeline.yaml
+
+Every node is its own process; the record node exits once the estimator's final estimate
+and every corrected batch are written, and its exit shuts the launch down.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    share = get_package_share_directory("radar_bias")
+    args = [
+        DeclareLaunchArgument("bag", description="rosbag2 directory to replay"),
+        DeclareLaunchArgument("out", description="rosbag2 directory to record"),
+        DeclareLaunchArgument("radar_ids", description="radar ids of the bag, e.g. [A, B]"),
+        DeclareLaunchArgument("rate", default_value="1.0", description="replay rate, 0 = fastest"),
+        DeclareLaunchArgument("params", default_value=os.path.join(share, "config", "pipeline.yaml")),
+    ]
+    return LaunchDescription(args + [OpaqueFunction(function=_nodes)])
+
+
+def _nodes(context):
+    import yaml
+    params = LaunchConfiguration("params").perform(context)
+    ids = [str(i) for i in yaml.safe_load(LaunchConfiguration("radar_ids").perform(context))]
+    corrected = [f"/radar/{i}/plots_corrected" for i in ids]
+    topics = ["/bias/estimates", *corrected, "/diagnostics"]
+
+    def node(name, extra=None):
+        return Node(package="radar_bias", executable=name, name=name, output="screen",
+                    parameters=[params] + ([extra] if extra else []))
+
+    record = node("record", {"output": LaunchConfiguration("out").perform(context), "topics": topics,
+                             "end_stages": ["estimator", "corrector"]})
+    replay = node("replay", {"bag": LaunchConfiguration("bag").perform(context),
+                             "rate": float(LaunchConfiguration("rate").perform(context)),
+                             "wait_subscribers": 2, "exit_when_done": False,
+                             "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"]})
+    stop = RegisterEventHandler(OnProcessExit(target_action=record, on_exit=[EmitEvent(event=Shutdown())]))
+    return [record, node("estimator"), node("tracker"), node("association"),
+            node("corrector", {"radar_ids": ids}), replay, stop]
