@@ -80,20 +80,56 @@ def node_basename(node: str) -> str:
     return node.strip("/").split("/")[-1]
 
 
+def method_names() -> list:
+    import radar_bias.estimators  # noqa: F401  (fills the registry)
+    from radar_bias.estimators.base import ESTIMATORS
+    return sorted(ESTIMATORS)
+
+
+def ros_prefix(method: str) -> str:
+    """The estimator node's parameter prefix of a method (``least-squares`` ->
+    ``least_squares``: ROS parameter names have no '-')."""
+    return method.replace("-", "_")
+
+
+def _estimator_key(key: str) -> str:
+    """``least_squares.x`` (node name) -> ``least-squares.x`` (make_estimator's prefix)."""
+    head, dot, rest = key.partition(".")
+    if dot:
+        for m in method_names():
+            if head == ros_prefix(m):
+                return f"{m}.{rest}"
+    return key
+
+
 def split_params(doc: dict | None, tracking_names=None) -> tuple[dict, dict]:
-    """(estimator params, tracking params) from a parsed params mapping (either layout)."""
+    """(estimator params, tracking params) from a parsed params mapping (either layout).
+
+    ROS layout: the ``estimator`` node's ``method`` and ``<method>.<field>`` parameters go
+    to the estimator (its other parameters are the node's own: period, window, ...); the
+    tracking-chain names of the other nodes go to the chain, the ``association`` node's
+    taking precedence (the ``tracker`` node's ``window_s`` is its smoothing window).
+    """
     tracking_names = tracking_parameter_names() if tracking_names is None else tracking_names
     doc = doc or {}
     est, trk = {}, {}
     if is_ros_params(doc):
-        for node, body in doc.items():
-            if not (isinstance(body, dict) and "ros__parameters" in body):
-                continue
+        nodes = [(node_basename(n), b) for n, b in doc.items()
+                 if isinstance(b, dict) and "ros__parameters" in b]
+        nodes.sort(key=lambda nb: nb[0] == "association")   # association last = wins
+        for name, body in nodes:
             flat = flatten_params(body["ros__parameters"] or {})
-            (est if node_basename(node) == "estimator" else trk).update(flat)
+            if name == "estimator":
+                est.update({_estimator_key(k): v for k, v in flat.items()
+                            if k == "method" or "." in k})
+            else:
+                trk.update(flat)
     else:
         for k, v in flatten_params(doc).items():
-            (trk if k in tracking_names else est).update({k: v})
+            if k in tracking_names:
+                trk[k] = v
+            else:
+                est[_estimator_key(k)] = v
     trk = {k: v for k, v in trk.items() if k in tracking_names}
     return est, trk
 
