@@ -25,9 +25,10 @@ def test_crlb_matches_monte_carlo_of_an_efficient_estimator(estimate_time):
     """Sample covariance of the ML estimate over N noise draws of one geometry vs the bound:
     each variance ratio within 4 standard errors of a chi-square(N-1)/(N-1) variable."""
     base = _tiny(0, estimate_time)
-    params = {"estimate_time": estimate_time}
+    params = {"estimate_time": estimate_time, "estimate_gain": False}   # the tiny case has no gain
     bound = crlb(base.sites, base.plots, base.plots.truth_id, frame=base.frame,
                  positions=base.true_enu, biases=base.biases, estimate_time=estimate_time,
+                 estimate_gain=False,
                  altitude_sigma_m=base.altitude_sigma_m)
     est = make_estimator("maximum-likelihood", {**params, "altitude_sigma_m": base.altitude_sigma_m})
     idx = [BIAS_PARAMETERS.index(p) for p in bound.estimated_parameters]

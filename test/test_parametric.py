@@ -75,8 +75,10 @@ def test_no_overlap_is_invalid_not_wrong(method):
 def test_hooke_jeeves_matches_gauss_newton():
     sc = make_scenario(seed=3, n_aircraft=3, duration_s=600, turn_fraction=0.0)
     data = EstimatorInput(sc.sites, sc.plots, sc.plots.truth_id)
-    gn = make_estimator("parametric", {}).estimate(data)
-    hj = make_estimator("parametric", {"solver": "hooke-jeeves"}).estimate(data)
+    # offsets only: a 2-parameter-per-radar search keeps Hooke-Jeeves quick
+    offsets = {"estimate_gain": False, "estimate_time": False}
+    gn = make_estimator("parametric", offsets).estimate(data)
+    hj = make_estimator("parametric", {**offsets, "solver": "hooke-jeeves"}).estimate(data)
     for a, b in zip(gn.biases, hj.biases):
         assert a.valid == b.valid
         if a.valid:
@@ -97,7 +99,8 @@ def test_linear_trend_reported_and_near_zero_for_constant_bias():
     sc = make_scenario(seed=4, sites=sites, biases=default_biases(sites, gain=False, time=False),
                        n_aircraft=25, duration_s=1200)
     data = EstimatorInput(sc.sites, sc.plots, sc.plots.truth_id)
-    res = make_estimator("parametric", {"linear_trend": True}).estimate(data)
+    res = make_estimator("parametric", {"linear_trend": True, "estimate_gain": False,
+                                        "estimate_time": False}).estimate(data)
     trend = res.info["linear_trend"]
     assert set(trend) == {b.radar_id for b in res.biases if b.valid}
     # constant truth: gradients zero within their own (information-derived) sigmas

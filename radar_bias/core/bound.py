@@ -60,7 +60,7 @@ class BoundResult:
 
 
 def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: float = 10.0,
-         spline_degree: int = 3, estimate_gain: bool = False, estimate_time: bool = False,
+         spline_degree: int = 3, estimate_gain: bool = True, estimate_time: bool = True,
          altitude_sigma_m: float = 8.0, max_gap_s: float = 60.0, accel_sigma_mps2: float = 50.0,
          frame: LocalFrame | None = None, positions: np.ndarray | None = None,
          biases: list[RadarBias] | None = None) -> BoundResult:

@@ -97,8 +97,11 @@ class EstimatorConfig:
     than the bias it estimates does not determine it.
     """
 
-    estimate_gain: bool = False
-    estimate_time: bool = False
+    # Real radars have all four terms (DESIGN.md section 1), and leaving an actual gain or
+    # time offset out of the model biases the offsets by tens of metres: estimate them by
+    # default; switch off only for data known to lack them.
+    estimate_gain: bool = True
+    estimate_time: bool = True
     max_sigma_range_offset_m: float = 100.0
     max_sigma_range_gain: float = 5.4e-4          # 1 m/NM
     max_sigma_azimuth_offset_rad: float = float(np.radians(0.1))
