@@ -1,12 +1,19 @@
-"""Nonparametric estimator and the bias-field file format (fixed seeds, small.yaml).
+"""Nonparametric estimator and the bias-field file format (fixed seeds).
 
 Field accuracy is measured as in bench/bench_geometric_nonparam.py: RMS over the nodes a
 radar supports of (estimated - true total bias), divided by the RMS of (true - its mean)
-over the same nodes, pooled over radars."""
+over the same nodes, pooled over radars. The physics-derived reference for that ratio is
+the estimator's own bound: the same ratio for the standard deviations of its information
+matrix (Cramer-Rao bound within its function space, from the radars' sigmas, scan periods
+and the traffic seen; each smoothed row counts for the raw plots it stands for). The
+pooled squared error is bound^2 * chi2_k / k with k the number of directions that carry
+it; the weak common-displacement directions (shift, rotation, scale) dominate, so k = 3
+is the conservative count, and the tolerance is the 99.9% point of sqrt(chi2_3 / 3)."""
 import copy
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from radar_bias.core.fieldio import BiasField, load_field, save_field
 from radar_bias.core.geodesy import LocalFrame
@@ -22,6 +29,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from bench_geometric_nonparam import true_field_at_nodes  # noqa: E402
 
 MIN_SUPPORT = 20.0
+BOUND_FACTOR = float(np.sqrt(chi2.ppf(0.999, 3) / 3))   # module docstring
+# small.yaml is 15 min of 40 aircraft: the function space its fields need (first harmonic,
+# linear range term, no drift); the default space (3 harmonics, quadratic range, drift)
+# has a bound of ~0.5 there, too loose for a test
+SMALL_SPACE = {"azimuth_harmonics": 1, "range_degree": 1, "drift_degree": 0}
 
 
 @pytest.fixture(scope="module")
@@ -35,16 +47,19 @@ def field_scenario():
     return simulate(cfg, seed=1)
 
 
-def field_ratios(scn, field):
+def field_ratios(scn, result):
+    """(error ratios, bound ratios), each (range, azimuth), pooled over radars."""
+    field, sig = result.info["field"], result.info["field_sigma"]
     tr, ta = true_field_at_nodes(scn, field)
-    err2, var2 = np.zeros(2), np.zeros(2)
+    err2, var2, bound2 = np.zeros(2), np.zeros(2), np.zeros(2)
     for i in range(len(field.radar_ids)):
         sup = field.support[i] >= MIN_SUPPORT
-        for k, (est, true) in enumerate(((field.range_offset_m[i], tr[i]),
-                                         (field.azimuth_offset_rad[i], ta[i]))):
+        for k, (est, true, s) in enumerate(((field.range_offset_m[i], tr[i], sig["range_offset_m"][i]),
+                                            (field.azimuth_offset_rad[i], ta[i], sig["azimuth_offset_rad"][i]))):
             err2[k] += np.sum((est[sup] - true[sup]) ** 2)
             var2[k] += np.sum((true[sup] - true[sup].mean()) ** 2)
-    return np.sqrt(err2 / var2)
+            bound2[k] += np.sum(s[sup] ** 2)
+    return np.sqrt(err2 / var2), np.sqrt(bound2 / var2)
 
 
 def test_registered():
@@ -55,21 +70,37 @@ def test_registered():
 def field_result(field_scenario):
     scn = field_scenario
     data = EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame)
-    return make_estimator("nonparametric").estimate(data)
+    return make_estimator("nonparametric", SMALL_SPACE).estimate(data)
 
 
-def test_field_recovered_better_than_constant(field_scenario, field_result):
-    """The field explains most of the true variation: error well below the variation
-    itself (ratio 1 = no better than the right constant)."""
-    ratios = field_ratios(field_scenario, field_result.info["field"])
-    assert np.all(ratios <= 0.6), ratios
+def test_field_recovered_within_bound(field_scenario, field_result):
+    """small.yaml fields: error within the estimator's own bound (x BOUND_FACTOR), and that
+    bound itself well below the variation (the space is identifiable from 15 min of
+    traffic; a non-identifiable space has a bound above 1)."""
+    ratios, bound = field_ratios(field_scenario, field_result)
+    assert np.all(bound <= 0.5), bound
+    assert np.all(ratios <= BOUND_FACTOR * bound), (ratios, bound)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 5 target (<= 30%) not reached yet: the "
-                   "global similarity directions are left to the smoothness criterion")
-def test_field_target(field_scenario, field_result):
-    ratios = field_ratios(field_scenario, field_result.info["field"])
+def test_field_target_field_yaml():
+    """Issue 5 target on config/scenarios/field.yaml (default function space, seed 0):
+    pooled field error <= 30% of the variation, and within the estimator's bound."""
+    scn = simulate(load_scenario(SCENARIOS / "field.yaml"), seed=0)
+    res = make_estimator("nonparametric").estimate(
+        EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame))
+    ratios, bound = field_ratios(scn, res)
     assert np.all(ratios <= 0.30), ratios
+    assert np.all(ratios <= BOUND_FACTOR * bound), (ratios, bound)
+
+
+def test_relative_time_offsets(field_scenario, field_result):
+    """Time offsets relative to their mean (sum-zero convention) within 4 sigma."""
+    truth = np.array([b.time_offset_s for b in field_scenario.true_biases])
+    truth -= truth.mean()
+    est = np.array([b.time_offset_s for b in field_result.biases])
+    sd = np.array([np.sqrt(b.covariance[3, 3]) for b in field_result.biases])
+    assert abs(est.sum()) < 1e-12
+    assert np.all(np.abs(est - truth) <= 4 * sd + 1e-3), (est, truth, sd)
 
 
 def test_constant_biases_recovered(field_result, field_scenario):
@@ -93,11 +124,13 @@ def test_radar_without_overlap_is_invalid(field_scenario):
     air = scn.plots.truth_id.astype(np.int64).copy()
     c = (scn.plots.radar == 2) & (air >= 0)
     air[c] += 1_000_000
-    res = make_estimator("nonparametric").estimate(EstimatorInput(scn.sites, scn.plots, air, scn.frame))
+    res = make_estimator("nonparametric", SMALL_SPACE).estimate(
+        EstimatorInput(scn.sites, scn.plots, air, scn.frame))
     b = {x.radar_id: x for x in res.biases}
     assert not b["C_PSR"].valid and b["C_PSR"].range_offset_m == 0.0
     assert b["A"].valid and b["B"].valid
     assert np.all(res.info["field"].support[2] == 0)
+    assert np.all(res.info["field"].range_offset_m[2] == 0)
 
 
 def test_field_file_round_trip(tmp_path):

@@ -1,59 +1,76 @@
-"""Nonparametric estimator (seed section 3): bias fields of least mean-square Lipschitz
-constant consistent with the data.
+"""Nonparametric estimator (seed section 3): per-radar bias fields of least mean-square
+Lipschitz constant consistent with the data.
 
 1. Smoothed tracks (``data.smoothed``, or smoothed here per radar and aircraft) are
    resampled on a common time grid (``resample_common_grid``); a group Z(t) is the set of
    simultaneous smoothed plots of one aircraft by two or more radars.
 2. Uncertainty set F(Z(t)). Radar i's smoothed plot, corrected by its biases
-   beta_i = (dr_i, da_i) and time offset dt_i, must be the same horizontal position x for
-   every radar of the group. To first order (D_i = dp/d(dr, da, dt), ``position_sensitivity``;
-   the dt column is -v):
+   beta_i = (dr_i, da_i) at the plot's position and its time offset dt_i, must be the same
+   horizontal position x for every radar of the group. To first order
+   (D_i = dp/d(dr, da, dt), ``position_sensitivity``; the dt column is -v):
 
        y_i - D_i beta_i = x     for all i in the group,
 
-   an affine set in beta once x is eliminated. Its quadratic form (weights W_i = inverse
-   horizontal covariance of the smoothed plot plus a floor), with S = sum W_i and
-   U = sum W_i D_i (embedded in the columns of radar i),
+   an affine set in beta once x is eliminated. Its quadratic form (weights W_i: the
+   information of the raw plots the row stands for, ``_row_weights``), with S = sum W_i,
 
        Q_g(beta) = sum_i |y_i - D_i beta_i|^2_{W_i} - |sum_i W_i (y_i - D_i beta_i)|^2_{S^-1}
-                 = beta^T A_g beta - 2 c_g^T beta + const,
-       A_g = blockdiag(D_i^T W_i D_i) - U^T S^-1 U,
 
    is zero exactly on F(Z(t)). Altitude is known for secondary radars (their smoothed
    altitude; primary plots take the group's secondary altitude).
-3. F(x_n) on a regular grid (``grid_spacing_m``): the group forms summed with bilinear
-   (tent) kernel weights onto the four nodes around the group,
-   A_n = sum_g k_n(x_g) A_g, c_n likewise.
-4. The smoothest field in those sets: over the node values b_n (dr_i, da_i of every radar)
-   and the global time offsets dt,
+3. The function space. The sets F(Z(t)) say nothing about a displacement u(x) common to
+   all radars: beta_i(x) + D_i(x)^-1 u(x) fits the data exactly as well, for ANY field u.
+   On a node grid that is two free directions per node, and the smoothest-field criterion
+   alone must then choose u everywhere; on field.yaml that choice is off by about the
+   field's own variation even with perfect data (bench_geometric_nonparam.py --diagnose).
+   What separates a radar's own bias from a common displacement is its structure in the
+   radar's own coordinates: a common shift or rotation makes every radar's azimuth bias
+   vary like 1/range, and a common scale makes its range bias vary with the offset between
+   sites. Each radar's fields are therefore sought among the additive functions of its own
+   slant range r and azimuth az (the physical form: encoder, alignment and antenna errors
+   depend on azimuth, timing and propagation errors on range):
 
-       minimise  sum_n Q_n(b_n, dt)  +  sum_{edges n~n'} |b_n - b_n'|^2 / sigma_s^2
-                 + (sum_i dt_i)^2 / sigma_0^2
+       d_range_i(r, az) = sum_{j=0..J} c_j (r / r_ref)^j + sum_{k=1..K} a_k cos(k az) + b_k sin(k az)
+       d_az_i(r, az)    = same form, own coefficients
 
-   where azimuth differences are counted as displacements at ``azimuth_scale_m`` and
-   sigma_s (``smoothness_sigma_m``) is the expected bias change between neighbouring nodes.
-   The data forms carry their full information, so in every direction the data determine
-   the solution stays in F(x_n) (the seed's constraint) and only the directions F leaves
-   free (the common displacement of a group) are chosen by the discrete mean-square
-   Lipschitz constant sum |b_n - b_n'|^2 / d^2. A convex quadratic problem: one sparse
-   symmetric system, solved with scipy.sparse.linalg.spsolve; the biases are re-linearised
-   at the solution and the solve repeated (``iterations``).
+   (``range_degree`` J, ``azimuth_harmonics`` K, r_ref the radar's largest range in the
+   data), plus a slow drift in time, Legendre terms P_1..P_T (``drift_degree`` T) of the
+   time scaled to [-1, 1] over the data span, which average to zero: the published field
+   is the time-averaged one. Allowing the azimuth harmonics to vary with range (a tensor product) brings the
+   common-displacement directions back: their Cramer-Rao bound on field.yaml exceeds the
+   field's variation several times, so that space is not identifiable.
+4. Averaging onto the neighbourhood of each position and the smoothest function: summing
+   the group forms through the basis evaluated at each group's own position,
+   sum_g Q_g(Phi_g theta), is the seed's average of F(Z(t)) over a neighbourhood taken
+   in the limit of a fine grid. Among the functions with values in those sets, the one of
+   least mean-square Lipschitz constant:
 
-Output: ``info["field"]`` a ``BiasField`` (radar_bias.core.fieldio; written to
-``field_path`` when set), and per radar the support-weighted mean of its field as the
-BiasEstimate (range_offset_m, azimuth_offset_rad; time_offset_s with the sum-zero
-convention; range gain 0: the field absorbs it). The covariance of those means is
-w^T N^-1 w with N the system's matrix (the posterior precision with the smoothness term as
-a Gaussian prior). A radar is valid when some node has at least ``min_support``
-kernel-weighted groups with it and its sigmas are within the config's limits.
+       minimise  sum_g Q_g(Phi_g theta, dt) + L(theta) / sigma_L^2 + (sum_i dt_i)^2 / sigma_0^2,
+       L(theta) = sum_i mean over radar i's groups of |grad d_range_i|^2 + |rho grad d_az_i|^2
+
+   (range bias in metres, azimuth bias as the displacement rho * d_az at ground range rho,
+   gradients in the horizontal plane: the correct metric for a Lipschitz constant of
+   positions). ``lipschitz_sigma`` sigma_L (m/m) is the expected RMS bias gradient; it only
+   settles directions the data leave weak. A convex quadratic problem in (theta, dt): one
+   dense symmetric system solved with scipy.linalg.solve after scaling; re-linearised at
+   the solution and solved again (``iterations``).
+
+Output: ``info["field"]`` a ``BiasField`` (radar_bias.core.fieldio) on a regular grid of
+``grid_spacing_m`` over the groups, written to ``field_path`` when set, with ``support`` the
+bilinear-kernel count of groups behind each node; ``info["field_sigma"]`` the standard
+deviation of each node value from the system's own information matrix; per radar the
+support-weighted mean of its field over its supported nodes as the BiasEstimate
+(range_offset_m, azimuth_offset_rad; time_offset_s with the sum-zero convention; range gain
+0: the field absorbs it) with covariance w^T N^-1 w. A radar is valid when some node has at
+least ``min_support`` groups with it and its sigmas are within the config's limits.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from radar_bias.core.fieldio import BiasField, save_field
 from radar_bias.core.model import BIAS_PARAMETERS, PlotTable, RadarBias
@@ -63,16 +80,20 @@ from radar_bias.estimators.base import (AZIMUTH_OFFSET, RANGE_OFFSET, TIME_OFFSE
                                         register_estimator, segment_tracks)
 from radar_bias.estimators.least_squares import position_sensitivity
 
+RANGE_FIELD, AZIMUTH_FIELD = 0, 1
+
 
 @dataclass
 class NonparametricConfig(EstimatorConfig):
     estimate_time: bool = True
-    grid_spacing_m: float = 25000.0
+    azimuth_harmonics: int = 3          # K: cos/sin(k az), k = 1..K
+    range_degree: int = 2               # J: (r / r_ref)^j, j = 0..J
+    drift_degree: int = 2               # T: Legendre terms in time (slow drift), 0 = none
+    lipschitz_sigma: float = 1e-3       # expected RMS bias gradient (m/m) of the prior
+    grid_spacing_m: float = 25000.0     # output grid (and support counting)
     grid_step_s: float = 5.0            # common time grid of the smoothed tracks
-    smoothness_sigma_m: float = 30.0    # expected bias change between neighbouring nodes
-    azimuth_scale_m: float = 100000.0   # azimuth offsets weighed as displacements at this range
     position_sigma_floor_m: float = 20.0  # added to the smoothed plots' sigma (model error)
-    iterations: int = 2
+    iterations: int = 3
     min_support: float = 20.0
     max_track_gap_s: float = 60.0       # when smoothing here: a longer gap splits a track
     default_height_m: float = 8000.0
@@ -80,12 +101,14 @@ class NonparametricConfig(EstimatorConfig):
 
     def validate(self):
         super().validate()
-        if not (self.grid_spacing_m > 0 and self.grid_step_s > 0 and self.smoothness_sigma_m > 0
-                and self.azimuth_scale_m > 0 and self.position_sigma_floor_m >= 0):
-            raise ValueError("grid_spacing_m, grid_step_s, smoothness_sigma_m, azimuth_scale_m "
-                             "must be > 0 and position_sigma_floor_m >= 0")
-        if self.iterations < 1:
-            raise ValueError("iterations must be >= 1")
+        if not (self.grid_spacing_m > 0 and self.grid_step_s > 0 and self.lipschitz_sigma > 0
+                and self.position_sigma_floor_m >= 0):
+            raise ValueError("grid_spacing_m, grid_step_s, lipschitz_sigma must be > 0 and "
+                             "position_sigma_floor_m >= 0")
+        if (self.iterations < 1 or self.azimuth_harmonics < 0 or self.range_degree < 0
+                or self.drift_degree < 0):
+            raise ValueError("iterations must be >= 1; azimuth_harmonics, range_degree and "
+                             "drift_degree >= 0")
 
 
 def smooth_by_aircraft(data: EstimatorInput, max_gap_s: float):
@@ -127,6 +150,55 @@ def track_velocity(track_id, time_s, enu):
     return out
 
 
+class PolarBasis:
+    """Additive basis of one radar's bias in its own coordinates and in time:
+
+        phi(r, az, t) = [(r/r_ref)^0 .. (r/r_ref)^J, cos(az), sin(az), .., cos(K az), sin(K az),
+                         P_1(s) .. P_T(s)]
+
+    with P_l the Legendre polynomials of s = (t - t_mid) / half_span in [-1, 1] (a slow
+    drift of the bias; their mean over the span is zero, so the spatial part is the
+    time-averaged field)."""
+
+    def __init__(self, range_degree: int, harmonics: int, reference_range_m: float,
+                 drift_degree: int = 0, time_span=(0.0, 1.0)):
+        self.degree = int(range_degree)
+        self.harmonics = int(harmonics)
+        self.drift_degree = int(drift_degree)
+        self.reference_range_m = float(reference_range_m)
+        t0, t1 = float(time_span[0]), float(time_span[1])
+        self.t_mid, self.half_span = 0.5 * (t0 + t1), max(0.5 * (t1 - t0), 1e-9)
+        self.spatial_size = self.degree + 1 + 2 * self.harmonics
+        self.size = self.spatial_size + self.drift_degree
+
+    def values(self, r, az, t=None):
+        """(n, size) basis values; without t, the time-averaged basis (drift terms 0)."""
+        rn = np.asarray(r, dtype=float) / self.reference_range_m
+        cols = [rn ** j for j in range(self.degree + 1)]
+        for k in range(1, self.harmonics + 1):
+            cols += [np.cos(k * az), np.sin(k * az)]
+        if self.drift_degree:
+            s = (np.zeros_like(rn) if t is None
+                 else np.clip((np.asarray(t, dtype=float) - self.t_mid) / self.half_span, -1, 1))
+            leg = np.polynomial.legendre.legvander(s, self.drift_degree)[:, 1:]
+            cols += list(leg.T) if t is not None else [np.zeros_like(rn)] * self.drift_degree
+        return np.stack(cols, axis=-1)
+
+    def derivatives(self, r, az):
+        """(d phi/d r, d phi/d az), each (n, size) (the drift terms do not vary in space)."""
+        r = np.asarray(r, dtype=float)
+        rn = r / self.reference_range_m
+        zero = np.zeros_like(r)
+        d_r = [zero] + [j * rn ** (j - 1) / self.reference_range_m for j in range(1, self.degree + 1)]
+        d_az = [zero] * (self.degree + 1)
+        for k in range(1, self.harmonics + 1):
+            d_r += [zero, zero]
+            d_az += [-k * np.sin(k * az), k * np.cos(k * az)]
+        d_r += [zero] * self.drift_degree
+        d_az += [zero] * self.drift_degree
+        return np.stack(d_r, axis=-1), np.stack(d_az, axis=-1)
+
+
 class NodeGrid:
     """Regular grid of nodes over the horizontal plane with bilinear (tent) weights."""
 
@@ -153,12 +225,30 @@ class NodeGrid:
         cols = np.tile(np.arange(xy.shape[0]), 4)
         return sp.csr_matrix((vals, (rows, cols)), shape=(self.n, xy.shape[0]))
 
-    def edges(self):
-        """Pairs of 4-neighbouring nodes (all at distance ``spacing``)."""
-        idx = np.arange(self.n).reshape(self.ny, self.nx)
-        right = np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], axis=1)
-        up = np.stack([idx[:-1, :].ravel(), idx[1:, :].ravel()], axis=1)
-        return np.concatenate([right, up])
+    def positions(self):
+        """(n, 2) east, north of the nodes, row-major over (north, east)."""
+        ee, nn = np.meshgrid(self.east, self.north)
+        return np.c_[ee.ravel(), nn.ravel()]
+
+
+class FieldLayout:
+    """Column layout of the unknowns: per radar the range-field then the azimuth-field
+    coefficients, then one time offset per radar."""
+
+    def __init__(self, bases: list[PolarBasis]):
+        self.bases = bases
+        sizes = np.array([2 * b.size for b in bases])
+        self.offset = np.r_[0, np.cumsum(sizes)[:-1]]
+        self.n_field = int(sizes.sum())
+        self.n = self.n_field + len(bases)
+
+    def cols(self, i, kind):
+        b = self.bases[i]
+        start = self.offset[i] + kind * b.size
+        return np.arange(start, start + b.size)
+
+    def time_col(self, i):
+        return self.n_field + i
 
 
 @register_estimator
@@ -203,152 +293,204 @@ class NonparametricEstimator(Estimator):
         g, radar, ng, height, vel = self._groups(data, geo)
         if ng == 0:
             return self._empty(sites)
+        has_data = np.bincount(radar, minlength=m) > 0
+        r_ref = np.array([g.range_m[radar == i].max() if has_data[i] else 1.0 for i in range(m)])
+        span = (float(g.time_s.min()), float(g.time_s.max()))
+        layout = FieldLayout(self._bases(r_ref, span))
+        weight = None
+        table_cols = dict(radar=radar, time_s=g.time_s, altitude_m=height)
+        theta = np.zeros(layout.n)
+        beta_rows = np.zeros((len(g), 2))
+        for _ in range(cfg.iterations):
+            corr = PlotTable.from_arrays(range_m=g.range_m - beta_rows[:, 0],
+                                         azimuth_rad=np.mod(g.azimuth_rad - beta_rows[:, 1], 2 * np.pi),
+                                         **table_cols)
+            pos = plots_to_enu(sites, corr, frame, None, height)[0]
+            dt = theta[layout.n_field:]
+            pos[:, :2] += vel[:, :2] * dt[radar][:, None]  # y(tau) = x(tau) - v dt
+            sens, plot_cov = position_sensitivity(geo, radar, pos, vel, np.zeros((len(g), 4)),
+                                                  frame, [RANGE_OFFSET, AZIMUTH_OFFSET, TIME_OFFSET])
+            if weight is None:
+                weight = self._row_weights(sites, radar, plot_cov)
+            if not cfg.estimate_time:
+                sens[:, :, 2] = 0.0
+            rho_rows, az_rows = geo.polar(radar, pos)[:2]
+            beta_full = np.c_[beta_rows, dt[radar]]
+            y = pos[:, :2] + np.einsum("nij,nj->ni", sens, beta_full)   # total-bias form
+            info, rhs = self._data_normal(layout, radar, rho_rows, az_rows, g.time_s, sens, y,
+                                          weight, g.group, ng)
+            prior = self._lipschitz(layout, geo, radar, pos, rho_rows, az_rows)
+            mat = self._system(info, prior, layout, has_data)
+            theta = self._solve(mat, rhs)
+            # the common time offset is exactly unobservable: publish the sum-zero one
+            tcols = layout.n_field + np.flatnonzero(has_data)
+            theta[tcols] -= theta[tcols].mean()
+            beta_rows = self._field_at(layout, theta, radar, rho_rows, az_rows, g.time_s)
+        return self._result(sites, geo, layout, theta, mat, g, radar, ng, height)
+
+    def _row_weights(self, sites, radar, plot_cov):
+        """Information of one grid row: the raw plots it stands for, not the smoothed
+        covariance. Smoothed rows on the grid are correlated along the track (the smoother
+        spreads each plot over many rows); a row of radar i covers step / T_i scans, so
+
+            W_row = (step / T_i) (C_plot + floor^2 I)^-1
+
+        with C_plot the horizontal covariance of one plot from the radar's sigmas. The
+        track's rows then carry its plots' information once, and the covariance of the
+        result is the bound for those plots."""
+        cfg = self.config
+        period = np.array([s.scan_period_s for s in sites], dtype=float)[radar]
+        floor = cfg.position_sigma_floor_m ** 2 * np.eye(2)
+        return (cfg.grid_step_s / period)[:, None, None] * np.linalg.inv(plot_cov + floor)
+
+    def _bases(self, r_ref, span):
+        """One PolarBasis per radar (a subclass may try another function space)."""
+        cfg = self.config
+        return [PolarBasis(cfg.range_degree, cfg.azimuth_harmonics, r, cfg.drift_degree, span)
+                for r in r_ref]
+
+    @staticmethod
+    def _local_design(layout, i, rho, az, t, sens):
+        """Rows of radar i: M (n_i, 2, 2 size + 1), the horizontal displacement of the plot
+        per unit coefficient of its range field, azimuth field and time offset
+        (D_i Phi_i, and the dt column of D_i)."""
+        phi = layout.bases[i].values(rho, az, t)
+        return np.concatenate([sens[:, :, 0, None] * phi[:, None, :],
+                               sens[:, :, 1, None] * phi[:, None, :], sens[:, :, 2:3]], axis=2)
+
+    def _data_normal(self, layout, radar, rho, az, t, sens, y, weight, group, ng):
+        """Sum over groups of Q_g, x eliminated:
+        N = sum_rows M^T W M - sum_g U_g^T S_g^-1 U_g,  U_g = sum_{rows of g} W M;
+        h = sum_rows M^T W y - sum_g U_g^T S_g^-1 sum_{rows of g} W y."""
+        info = np.zeros((layout.n, layout.n))
+        rhs = np.zeros(layout.n)
+        u = np.zeros((ng, 2, layout.n))
+        wy = np.einsum("nij,nj->ni", weight, y)
+        for i in range(len(layout.bases)):
+            sel = np.flatnonzero(radar == i)
+            if not sel.size:
+                continue
+            cols = np.r_[layout.cols(i, RANGE_FIELD), layout.cols(i, AZIMUTH_FIELD),
+                         layout.time_col(i)]
+            loc = self._local_design(layout, i, rho[sel], az[sel], t[sel], sens[sel])
+            wm = np.einsum("nij,njp->nip", weight[sel], loc)
+            info[np.ix_(cols, cols)] += np.einsum("nip,niq->pq", loc, wm)
+            rhs[cols] += np.einsum("nip,ni->p", loc, wy[sel])
+            u_loc = np.zeros((ng, 2, cols.size))
+            np.add.at(u_loc, group[sel], wm)
+            u[:, :, cols] += u_loc
+        s = np.zeros((ng, 2, 2))
+        np.add.at(s, group, weight)
+        sy = np.zeros((ng, 2))
+        np.add.at(sy, group, wy)
+        s_inv = np.linalg.inv(s)
+        su = np.einsum("gij,gjq->giq", s_inv, u)
+        info -= np.einsum("gip,giq->pq", u, su)
+        rhs -= np.einsum("giq,gi->q", su, sy)
+        return info, rhs
+
+    def _lipschitz(self, layout, geo, radar, pos, rho, az):
+        """Quadratic form of the mean-square Lipschitz constant over each radar's groups:
+        |grad d_range|^2 + |ground_range * grad d_az|^2 with
+        |grad f|^2 = (df/dr dr/drho)^2 + (df/daz / rho)^2, dr/drho = rho_ground / r."""
+        prior = np.zeros((layout.n, layout.n))
+        q = geo.to_site(radar, pos)
+        ground = np.hypot(q[:, 0], q[:, 1])
+        for i, basis in enumerate(layout.bases):
+            sel = radar == i
+            if not sel.any():
+                continue
+            d_r, d_az = basis.derivatives(rho[sel], az[sel])
+            gr = d_r * (ground[sel] / rho[sel])[:, None]
+            ga = d_az / np.maximum(ground[sel], 1.0)[:, None]
+            form = (gr.T @ gr + ga.T @ ga) / sel.sum()
+            for kind, scale in ((RANGE_FIELD, 1.0), (AZIMUTH_FIELD, None)):
+                c = layout.cols(i, kind)
+                if scale is None:   # azimuth bias as a displacement: weight by ground range^2
+                    g2 = ground[sel][:, None] ** 2
+                    form_k = ((gr * g2).T @ gr + (ga * g2).T @ ga) / sel.sum()
+                else:
+                    form_k = form
+                prior[np.ix_(c, c)] += form_k / self.config.lipschitz_sigma ** 2
+        return prior
+
+    def _system(self, info, prior, layout, has_data):
+        """Normal matrix: data + Lipschitz prior + time gauge (sum of dt over the radars
+        with data is zero; others pinned at zero) + a whisper of ridge for radars without
+        data."""
+        cfg = self.config
+        m = len(layout.bases)
+        mat = info + prior
+        tcols = layout.n_field + np.arange(m)
+        scale = max(1.0, float(np.abs(np.diag(info)[tcols]).max()))
+        gauge = np.zeros(layout.n)
+        gauge[tcols[has_data]] = 1.0
+        mat = mat + 1e3 * scale * np.outer(gauge, gauge)
+        pinned = np.ones(m, dtype=bool) if not cfg.estimate_time else ~has_data
+        mat[tcols[pinned], tcols[pinned]] += 1e3 * scale
+        diag = np.diag(mat).copy()
+        ridge = 1e-12 * np.maximum(diag, 1e-30)
+        for i in np.flatnonzero(~has_data):
+            c = np.r_[layout.cols(i, RANGE_FIELD), layout.cols(i, AZIMUTH_FIELD)]
+            ridge[c] = 1.0
+        return mat + np.diag(ridge)
+
+    @staticmethod
+    def _solve(mat, rhs):
+        """Symmetric positive definite solve, Jacobi-scaled (metres and radians differ by
+        orders of magnitude)."""
+        d = 1.0 / np.sqrt(np.maximum(np.diag(mat), 1e-300))
+        x = sla.solve(mat * np.outer(d, d), rhs * d, assume_a="pos")
+        return x * d
+
+    @staticmethod
+    def _field_at(layout, theta, radar, rho, az, t):
+        """(n, 2) range and azimuth bias of each row's radar at (rho, az, t)."""
+        out = np.zeros((radar.size, 2))
+        for i, basis in enumerate(layout.bases):
+            sel = radar == i
+            if sel.any():
+                phi = basis.values(rho[sel], az[sel], t[sel])
+                out[sel, 0] = phi @ theta[layout.cols(i, RANGE_FIELD)]
+                out[sel, 1] = phi @ theta[layout.cols(i, AZIMUTH_FIELD)]
+        return out
+
+    def _result(self, sites, geo, layout, theta, mat, g, radar, ng, height):
+        cfg = self.config
+        m = len(sites)
         gpos = np.zeros((ng, 2))
         np.add.at(gpos, g.group, g.enu[:, :2])
         gpos /= np.bincount(g.group, minlength=ng)[:, None]
         grid = NodeGrid(gpos, cfg.grid_spacing_m)
         kern = grid.weights(gpos)                          # (nodes, groups)
-        n_nodes = grid.n
-        est_time = cfg.estimate_time
-        field = np.zeros((n_nodes, m, 2))                  # (dr, da) per node and radar
-        dt = np.zeros(m)
-        cov_floor = cfg.position_sigma_floor_m ** 2 * np.eye(2)
-        weight = np.linalg.inv(g.cov[:, :2, :2] + cov_floor)
-        table_cols = dict(radar=radar, time_s=g.time_s, altitude_m=height)
-        # support: kernel-weighted count of groups per node and radar
         onehot = sp.csr_matrix((np.ones(len(g)), (g.group, radar)), shape=(ng, m))
         support = np.asarray((kern @ onehot).todense())    # (nodes, m)
-        n_unknowns = n_nodes * m * 2 + m
-        for _ in range(cfg.iterations):
-            # current bias at each row: field interpolated at the group's position
-            beta_rows = np.zeros((len(g), 2))
-            kt = kern.T.tocsr()
-            for i in range(m):
-                sel = radar == i
-                if sel.any():
-                    beta_rows[sel] = (kt @ field[:, i, :])[g.group[sel]]
-            corr = PlotTable.from_arrays(range_m=g.range_m - beta_rows[:, 0],
-                                         azimuth_rad=np.mod(g.azimuth_rad - beta_rows[:, 1], 2 * np.pi),
-                                         **table_cols)
-            pos = plots_to_enu(sites, corr, frame, None, height)[0]
-            pos[:, :2] += vel[:, :2] * dt[radar][:, None]  # y(tau) = x(tau) - v dt
-            sens, _ = position_sensitivity(geo, radar, pos, vel, np.zeros((len(g), 4)), frame,
-                                           [RANGE_OFFSET, AZIMUTH_OFFSET, TIME_OFFSET])
-            if not est_time:
-                sens[:, :, 2] = 0.0
-            beta_full = np.c_[beta_rows, dt[radar]]
-            y = pos[:, :2] + np.einsum("nij,nj->ni", sens, beta_full)   # total-bias form
-            a_node, c_node = self._node_forms(g.group, radar, ng, m, y, sens, weight, kern)
-            mat, rhs = self._system(a_node, c_node, grid, m, est_time, support.sum(axis=0) > 0)
-            sol = spla.spsolve(mat.tocsc(), rhs)
-            field = sol[:n_nodes * m * 2].reshape(n_nodes, m, 2)
-            dt = sol[n_nodes * m * 2:] if est_time else np.zeros(m)
-        return self._result(sites, grid, field, dt, support, mat, n_unknowns, len(g), ng,
-                            radar, frame)
-
-    @staticmethod
-    def _node_forms(group, radar, ng, m, y, sens, weight, kern):
-        """Group quadratic forms A_g (3m x 3m), c_g (3m) summed onto the nodes."""
-        n = y.shape[0]
-        p = 3 * m
-        wd = np.einsum("nij,njk->nik", weight, sens)                 # W_i D_i (n, 2, 3)
-        wy = np.einsum("nij,nj->ni", weight, y)                      # W_i y_i
-        # embedded in the group's 3m columns: columns 3 i .. 3 i + 2
-        cols = 3 * radar[:, None] + np.arange(3)
-        u = np.zeros((ng, 2, p))
-        np.add.at(u, (group[:, None, None], np.arange(2)[None, :, None], cols[:, None, :]), wd)
-        s = np.zeros((ng, 2, 2))
-        np.add.at(s, group, weight)
-        sy = np.zeros((ng, 2))
-        np.add.at(sy, group, wy)
-        blocks = np.einsum("nji,njk->nik", sens, wd)                  # D^T W D (n, 3, 3)
-        a = np.zeros((ng, p, p))
-        np.add.at(a, (group[:, None, None], cols[:, :, None], cols[:, None, :]), blocks)
-        c = np.zeros((ng, p))
-        np.add.at(c, (group[:, None], cols), np.einsum("nji,nj->ni", sens, wy))
-        s_inv = np.linalg.inv(s)
-        a -= np.einsum("nji,njk,nkl->nil", u, s_inv, u)
-        c -= np.einsum("nji,njk,nk->ni", u, s_inv, sy)
-        a_node = (kern @ a.reshape(ng, p * p)).reshape(-1, p, p)
-        c_node = kern @ c
-        return a_node, c_node
-
-    def _system(self, a_node, c_node, grid, m, est_time, has_data):
-        """Sparse normal matrix and right-hand side over (node fields, time offsets)."""
-        cfg = self.config
-        n_nodes = grid.n
-        p = 3 * m
-        n_field = n_nodes * m * 2
-        # global column of (node, radar, parameter): dr, da at the node; dt global
-        local = np.arange(p)
-        radar_of, par_of = local // 3, local % 3
-        node_idx = np.arange(n_nodes)[:, None]
-        col = np.where(par_of[None, :] < 2, node_idx * (2 * m) + 2 * radar_of[None, :] + par_of[None, :],
-                       n_field + radar_of[None, :])                  # (nodes, p)
-        rr = np.broadcast_to(col[:, :, None], a_node.shape).ravel()
-        cc = np.broadcast_to(col[:, None, :], a_node.shape).ravel()
-        n_unk = n_field + m
-        data_mat = sp.csr_matrix((a_node.ravel(), (rr, cc)), shape=(n_unk, n_unk))
-        rhs = np.bincount(col.ravel(), c_node.ravel(), minlength=n_unk)
-        # smoothness: sum over edges and radars of |b_n - b_n'|^2 / sigma_s^2, azimuth scaled
-        e = grid.edges()
-        n_e = e.shape[0]
-        scale = np.array([1.0, cfg.azimuth_scale_m]) / cfg.smoothness_sigma_m
-        rows, cols, vals = [], [], []
-        for i in range(m):
-            for k in range(2):
-                r = (i * 2 + k) * n_e + np.arange(n_e)
-                rows += [r, r]
-                cols += [e[:, 0] * 2 * m + 2 * i + k, e[:, 1] * 2 * m + 2 * i + k]
-                vals += [np.full(n_e, scale[k]), np.full(n_e, -scale[k])]
-        diff = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                             shape=(2 * m * n_e, n_unk))
-        mat = data_mat + diff.T @ diff
-        # a whisper of ridge keeps a radar without any data (values then zero) solvable
-        # (per parameter kind: metres and radians differ by orders of magnitude)
-        diag_f = mat.diagonal()[:n_field].reshape(n_nodes, m, 2)
-        ridge = np.broadcast_to(1e-9 * np.maximum(diag_f.max(axis=(0, 1)), 1e-30),
-                                diag_f.shape).ravel()
-        # time offsets: sum zero over the radars with data (the common offset is
-        # unobservable); radars without data, or all when not estimated: pinned at zero
-        tcols = n_field + np.arange(m)
-        gauge = np.zeros(n_unk)
-        gauge[tcols[has_data]] = 1.0
-        g = sp.csr_matrix(gauge)
-        tscale = 1e6 * max(1.0, float(np.abs(data_mat.diagonal()[tcols]).max()))
-        mat = mat + (g.T @ g) * tscale
-        pinned = np.ones(m) if not est_time else (~has_data).astype(float)
-        mat = mat + sp.diags(np.r_[np.zeros(n_field), pinned] * tscale)
-        mat = mat + sp.diags(np.r_[ridge, np.zeros(m)])
-        return mat, rhs
-
-    def _result(self, sites, grid, field, dt, support, mat, n_unknowns, n_rows, ng, radar,
-                frame):
-        cfg = self.config
-        m = len(sites)
-        n_nodes = grid.n
-        n_field = n_nodes * m * 2
-        supported = support >= cfg.min_support                    # (nodes, m)
-        # mean field per radar over its supported nodes (support-weighted): linear functionals
-        funcs = np.zeros((n_unknowns, 3 * m))
-        for i in range(m):
+        supported = support >= cfg.min_support
+        nodes = np.c_[grid.positions(), np.full(grid.n, float(np.median(height)))]
+        cov = np.linalg.inv(mat)
+        field = np.zeros((m, 2, grid.n))
+        sigma = np.zeros((m, 2, grid.n))
+        funcs = np.zeros((layout.n, 3 * m))                # linear maps to the published means
+        for i, basis in enumerate(layout.bases):
+            rho, az = geo.polar(np.full(grid.n, i), nodes)[:2]
+            phi = basis.values(rho, az)
             w = np.where(supported[:, i], support[:, i], 0.0)
-            if w.sum() > 0:
-                w = w / w.sum()
-            for k in range(2):
-                funcs[np.arange(n_nodes) * 2 * m + 2 * i + k, 3 * i + k] = w
-            funcs[n_field + i, 3 * i + 2] = 1.0
-        lu = spla.splu(mat.tocsc())
-        cov_all = funcs.T @ lu.solve(funcs)
-        means = funcs.T @ np.r_[field.ravel(), dt]
+            w = w / w.sum() if w.sum() > 0 else w
+            for kind in (RANGE_FIELD, AZIMUTH_FIELD):
+                c = layout.cols(i, kind)
+                field[i, kind] = phi @ theta[c]
+                sigma[i, kind] = np.sqrt(np.maximum(np.einsum("np,pq,nq->n", phi, cov[np.ix_(c, c)], phi), 0))
+                funcs[c, 3 * i + kind] = phi.T @ w
+            funcs[layout.time_col(i), 3 * i + 2] = 1.0
+        cov_all = funcs.T @ cov @ funcs
+        means = funcs.T @ theta
         biases = []
         limits = cfg.max_sigmas
+        params = [0, 2, 3] if cfg.estimate_time else [0, 2]
         for i, s in enumerate(sites):
             sl = slice(3 * i, 3 * i + 3)
-            c3 = cov_all[sl, sl]
-            params = [0, 2, 3] if cfg.estimate_time else [0, 2]
             c4 = np.zeros((4, 4))
-            c4[np.ix_([0, 2, 3], [0, 2, 3])] = c3
+            c4[np.ix_([0, 2, 3], [0, 2, 3])] = cov_all[sl, sl]
             if not cfg.estimate_time:
                 c4[3, :] = c4[:, 3] = 0.0
             sig = np.sqrt(np.maximum(np.diag(c4)[params], 0.0))
@@ -359,17 +501,24 @@ class NonparametricEstimator(Estimator):
                                     time_offset_s=float(vec[2]) if cfg.estimate_time else 0.0,
                                     valid=valid, covariance=c4 if valid else np.zeros((4, 4)),
                                     plots_used=int(np.count_nonzero(radar == i))))
+        # a radar without support has no field: zeros, not extrapolated values
+        empty = ~supported.any(axis=0)
+        field[empty] = 0.0
         shape = (m, grid.ny, grid.nx)
-        bf = BiasField(radar_ids=[s.radar_id for s in sites], frame=frame, east_m=grid.east,
+        bf = BiasField(radar_ids=[s.radar_id for s in sites], frame=geo.frame, east_m=grid.east,
                        north_m=grid.north,
-                       range_offset_m=field[:, :, 0].T.reshape(shape),
-                       azimuth_offset_rad=field[:, :, 1].T.reshape(shape),
+                       range_offset_m=field[:, RANGE_FIELD].reshape(shape),
+                       azimuth_offset_rad=field[:, AZIMUTH_FIELD].reshape(shape),
                        support=support.T.reshape(shape), method=self.name)
         if cfg.field_path:
             save_field(bf, cfg.field_path)
         est = [RANGE_OFFSET, AZIMUTH_OFFSET] + ([TIME_OFFSET] if cfg.estimate_time else [])
-        info = {"field": bf, "grid_nodes": int(n_nodes), "groups": int(ng),
-                "grid_rows": int(n_rows), "time_offset_s": dt.tolist(),
+        info = {"field": bf,
+                "field_sigma": {"range_offset_m": sigma[:, RANGE_FIELD].reshape(shape),
+                                "azimuth_offset_rad": sigma[:, AZIMUTH_FIELD].reshape(shape)},
+                "coefficients": theta[:layout.n_field].tolist(),
+                "grid_nodes": int(grid.n), "groups": int(ng), "grid_rows": int(len(g)),
+                "time_offset_s": theta[layout.n_field:].tolist(),
                 "estimated_parameters": [BIAS_PARAMETERS[k] for k in est]}
         return EstimateResult(self.name, biases, info, 0.0)
 
