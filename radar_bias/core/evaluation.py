@@ -413,7 +413,7 @@ def pair_differences(sites, time_s, enu, radar, aircraft_id, max_gap_scans: floa
             np.concatenate(out_p), pairs)
 
 
-def _systematic(d, chunk_key):
+def systematic_rms(d, chunk_key):
     """sqrt(sum_c n_c (|m_c|^2 - s_c^2/n_c) / sum_c n_c) over chunks with n_c >= 2."""
     if len(d) == 0:
         return float("nan"), 0
@@ -449,11 +449,11 @@ def misalignment(sites, plots, aircraft_id, frame, biases=None, chunk_s: float =
     # chunk of one aircraft and pair: (aircraft, pair, time // chunk_s) as one integer key
     chunk = np.floor((tk - np.min(tk)) / chunk_s).astype(np.int64)
     key = (ak * (len(pairs) + 1) + pk) * (int(chunk.max()) + 1) + chunk
-    sysm, nchunks = _systematic(d, key)
+    sysm, nchunks = systematic_rms(d, key)
     per_pair = {}
     for p, (i, j) in enumerate(pairs):
         m = pk == p
-        s, _ = _systematic(d[m], key[m])
+        s, _ = systematic_rms(d[m], key[m])
         per_pair[f"{sites[i].radar_id}/{sites[j].radar_id}"] = {
             "rms_m": float(np.sqrt(np.mean(dist[m] ** 2))), "systematic_rms_m": s,
             "samples": int(m.sum())}
@@ -535,9 +535,10 @@ DIAGNOSTICS_TOPIC = "/diagnostics"
 class EstimateHistory:
     """The /bias/estimates messages of a recording, in time order."""
 
-    time_s: np.ndarray          # (k,) header stamp of each message
+    time_s: np.ndarray          # (k,) data time of each message (see read_record)
     method: list                # (k,) method of each message
     biases: list                # (k,) list of RadarBias per message
+    stamp_s: np.ndarray | None = None   # (k,) header stamps as published
 
     def __len__(self):
         return len(self.time_s)
@@ -583,31 +584,47 @@ class PipelineRecord:
 
 
 def read_record(path, sites) -> PipelineRecord:
-    """Read a pipeline recording (rosbag2 directory) against the radars ``sites``."""
+    """Read a pipeline recording (rosbag2 directory) against the radars ``sites``.
+
+    The estimates' times are put on the data clock: a message recorded at (recorder) time
+    T gets the data time of the corrected plots recorded around T (each PlotBatch header
+    carries its newest plot time), interpolated; so the history is in data time whether the
+    nodes stamped by wall clock or by /clock. Without corrected plots: the header stamps."""
     from radar_bias.core.bagio import (BIAS_ARRAY, PLOT_BATCH, iter_raw, msg_to_biases,
                                        msg_to_plots, stamp_to_s, typestore)
     from radar_bias.core.model import PlotTable
     store = typestore()
     index = {s.radar_id: i for i, s in enumerate(sites)}
     times, methods, biases, parts = [], [], [], []
+    est_log, cor_log, cor_data = [], [], []
     counts = {}
     diagnostics = 0
-    for topic, msgtype, _, raw in iter_raw(path):
+    for topic, msgtype, log_ns, raw in iter_raw(path):
         counts[topic] = counts.get(topic, 0) + 1
         if topic == ESTIMATES_TOPIC and msgtype == BIAS_ARRAY:
             msg = store.deserialize_cdr(raw, msgtype)
             times.append(stamp_to_s(msg.header.stamp))
+            est_log.append(log_ns * 1e-9)
             methods.append(msg.method)
             biases.append(msg_to_biases(msg))
         elif msgtype == PLOT_BATCH and topic.endswith("/plots_corrected"):
             msg = store.deserialize_cdr(raw, msgtype)
             if msg.radar_id in index:
                 parts.append(msg_to_plots(msg, index[msg.radar_id]))
+            cor_log.append(log_ns * 1e-9)
+            cor_data.append(stamp_to_s(msg.header.stamp))
         elif topic == DIAGNOSTICS_TOPIC:
             diagnostics += 1
-    order = np.argsort(np.asarray(times, float), kind="stable")
-    history = EstimateHistory(np.asarray(times, float)[order], [methods[i] for i in order],
-                              [biases[i] for i in order])
+    stamps = np.asarray(times, float)
+    data_t = stamps
+    if cor_log and est_log:
+        o = np.argsort(cor_log, kind="stable")
+        xl = np.asarray(cor_log)[o]
+        yd = np.maximum.accumulate(np.asarray(cor_data)[o])
+        data_t = np.interp(np.asarray(est_log), xl, yd)
+    order = np.argsort(np.asarray(est_log if est_log else times, float), kind="stable")
+    history = EstimateHistory(data_t[order], [methods[i] for i in order],
+                              [biases[i] for i in order], stamps[order])
     corrected = PlotTable.concat(parts) if parts else PlotTable.empty()
     if len(corrected):
         corrected = corrected.select(np.lexsort((corrected.time_s, corrected.radar)))
