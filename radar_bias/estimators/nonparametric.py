@@ -403,15 +403,11 @@ class NonparametricEstimator(Estimator):
             d_r, d_az = basis.derivatives(rho[sel], az[sel])
             gr = d_r * (ground[sel] / rho[sel])[:, None]
             ga = d_az / np.maximum(ground[sel], 1.0)[:, None]
-            form = (gr.T @ gr + ga.T @ ga) / sel.sum()
-            for kind, scale in ((RANGE_FIELD, 1.0), (AZIMUTH_FIELD, None)):
+            # range bias in metres; azimuth bias as a displacement (weight ground range^2)
+            for kind, w in ((RANGE_FIELD, np.ones(sel.sum())), (AZIMUTH_FIELD, ground[sel] ** 2)):
+                form = ((gr * w[:, None]).T @ gr + (ga * w[:, None]).T @ ga) / sel.sum()
                 c = layout.cols(i, kind)
-                if scale is None:   # azimuth bias as a displacement: weight by ground range^2
-                    g2 = ground[sel][:, None] ** 2
-                    form_k = ((gr * g2).T @ gr + (ga * g2).T @ ga) / sel.sum()
-                else:
-                    form_k = form
-                prior[np.ix_(c, c)] += form_k / self.config.lipschitz_sigma ** 2
+                prior[np.ix_(c, c)] += form / self.config.lipschitz_sigma ** 2
         return prior
 
     def _system(self, info, prior, layout, has_data):
@@ -440,7 +436,11 @@ class NonparametricEstimator(Estimator):
         """Symmetric positive definite solve, Jacobi-scaled (metres and radians differ by
         orders of magnitude)."""
         d = 1.0 / np.sqrt(np.maximum(np.diag(mat), 1e-300))
-        x = sla.solve(mat * np.outer(d, d), rhs * d, assume_a="pos")
+        scaled = mat * np.outer(d, d)
+        try:
+            x = sla.solve(scaled, rhs * d, assume_a="pos")
+        except np.linalg.LinAlgError:      # numerically semi-definite: least-norm solution
+            x = sla.lstsq(scaled, rhs * d)[0]
         return x * d
 
     @staticmethod
