@@ -58,10 +58,11 @@ Lipschitz constant consistent with the data.
 Output: ``info["field"]`` a ``BiasField`` (radar_bias.core.fieldio) on a regular grid of
 ``grid_spacing_m`` over the groups, written to ``field_path`` when set, with ``support`` the
 bilinear-kernel count of groups behind each node; ``info["field_sigma"]`` the standard
-deviation of each node value from the system's own information matrix; per radar the
-support-weighted mean of its field over its supported nodes as the BiasEstimate
-(range_offset_m, azimuth_offset_rad; time_offset_s with the sum-zero convention; range gain
-0: the field absorbs it) with covariance w^T N^-1 w. A radar is valid when some node has at
+deviation of each node value from the system's own information matrix; per radar, as the
+BiasEstimate, the field summarised over its supported nodes (support-weighted): the range
+field's least-squares line range_offset_m + range_gain * r (whose mean is the field's mean),
+the azimuth field's mean as azimuth_offset_rad, time_offset_s with the sum-zero convention;
+covariance L^T N^-1 L for those linear maps L. A radar is valid when some node has at
 least ``min_support`` groups with it and its sigmas are within the config's limits.
 """
 from __future__ import annotations
@@ -74,7 +75,7 @@ import scipy.sparse as sp
 
 from radar_bias.core.fieldio import BiasField, save_field
 from radar_bias.core.model import BIAS_PARAMETERS, PlotTable, RadarBias
-from radar_bias.estimators.base import (AZIMUTH_OFFSET, RANGE_OFFSET, TIME_OFFSET,
+from radar_bias.estimators.base import (AZIMUTH_OFFSET, RANGE_GAIN, RANGE_OFFSET, TIME_OFFSET,
                                         EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer, plots_to_enu,
                                         register_estimator, segment_tracks)
@@ -470,7 +471,11 @@ class NonparametricEstimator(Estimator):
         cov = np.linalg.inv(mat)
         field = np.zeros((m, 2, grid.n))
         sigma = np.zeros((m, 2, grid.n))
-        funcs = np.zeros((layout.n, 3 * m))                # linear maps to the published means
+        # linear maps theta -> published (range offset, range gain, azimuth mean, time offset):
+        # the range field's support-weighted least-squares line dr + g r over the nodes (its
+        # mean equals the field's mean, and the slope is the range gain the contract names),
+        # the azimuth field's support-weighted mean, and the radar's time offset
+        funcs = np.zeros((layout.n, 4 * m))
         for i, basis in enumerate(layout.bases):
             rho, az = geo.polar(np.full(grid.n, i), nodes)[:2]
             phi = basis.values(rho, az)
@@ -480,25 +485,32 @@ class NonparametricEstimator(Estimator):
                 c = layout.cols(i, kind)
                 field[i, kind] = phi @ theta[c]
                 sigma[i, kind] = np.sqrt(np.maximum(np.einsum("np,pq,nq->n", phi, cov[np.ix_(c, c)], phi), 0))
-                funcs[c, 3 * i + kind] = phi.T @ w
-            funcs[layout.time_col(i), 3 * i + 2] = 1.0
+            c = layout.cols(i, RANGE_FIELD)
+            design = np.c_[np.ones(grid.n), rho]
+            normal = design.T @ (w[:, None] * design)
+            if np.count_nonzero(w) >= 2 and np.linalg.cond(normal) < 1e12:
+                funcs[c, 4 * i:4 * i + 2] = (np.linalg.solve(normal, design.T @ (w[:, None] * phi))).T
+            else:
+                funcs[c, 4 * i] = phi.T @ w
+            funcs[layout.cols(i, AZIMUTH_FIELD), 4 * i + 2] = phi.T @ w
+            funcs[layout.time_col(i), 4 * i + 3] = 1.0
         cov_all = funcs.T @ cov @ funcs
         means = funcs.T @ theta
         biases = []
         limits = cfg.max_sigmas
-        params = [0, 2, 3] if cfg.estimate_time else [0, 2]
+        params = [0, 1, 2, 3] if cfg.estimate_time else [0, 1, 2]
         for i, s in enumerate(sites):
-            sl = slice(3 * i, 3 * i + 3)
-            c4 = np.zeros((4, 4))
-            c4[np.ix_([0, 2, 3], [0, 2, 3])] = cov_all[sl, sl]
+            sl = slice(4 * i, 4 * i + 4)
+            c4 = cov_all[sl, sl].copy()
             if not cfg.estimate_time:
                 c4[3, :] = c4[:, 3] = 0.0
             sig = np.sqrt(np.maximum(np.diag(c4)[params], 0.0))
             valid = bool(supported[:, i].any() and np.all(sig <= limits[params]))
-            vec = means[sl] if valid else np.zeros(3)
-            biases.append(RadarBias(s.radar_id, range_offset_m=float(vec[0]), range_gain=0.0,
-                                    azimuth_offset_rad=float(vec[1]),
-                                    time_offset_s=float(vec[2]) if cfg.estimate_time else 0.0,
+            vec = means[sl] if valid else np.zeros(4)
+            biases.append(RadarBias(s.radar_id, range_offset_m=float(vec[0]),
+                                    range_gain=float(vec[1]),
+                                    azimuth_offset_rad=float(vec[2]),
+                                    time_offset_s=float(vec[3]) if cfg.estimate_time else 0.0,
                                     valid=valid, covariance=c4 if valid else np.zeros((4, 4)),
                                     plots_used=int(np.count_nonzero(radar == i))))
         # a radar without support has no field: zeros, not extrapolated values
@@ -512,7 +524,7 @@ class NonparametricEstimator(Estimator):
                        support=support.T.reshape(shape), method=self.name)
         if cfg.field_path:
             save_field(bf, cfg.field_path)
-        est = [RANGE_OFFSET, AZIMUTH_OFFSET] + ([TIME_OFFSET] if cfg.estimate_time else [])
+        est = [RANGE_OFFSET, RANGE_GAIN, AZIMUTH_OFFSET] + ([TIME_OFFSET] if cfg.estimate_time else [])
         info = {"field": bf,
                 "field_sigma": {"range_offset_m": sigma[:, RANGE_FIELD].reshape(shape),
                                 "azimuth_offset_rad": sigma[:, AZIMUTH_FIELD].reshape(shape)},
