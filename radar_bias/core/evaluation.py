@@ -178,7 +178,9 @@ def bound_for(sites, tracked, config, biases):
                 grid_step_s=getattr(config, "grid_step_s", 10.0),
                 spline_degree=getattr(config, "spline_degree", 3),
                 altitude_sigma_m=getattr(config, "altitude_sigma_m", 8.0),
-                estimate_gain=config.estimate_gain, estimate_time=config.estimate_time,
+                # what the method really estimates (geometric is time-free whatever its flag)
+                estimate_gain=BIAS_PARAMETERS.index("range_gain") in config.estimated_parameters,
+                estimate_time=BIAS_PARAMETERS.index("time_offset_s") in config.estimated_parameters,
                 frame=tracked.frame, biases=[b for b in biases if b.valid])
 
 
