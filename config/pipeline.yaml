@@ -8,6 +8,7 @@ association:
     max_delay_s: 0.2              # longest a queued plot waits [s, wall clock]
     cross_radar_period_s: 5.0     # cross-radar association period [s, wall clock]
     silence_scans: 3.0            # a radar is reported silent after this many scans
+    reorder_hold_s: 30.0          # a radar whose batches stop arriving holds the others this long [s, wall]
     # tracking chain (core/chain.py TrackingConfig)
     model: adaptive
     q_horizontal: 1.0

@@ -109,6 +109,16 @@ def node_command(name: str, params_file: str | None, overrides: dict) -> list[st
     return cmd
 
 
+def _die_with_parent():
+    """In the child: get SIGTERM when the supervisor dies, even by SIGKILL (Linux), so that
+    no node outlives the pipeline command."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 class Supervisor:
     """Node processes in their own process groups; everything is stopped on ``stop``."""
 
@@ -121,7 +131,7 @@ class Supervisor:
         log = open(self.log_dir / f"{name}.log", "w")
         self.logs[name] = log
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
-                                            start_new_session=True)
+                                            start_new_session=True, preexec_fn=_die_with_parent)
 
     def exited(self):
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}

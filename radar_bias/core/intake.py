@@ -96,7 +96,7 @@ class PlotIntake:
         self.plots[i] += len(t)
         return PlotTable.from_arrays(radar=i, **cols)
 
-    def silent_radars(self) -> list[str]:
+    def silent_radars(self, delayed=None) -> list[str]:
         """Radars heard before whose newest plot is more than ``silence_scans`` of their scan
         periods older than the newest plot of any radar (data time, so the test works at
         any replay rate)."""
@@ -106,7 +106,65 @@ class PlotIntake:
             return []
         lag = np.max(self.newest[heard]) - self.newest
         silent = heard & (lag > self.silence_scans * period)
+        if delayed is not None:
+            silent &= ~np.asarray(delayed, bool)     # late in delivery is not silent
         return [self.sites[i].radar_id for i in np.flatnonzero(silent)]
 
     def never_heard(self) -> list[str]:
         return [self.sites[i].radar_id for i in np.flatnonzero(~np.isfinite(self.last_heard))]
+
+
+class ReorderBuffer:
+    """Holds accepted plots until every live radar has reported past them.
+
+    Plot topics are separate streams, so a consumer may get radar A's plots of minute 10
+    before radar B's plots of minute 9 (a bag replayed as fast as possible does that all
+    the time). The tracking chain wants each chunk complete when it is processed; a radar
+    that lags in *delivery* would otherwise see its plots rejected as out of order.
+
+    Watermark W = min over live radars of their newest plot time; ``pop`` releases the plots
+    with time <= W. A radar is live while its last batch arrived less than ``hold_s`` ago
+    on the caller's clock (wall time in the node): a radar that really is silent holds the
+    others back for at most ``hold_s``, after which the chain's own ``max_latency_s`` rule
+    takes over. A radar whose source announced batches that have not arrived yet
+    (``delayed``, from the replay's progress markers) is live regardless of the clock, so a
+    stream that is late in delivery never counts as silent. Non-finite times are released
+    at once (the chain rejects them).
+    """
+
+    def __init__(self, n_radars: int, hold_s: float = 2.0):
+        self.hold_s = float(hold_s)
+        self.newest = np.full(n_radars, -np.inf)
+        self.arrival = np.full(n_radars, -np.inf)
+        self._pieces = []
+        self.pending = 0
+
+    def push(self, table: PlotTable, now: float) -> None:
+        if len(table) == 0:
+            return
+        r = table.radar.astype(np.int64)
+        fin = np.isfinite(table.time_s)
+        if fin.any():
+            np.maximum.at(self.newest, r[fin], table.time_s[fin])
+        self.arrival[np.unique(r)] = now
+        self._pieces.append(table)
+        self.pending += len(table)
+
+    def watermark(self, now: float, delayed=None) -> float:
+        """min newest time over live radars: heard within ``hold_s``, or ``delayed`` (a
+        source says it sent batches that have not arrived; -inf if never heard)."""
+        live = np.isfinite(self.newest) & (now - self.arrival <= self.hold_s)
+        if delayed is not None:
+            live |= np.asarray(delayed, bool)
+        return float(np.min(self.newest[live])) if live.any() else np.inf
+
+    def pop(self, now: float, flush: bool = False, delayed=None) -> PlotTable:
+        if not self._pieces:
+            return PlotTable.empty()
+        table = PlotTable.concat(self._pieces)
+        w = np.inf if flush else self.watermark(now, delayed)
+        out = ~(table.time_s > w)           # NaN times go out too
+        rest = table.select(~out)
+        self._pieces = [rest] if len(rest) else []
+        self.pending = len(rest)
+        return table.select(out)

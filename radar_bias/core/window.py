@@ -175,6 +175,8 @@ class SmoothingWindow:
     def set_aircraft(self, tracks, labels, map_time_s: float = np.inf) -> None:
         """New cross-radar map; ``map_time_s`` = newest plot time the sender had processed
         (rows of tracks still unknown to a map that recent never confirmed)."""
+        # the sender's window covers ours: its newest map is the whole truth
+        self.aircraft = AircraftMap()
         self.aircraft.update(tracks, labels)
         self.map_time = max(self.map_time, float(map_time_s))
 
@@ -195,7 +197,6 @@ class SmoothingWindow:
             keep = ~done
             self.plots, self.track_id, self.published = (self.plots.select(keep), self.track_id[keep],
                                                           self.published[keep])
-            self.aircraft.forget(np.unique(self.track_id))
 
 
 class EstimateWindow:
@@ -236,6 +237,8 @@ class EstimateWindow:
             keep = self.rows["time_s"] >= self.newest - self.window_s
             if not keep.all():
                 self.rows = {c: v[keep] for c, v in self.rows.items()}
+                # labels of tracks that left the window are no longer needed
+                self.aircraft.forget(np.unique(self.rows["track_id"]))
 
     def __len__(self):
         self._consolidate()

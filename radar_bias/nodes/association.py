@@ -14,7 +14,13 @@ A PlotBatch callback only checks and queues the batch (``core.intake.PlotIntake`
 lengths, unknown radar, duplicates, time going backwards); the queue goes through the chain
 in one call once it holds ``max_batch_plots`` plots or is ``max_delay_s`` old, so the
 executor is never blocked for long and the numpy work is done on batches, not on 5-plot
-sectors (the chain's result does not depend on how plots are batched).
+sectors (the chain's result does not depend on how plots are batched). The queue is a
+``core.intake.ReorderBuffer``: the per-radar topics are separate streams that DDS may
+deliver out of step (a fast replay does), so plots are released to the chain only up to
+the newest time every live radar has reached; a radar whose batches stop arriving holds the
+others at most ``reorder_hold_s`` (wall clock), and one the replay's progress markers
+(/pipeline/progress) show as late in delivery holds them until it catches up. This makes
+the live tracks identical to the offline chain's at any replay rate.
 Diagnostics: received batches/plots per second, rejected plots by reason, silent radars.
 """
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 from rclpy.node import Node
 
 from radar_bias.core.chain import TrackingConfig
-from radar_bias.core.intake import PlotIntake
+from radar_bias.core.intake import PlotIntake, ReorderBuffer
 from radar_bias.core.model import PlotTable, RadarSite
 from radar_bias.nodes import convert, qos
 from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
@@ -36,7 +42,7 @@ from radar_bias.nodes.runtime import EndOfStream, spin_node
 from radar_bias_msgs.msg import PlotBatch, RadarSiteArray, TrackAircraft, TrackPlots
 
 NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "silence_scans",
-               "diagnostics_period_s")
+               "diagnostics_period_s", "reorder_hold_s")
 
 
 def sites_from_strings(items) -> list[RadarSite]:
@@ -54,14 +60,15 @@ def sites_from_strings(items) -> list[RadarSite]:
 def check_node_params(v: dict) -> None:
     if not v["max_batch_plots"] >= 1:
         raise ValueError("max_batch_plots must be >= 1")
-    for k in ("max_delay_s", "cross_radar_period_s", "silence_scans", "diagnostics_period_s"):
+    for k in ("max_delay_s", "cross_radar_period_s", "silence_scans", "diagnostics_period_s",
+              "reorder_hold_s"):
         if not (np.isfinite(v[k]) and v[k] > 0):
             raise ValueError(f"{k} must be finite and > 0")
 
 
 class Association(Node):
-    def __init__(self):
-        super().__init__("association")
+    def __init__(self, **node_kwargs):
+        super().__init__("association", **node_kwargs)
         p = {}
         p["sites"] = declare(self, "sites", [], "radars as 'id,lat,lon,h,range_sigma,az_sigma_rad,"
                              "scan_s,alt'; empty = learn them from /radar/sites", read_only=True)
@@ -75,6 +82,9 @@ class Association(Node):
         p["silence_scans"] = declare(self, "silence_scans", 3.0,
                                      "a radar is silent after this many scan periods without a batch",
                                      value_range=(1.0, 1000.0))
+        p["reorder_hold_s"] = declare(self, "reorder_hold_s", 30.0,
+                                      "a radar whose batches stopped arriving holds the others "
+                                      "back at most this long [s, wall]", value_range=(0.0, 3600.0))
         p["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 1.0,
                                             "diagnostics period [s]", value_range=(0.05, 3600.0))
         self.p = p
@@ -84,8 +94,8 @@ class Association(Node):
         self.guard = ParameterGuard(self, self._check, self._apply)
         self.chain = None
         self.intake = None
-        self.pending = []
-        self.pending_plots = 0
+        self.buffer = None
+        self.held_after_pop = 0
         self.pending_since = None
         self.received = {}            # topic -> messages
         self.plots_in = 0
@@ -98,6 +108,9 @@ class Association(Node):
         self.end = EndOfStream(self, "association")
         self.subs = {}
         self.silent = set()
+        self.announced = {}
+        from std_msgs.msg import String
+        self.create_subscription(String, qos.PROGRESS_TOPIC, self.on_progress, qos.STREAM)
         self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
         if p["sites"]:
             self._start(sites_from_strings(p["sites"]), "parameter sites")
@@ -129,6 +142,7 @@ class Association(Node):
             self.diag.set_period(v["diagnostics_period_s"])
         if self.intake is not None:
             self.intake.silence_scans = self.p["silence_scans"]
+            self.buffer.hold_s = self.p["reorder_hold_s"]
 
     # -- sites
     def on_sites(self, msg):
@@ -149,6 +163,7 @@ class Association(Node):
         from radar_bias.core.stream import StreamingChain
         self.chain = StreamingChain(sites, self.config)
         self.intake = PlotIntake(sites, silence_scans=self.p["silence_scans"])
+        self.buffer = ReorderBuffer(len(sites), self.p["reorder_hold_s"])
         self.radar_ids = [s.radar_id for s in sites]
         for rid in self.radar_ids:
             topic = qos.plots_topic(rid)
@@ -174,15 +189,30 @@ class Association(Node):
             self.get_logger().error(f"{topic}: rejected {bad}")
         self.diag.count("plots", max(len(c) for c in cols.values()))
         if len(table):
-            self.pending.append(table)
-            self.pending_plots += len(table)
+            self.buffer.push(table, time.monotonic())
             if self.pending_since is None:
                 self.pending_since = time.monotonic()
-            if self.pending_plots >= self.p["max_batch_plots"]:
+            if self.buffer.pending - self.held_after_pop >= self.p["max_batch_plots"]:
                 self.process()
 
+    def on_progress(self, msg):
+        import json
+        try:
+            counts = json.loads(msg.data)["counts"]
+        except (ValueError, KeyError, TypeError):
+            self.diag.count("bad_progress_markers")
+            return
+        for t, n in counts.items():
+            self.announced[t] = max(self.announced.get(t, 0), int(n))
+
+    def delayed(self):
+        """Per radar: batches announced by the replay's progress markers not yet received."""
+        return np.array([self.announced.get(t, 0) > self.received.get(t, 0)
+                         for t in map(qos.plots_topic, self.radar_ids)], bool)
+
     def on_flush_timer(self):
-        if self.pending and time.monotonic() - self.pending_since >= 0.5 * self.p["max_delay_s"]:
+        if self.buffer is not None and self.buffer.pending and \
+                time.monotonic() - self.pending_since >= 0.5 * self.p["max_delay_s"]:
             self.process()
         self._watch_silence()
         self._check_end()
@@ -190,7 +220,7 @@ class Association(Node):
     def _watch_silence(self):
         if self.intake is None:
             return
-        silent = set(self.intake.silent_radars())
+        silent = set(self.intake.silent_radars(self.delayed()))
         for rid in sorted(silent - self.silent):
             self.diag.count("silence_events")
             self.get_logger().warning(f"radar {rid} silent (no plot for {self.p['silence_scans']} scans "
@@ -203,9 +233,10 @@ class Association(Node):
         if self.chain is None:
             return
         t0 = time.perf_counter()
-        if self.pending:
-            table = PlotTable.concat(self.pending)
-            self.pending, self.pending_plots, self.pending_since = [], 0, None
+        table = self.buffer.pop(time.monotonic(), flush=flush, delayed=self.delayed())
+        self.held_after_pop = self.buffer.pending
+        self.pending_since = time.monotonic() if self.buffer.pending else None
+        if len(table):
             before = dict(self.chain.rejected)
             self.chain.add(table)
             bad = {k: v - before.get(k, 0) for k, v in self.chain.rejected.items() if v != before.get(k, 0)}
@@ -214,8 +245,8 @@ class Association(Node):
         if flush:
             self.chain.flush()
         plots, tid, enu = self.chain.take_new()
-        step = self.p["max_batch_plots"]
-        for a in range(0, len(plots), step):    # bounded messages
+        step = 1000
+        for a in range(0, len(plots), step):    # bounded messages (~90 kB; large samples stall in DDS)
             sl = slice(a, a + step)
             self.publish_tracks(plots.select(sl), tid[sl], enu[sl])
         self.process_seconds += time.perf_counter() - t0
@@ -259,25 +290,33 @@ class Association(Node):
             self.process(flush=True)
             self.publish_aircraft()
             self.end.send(dict(self.published))
+            self.diag.publish()       # final counters, before the recorder stops
+
+    def rejected_counts(self) -> dict:
+        """Rejected plots by reason: message-level (intake) plus per-plot (chain)."""
+        out = dict(self.intake.counts)
+        for k, v in self.chain.rejected.items():
+            out[k] = out.get(k, 0) + v
+        return out
 
     def _status(self):
         if self.chain is None:
             return WARN, "waiting for /radar/sites", {}
-        rejected = {**self.intake.counts, **self.chain.rejected}
+        rejected = self.rejected_counts()
         extra = {f"rejected_{k}": v for k, v in rejected.items()}
         extra["rejected_total"] = sum(rejected.values())
         extra["unsorted_batches"] = self.intake.unsorted_batches
         extra["process_seconds"] = f"{self.process_seconds:.3f}"
         extra["live_tracks"] = self.chain.tracker.live_tracks()
         extra["window_plots"] = self.chain.memory_plots()
-        extra["queued_plots"] = self.pending_plots
+        extra["queued_plots"] = self.buffer.pending
         for t, n in self.received.items():
             extra[f"received {t}"] = n
         if "replay" in self.end.markers:
             missing = self.end.missing("replay", self.received,
                                        {qos.plots_topic(r) for r in self.radar_ids})
             extra["missing_batches"] = sum(missing.values())
-        silent = self.intake.silent_radars()
+        silent = self.intake.silent_radars(self.delayed())
         extra["silent_radars"] = ",".join(silent)
         if silent:
             return WARN, f"silent radars: {', '.join(silent)}", extra

@@ -27,8 +27,8 @@ from radar_bias_msgs.msg import BiasEstimateArray, PlotBatch, RadarSiteArray
 
 
 class Corrector(Node):
-    def __init__(self):
-        super().__init__("corrector")
+    def __init__(self, **node_kwargs):
+        super().__init__("corrector", **node_kwargs)
         self.p = {
             "radar_ids": declare(self, "radar_ids", [], "radars to correct; empty = from /radar/sites",
                                  read_only=True),
@@ -118,6 +118,7 @@ class Corrector(Node):
     def _check_end(self):
         if not self.end.sent and self.subs and self.end.ready("replay", self.received, set(self.received)):
             self.end.send(dict(self.published))
+            self.diag.publish()
 
     def _status(self):
         extra = {f"rejected_{k}": v for k, v in self.rejected.items()}

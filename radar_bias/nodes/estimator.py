@@ -48,8 +48,8 @@ def method_params(values: dict, method: str) -> dict:
 
 
 class Estimator(Node):
-    def __init__(self):
-        super().__init__("estimator")
+    def __init__(self, **node_kwargs):
+        super().__init__("estimator", **node_kwargs)
         self.p = {
             "method": declare(self, "method", "least-squares", "estimator: " + " | ".join(METHODS)),
             "period_s": declare(self, "period_s", 30.0, "estimation period [s, wall]",

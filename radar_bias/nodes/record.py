@@ -61,8 +61,8 @@ def record_typestore():
 
 
 class Record(Node):
-    def __init__(self):
-        super().__init__("record")
+    def __init__(self, **node_kwargs):
+        super().__init__("record", **node_kwargs)
         self.p = {
             "output": declare(self, "output", "", "rosbag2 directory to write (must not exist)",
                               read_only=True),

@@ -41,8 +41,8 @@ def message_class(msgtype: str):
 
 
 class Replay(Node):
-    def __init__(self):
-        super().__init__("replay")
+    def __init__(self, **node_kwargs):
+        super().__init__("replay", **node_kwargs)
         self.p = {
             "bag": declare(self, "bag", "", "rosbag2 directory to play", read_only=True),
             "rate": declare(self, "rate", 1.0, "playback rate (1 = real time, 0 = as fast as possible)",
@@ -58,6 +58,9 @@ class Replay(Node):
             "start_delay_s": declare(self, "start_delay_s", 0.5, "pause after the wait [s]",
                                      value_range=(0.0, 3600.0)),
             "exit_when_done": declare(self, "exit_when_done", True, "exit after the end marker"),
+            "progress_every": declare(self, "progress_every", 20, "publish a progress marker (messages "
+                                      "sent per topic) every this many messages (0 = never)",
+                                      value_range=(0, 10**6)),
         }
         self.guard = ParameterGuard(self, self._check, self._apply)
         if not self.p["bag"]:
@@ -65,6 +68,10 @@ class Replay(Node):
         self.messages = iter_raw(self.p["bag"], self.p["topics"] or None)
         self.pubs = {}
         self.counts = {}
+        self.sent = 0
+        from std_msgs.msg import String
+        self._string = String
+        self.progress_pub = self.create_publisher(String, qos.PROGRESS_TOPIC, qos.STREAM)
         self.clock_pub = None
         if self.p["clock"]:
             from rosgraph_msgs.msg import Clock
@@ -95,7 +102,7 @@ class Replay(Node):
             # keep the current position: restart the clock at the next message
             self.t0_wall, self.t0_bag = time.monotonic(), self._next[2]
         self.p.update({k: v[k] for k in ("rate", "wait_subscribers", "wait_timeout_s",
-                                         "start_delay_s", "exit_when_done")})
+                                         "start_delay_s", "exit_when_done", "progress_every")})
 
     def _prepare_publishers(self):
         """Publishers for every connection of the bag (read once from the metadata)."""
@@ -110,6 +117,14 @@ class Replay(Node):
                 profile = qos.LATCHED if c.topic in LATCHED_TOPICS else PUBLISH_QOS
                 self.pubs[c.topic] = self.create_publisher(message_class(c.msgtype), c.topic, profile)
                 self.counts[c.topic] = 0
+
+    def _progress(self):
+        """Progress marker on /pipeline/progress: messages sent so far per plot topic. A
+        consumer that has fewer on a topic knows that stream is late *in delivery* (not
+        silent) and waits for it (core.intake.ReorderBuffer)."""
+        import json
+        counts = {t: n for t, n in self.counts.items() if t.endswith("/plots")}
+        self.progress_pub.publish(self._string(data=json.dumps({"counts": counts})))
 
     def _ready(self) -> bool:
         n = self.p["wait_subscribers"]
@@ -149,11 +164,15 @@ class Replay(Node):
                     self.clock_pub.publish(c)
                 self.pubs[topic].publish(bytes(raw))
                 self.counts[topic] += 1
+                self.sent += 1
+                if self.p["progress_every"] and self.sent % self.p["progress_every"] == 0:
+                    self._progress()
                 self.diag.count("messages")
                 self._next = next(self.messages, None)
                 if time.monotonic() > deadline:
                     break
             if self._next is None:
+                self._progress()
                 self.state = "done"
                 self.seconds = time.monotonic() - self.t0_wall
                 from rclpy.duration import Duration

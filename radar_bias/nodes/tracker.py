@@ -39,8 +39,8 @@ def map_sequence(msg) -> int:
 
 
 class Tracker(Node):
-    def __init__(self):
-        super().__init__("tracker")
+    def __init__(self, **node_kwargs):
+        super().__init__("tracker", **node_kwargs)
         self.p = {
             "window_s": declare(self, "window_s", 300.0, "smoothing window per track [s, data time]",
                                 value_range=(1.0, 86400.0)),
@@ -52,7 +52,7 @@ class Tracker(Node):
                                 value_range=(0.01, 3600.0)),
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
                                             value_range=(0.05, 3600.0)),
-            "max_rows_per_message": declare(self, "max_rows_per_message", 2000,
+            "max_rows_per_message": declare(self, "max_rows_per_message", 500,
                                             "rows per TrackSmoothed message", value_range=(1, 10**7)),
         }
         self.filter = declare_config(self, FilterParams, docs=TRACKING_DOC)
@@ -189,6 +189,7 @@ class Tracker(Node):
             if self.window is not None:
                 self.step(final=True)
             self.end.send(dict(self.published))
+            self.diag.publish()
 
     def _status(self):
         extra = {"smooth_seconds": f"{self.smooth_seconds:.3f}",

@@ -1,0 +1,212 @@
+"""Pipeline nodes in one process (rclpy, DDS on loopback): the corrector's correction and
+its bad-plot counters, the association's bad-input counters and parameter validation,
+the estimator's run-time method switch and its state file restored on restart."""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+import pytest
+
+from ros_helpers import require_ros
+
+require_ros()
+
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from radar_bias.core.model import RadarBias, RadarSite  # noqa: E402
+from radar_bias.nodes import convert, qos  # noqa: E402
+from radar_bias_msgs.msg import (BiasEstimate, BiasEstimateArray, PlotBatch,  # noqa: E402
+                                 RadarSite as RadarSiteMsg, RadarSiteArray)
+
+SITE = RadarSite("T1", 47.0, 2.5, 100.0, 40.0, float(np.radians(0.06)), 4.0, True)
+
+
+@pytest.fixture(scope="module")
+def ros():
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+class Harness:
+    """A helper node that publishes and records, plus an executor spinning everything."""
+
+    def __init__(self, *nodes):
+        self.node = rclpy.create_node("test_harness")
+        self.executor = SingleThreadedExecutor()
+        self.nodes = list(nodes) + [self.node]
+        for n in self.nodes:
+            self.executor.add_node(n)
+        self.got = {}
+
+    def listen(self, msg_type, topic, profile):
+        self.got[topic] = []
+        self.node.create_subscription(msg_type, topic, self.got[topic].append, profile)
+
+    def spin_until(self, predicate, timeout_s=30.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return predicate()
+
+    def close(self):
+        for n in self.nodes:
+            self.executor.remove_node(n)
+            if hasattr(n, "close"):
+                n.close()
+            n.destroy_node()
+
+
+def _batch(n, t0, seed, radar_id="T1"):
+    rng = np.random.default_rng(seed)
+    cols = {"time_s": t0 + np.sort(rng.uniform(0, 0.5, n)), "range_m": rng.uniform(1e4, 2e5, n),
+            "azimuth_rad": rng.uniform(0, 2 * np.pi, n), "altitude_m": rng.uniform(1e3, 1e4, n),
+            "target_address": rng.integers(1, 2**24, n).astype(np.uint32),
+            "track_number": np.zeros(n, np.uint32)}
+    return cols, convert.fill_plot_batch(PlotBatch(), radar_id, cols)
+
+
+def _sites_msg(sites):
+    return convert.fill_sites_msg(RadarSiteArray(), RadarSiteMsg, sites)
+
+
+def _matched(pub, n=1):
+    return lambda: pub.get_subscription_count() >= n
+
+
+def test_corrector_applies_estimates_and_counts_bad_plots(ros):
+    from radar_bias.nodes.corrector import Corrector
+    corr = Corrector()
+    h = Harness(corr)
+    try:
+        h.listen(PlotBatch, qos.corrected_topic("T1"), qos.PLOTS)
+        est_pub = h.node.create_publisher(BiasEstimateArray, qos.ESTIMATES_TOPIC, qos.LATCHED)
+        sites_pub = h.node.create_publisher(RadarSiteArray, qos.SITES_TOPIC, qos.LATCHED)
+        plots_pub = h.node.create_publisher(PlotBatch, qos.plots_topic("T1"), qos.PLOTS)
+        sites_pub.publish(_sites_msg([SITE]))
+        bias = RadarBias("T1", range_offset_m=80.0, range_gain=2e-4,
+                         azimuth_offset_rad=float(np.radians(0.1)), time_offset_s=0.2)
+        est_pub.publish(convert.fill_estimates_msg(BiasEstimateArray(), BiasEstimate, "test", [bias]))
+        assert h.spin_until(lambda: "T1" in corr.biases and _matched(plots_pub)()
+                            and corr.pubs["T1"].get_subscription_count() >= 1)
+        cols, msg = _batch(50, 1.7e9, 0)
+        # three bad plots: NaN range, negative range, azimuth beyond 2 pi
+        cols["range_m"][3] = np.nan
+        cols["range_m"][10] = -5.0
+        cols["azimuth_rad"][20] = 7.0
+        msg = convert.fill_plot_batch(PlotBatch(), "T1", cols)
+        plots_pub.publish(msg)
+        # a batch with arrays of unequal length is dropped whole
+        broken = convert.fill_plot_batch(PlotBatch(), "T1", _batch(5, 1.7e9 + 1, 1)[0])
+        broken.range_m = broken.range_m[:3]
+        plots_pub.publish(broken)
+        out = h.got[qos.corrected_topic("T1")]
+        assert h.spin_until(lambda: len(out) >= 1 and corr.rejected["unequal_lengths"] == 5)
+        got = convert.plot_batch_arrays(out[0])
+        good = np.ones(50, bool)
+        good[[3, 10, 20]] = False
+        r, az, t = bias.correct(cols["range_m"][good], cols["azimuth_rad"][good], cols["time_s"][good])
+        np.testing.assert_allclose(got["range_m"], r, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got["azimuth_rad"], az, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got["time_s"], t, rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(got["target_address"], cols["target_address"][good])
+        assert out[0].header.stamp == msg.header.stamp
+        assert corr.rejected["nonfinite_range"] == 1 and corr.rejected["negative_range"] == 1
+        assert corr.rejected["azimuth_out_of_range"] == 1
+        assert len(out) == 1      # the broken batch produced nothing
+    finally:
+        h.close()
+
+
+def test_association_counts_bad_input_and_keeps_running(ros):
+    from radar_bias.nodes.association import Association
+    assoc = Association()
+    h = Harness(assoc)
+    try:
+        sites_pub = h.node.create_publisher(RadarSiteArray, qos.SITES_TOPIC, qos.LATCHED)
+        plots_pub = h.node.create_publisher(PlotBatch, qos.plots_topic("T1"), qos.PLOTS)
+        sites_pub.publish(_sites_msg([SITE]))
+        assert h.spin_until(lambda: assoc.intake is not None and _matched(plots_pub)())
+        cols, msg = _batch(20, 1.7e9, 0)
+        cols["range_m"][0] = np.nan
+        cols["azimuth_rad"][1] = -0.1
+        plots_pub.publish(convert.fill_plot_batch(PlotBatch(), "T1", cols))
+        plots_pub.publish(convert.fill_plot_batch(PlotBatch(), "T1", cols))          # duplicate
+        old, _ = _batch(4, 1.7e9 - 100.0, 1)                                        # backwards
+        plots_pub.publish(convert.fill_plot_batch(PlotBatch(), "T1", old))
+        wrong = convert.fill_plot_batch(PlotBatch(), "ZZ", _batch(3, 1.7e9 + 5, 2)[0])  # id != topic
+        plots_pub.publish(wrong)
+        uneq = convert.fill_plot_batch(PlotBatch(), "T1", _batch(6, 1.7e9 + 6, 3)[0])
+        uneq.azimuth_rad = uneq.azimuth_rad[:2]
+        plots_pub.publish(uneq)
+        nxt, _ = _batch(10, 1.7e9 + 8, 4)
+        plots_pub.publish(convert.fill_plot_batch(PlotBatch(), "T1", nxt))
+        topic = qos.plots_topic("T1")
+        assert h.spin_until(lambda: assoc.received.get(topic, 0) >= 6)
+        assoc.process(flush=True)
+        c = assoc.rejected_counts()
+        assert c["duplicate_batch"] == 20 and c["time_backwards"] == 4
+        assert c["unknown_radar"] == 3 and c["unequal_lengths"] == 6
+        assert c["nonfinite_range"] == 1 and c["azimuth_out_of_range"] == 1
+        # every good plot reached the chain: 18 + 10
+        assert assoc.chain.memory_plots() == 28
+    finally:
+        h.close()
+
+
+def test_association_rejects_bad_parameters_with_reason(ros):
+    from radar_bias.nodes.association import Association
+    assoc = Association()
+    try:
+        before = assoc.get_parameter("gate_chi2").value
+        res = assoc.set_parameters([Parameter("gate_chi2", value=-1.0)])[0]
+        assert not res.successful and "gate_chi2" in res.reason
+        # within its own range but inconsistent with another: TrackingConfig.validate says no
+        res = assoc.set_parameters([Parameter("confirm_m", value=9)])[0]
+        assert not res.successful and "confirm_m" in res.reason
+        res = assoc.set_parameters([Parameter("model", value="bogus")])[0]
+        assert not res.successful and "model" in res.reason
+        res = assoc.set_parameters([Parameter("window_s", value=100.0)])[0]
+        assert not res.successful                               # structural: read-only
+        assert assoc.get_parameter("gate_chi2").value == before
+        assert assoc.config.gate_chi2 == before and assoc.config.confirm_m == 3
+        res = assoc.set_parameters([Parameter("gate_chi2", value=25.0)])[0]
+        assert res.successful and assoc.config.gate_chi2 == 25.0
+    finally:
+        assoc.destroy_node()
+
+
+def test_estimator_switches_method_and_restores_state(ros, tmp_path):
+    from radar_bias.nodes.estimator import Estimator
+    state = tmp_path / "state.json"
+    saved = [RadarBias("T1", range_offset_m=42.0, azimuth_offset_rad=1e-3, valid=True,
+                       covariance=np.diag([4.0, 0, 1e-8, 0]), plots_used=1000)]
+    state.write_text(json.dumps({"method": "geometric", "estimates": [b.to_dict() for b in saved]}))
+    est = Estimator(parameter_overrides=[Parameter("state_file", value=str(state)),
+                                         Parameter("method", value="least-squares")])
+    h = Harness(est)
+    try:
+        h.listen(BiasEstimateArray, qos.ESTIMATES_TOPIC, qos.LATCHED)
+        got = h.got[qos.ESTIMATES_TOPIC]
+        assert h.spin_until(lambda: len(got) >= 1)
+        b = convert.estimates_from_msg(got[-1])[0]
+        assert got[-1].method == "geometric" and b.valid and b.range_offset_m == 42.0
+        assert b.covariance[0, 0] == 4.0
+        res = est.set_parameters([Parameter("method", value="maximum-likelihood")])[0]
+        assert res.successful and est.p["method"] == "maximum-likelihood"
+        res = est.set_parameters([Parameter("method", value="kalman-magic")])[0]
+        assert not res.successful and "unknown method" in res.reason
+        assert est.p["method"] == "maximum-likelihood"
+        res = est.set_parameters([Parameter("maximum_likelihood.max_iterations", value=0)])[0]
+        assert not res.successful
+    finally:
+        h.close()
+

@@ -1,0 +1,205 @@
+"""Core of the live pipeline without DDS: message-level intake checks, the streaming chain,
+windowed smoothing, the estimator window and the stable estimate state (core/intake.py,
+core/stream.py, core/window.py, core/state.py)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from radar_bias.core.chain import TrackingConfig, track_plots
+from radar_bias.core.intake import PlotIntake
+from radar_bias.core.model import PlotTable, RadarBias
+from radar_bias.core.smoothing import smooth_tracks
+from radar_bias.core.state import EstimateState, describe_change
+from radar_bias.core.stream import StreamingChain, aircraft_labels
+from radar_bias.core.window import EstimateWindow, SmoothingWindow, cov_to_upper, upper_to_cov
+
+from _tracking_fixture import small_sim
+
+
+def _columns(n, t0=1000.0, seed=0):
+    rng = np.random.default_rng(seed)
+    return {"time_s": t0 + np.sort(rng.uniform(0, 1, n)), "range_m": rng.uniform(1e3, 2e5, n),
+            "azimuth_rad": rng.uniform(0, 2 * np.pi, n), "altitude_m": np.full(n, 5000.0),
+            "target_address": np.zeros(n, np.uint32), "track_number": np.zeros(n, np.uint32)}
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return small_sim(3)
+
+
+def test_intake_rejects_by_reason_and_keeps_good_plots(sim):
+    intake = PlotIntake(sim.sites)
+    a = sim.sites[0].radar_id
+    good = intake.accept(a, _columns(10))
+    assert len(good) == 10 and np.all(good.radar == 0)
+    # the same batch again: duplicate, nothing kept
+    assert len(intake.accept(a, _columns(10))) == 0
+    assert intake.counts["duplicate_batch"] == 10
+    # unequal lengths: whole batch, counted by the longest array
+    bad = _columns(7, t0=1002.0, seed=1)
+    bad["range_m"] = bad["range_m"][:5]
+    assert len(intake.accept(a, bad)) == 0 and intake.counts["unequal_lengths"] == 7
+    # unknown radar
+    assert len(intake.accept("NOPE", _columns(4, t0=1003.0, seed=2))) == 0
+    assert intake.counts["unknown_radar"] == 4
+    # a batch straddling the newest accepted time: only its older plots go
+    mixed = _columns(6, t0=1000.5, seed=3)      # times in [1000.5, 1001.5), newest so far < 1001
+    newest = intake.newest[0]
+    n_old = int(np.sum(mixed["time_s"] < newest))
+    kept = intake.accept(a, mixed)
+    assert n_old > 0 and len(kept) == 6 - n_old
+    assert intake.counts["time_backwards"] == n_old
+    assert np.all(kept.time_s >= newest)
+    # an unsorted batch is sorted, not rejected
+    cols = _columns(5, t0=1010.0, seed=4)
+    cols = {k: v[::-1].copy() for k, v in cols.items()}
+    kept = intake.accept(a, cols)
+    assert len(kept) == 5 and np.all(np.diff(kept.time_s) >= 0) and intake.unsorted_batches == 1
+
+
+def test_intake_silent_radar_by_data_time(sim):
+    intake = PlotIntake(sim.sites, silence_scans=3.0)
+    ids = [s.radar_id for s in sim.sites]
+    scan0 = sim.sites[0].scan_period_s
+    for k, rid in enumerate(ids):
+        intake.accept(rid, _columns(3, t0=1000.0, seed=k))
+    assert intake.silent_radars() == []
+    # everyone but radar 0 moves on by more than 3 of radar 0's scans
+    for k, rid in enumerate(ids[1:]):
+        intake.accept(rid, _columns(3, t0=1000.0 + 3.5 * scan0, seed=10 + k))
+    assert intake.silent_radars() == [ids[0]]
+    intake.accept(ids[0], _columns(3, t0=1000.0 + 3.6 * scan0, seed=20))
+    assert intake.silent_radars() == []
+
+
+def test_streaming_chain_in_sector_batches_equals_one_shot(sim):
+    """Batches of any size through the node's chain give the offline chain's tracks and
+    aircraft (the live estimate then equals ``radar-bias estimate``)."""
+    plots = sim.plots.select(np.argsort(sim.plots.time_s, kind="stable"))
+    cfg = TrackingConfig()
+    ref = track_plots(sim.sites, plots, cfg)
+    chain = StreamingChain(sim.sites, cfg)
+    rng = np.random.default_rng(0)
+    taken = []
+    a = 0
+    while a < len(plots):
+        b = a + int(rng.integers(1, 400))
+        chain.add(plots.select(slice(a, b)))
+        taken.append(chain.take_new())
+        a = b
+    chain.flush()
+    taken.append(chain.take_new())
+    got_plots = PlotTable.concat([t[0] for t in taken])
+    got_tid = np.concatenate([t[1] for t in taken])
+    # every plot comes out exactly once
+    assert len(got_plots) == len(plots)
+    tracks, labels = chain.aircraft_map()
+    conf = ref.track_id >= 0
+    # same confirmed tracks, same partition into aircraft
+    assert set(tracks) == set(np.unique(ref.track_id[conf]))
+    ref_tracks, ref_labels = aircraft_labels(ref.track_id[conf], ref.aircraft_id[conf])
+    np.testing.assert_array_equal(tracks, ref_tracks)
+    np.testing.assert_array_equal(labels, ref_labels)
+    order = np.lexsort((got_plots.time_s, got_plots.radar))
+    np.testing.assert_array_equal(got_plots.time_s[order], ref.plots.time_s)
+    np.testing.assert_array_equal(np.where(np.isin(got_tid[order], tracks), got_tid[order], -1),
+                                  ref.track_id)
+
+
+def test_aircraft_labels_are_min_track_id():
+    tracks, labels = aircraft_labels([5, 5, 9, 2, 9, 7], [1, 1, 0, 1, 0, 3])
+    np.testing.assert_array_equal(tracks, [2, 5, 7, 9])
+    np.testing.assert_array_equal(labels, [2, 2, 7, 9])
+
+
+def test_smoothing_window_publishes_every_row_once_and_matches_full_smoother(sim):
+    plots = sim.plots.select(np.argsort(sim.plots.time_s, kind="stable"))
+    cfg = TrackingConfig()
+    ref = track_plots(sim.sites, plots, cfg)
+    full = smooth_tracks(ref, cfg)
+    tracks, labels = aircraft_labels(ref.track_id[ref.track_id >= 0], ref.aircraft_id[ref.track_id >= 0])
+    window_s, lag_s = 300.0, 60.0
+    win = SmoothingWindow(sim.sites, ref.frame, cfg, window_s=window_s, lag_s=lag_s, end_s=60.0)
+    win.set_aircraft(tracks, labels)
+    order = np.argsort(ref.plots.time_s, kind="stable")
+    out = []
+    step = 20.0
+    t0 = ref.plots.time_s[order[0]]
+    edges = np.searchsorted(ref.plots.time_s[order], t0 + step * np.arange(1, 1000))
+    a = 0
+    for b in np.unique(np.r_[edges, len(order)]):
+        rows = order[a:b]
+        win.add(ref.plots.select(rows), np.where(ref.track_id[rows] >= 0, ref.track_id[rows], 10**9))
+        out.append(win.step())
+        a = b
+    out.append(win.step(final=True))
+    got_t = np.concatenate([o["time_s"] for o in out])
+    got_tid = np.concatenate([o["track_id"] for o in out])
+    got_enu = np.column_stack([np.concatenate([o[k] for o in out]) for k in ("east_m", "north_m", "up_m")])
+    # exactly the confirmed rows, each once
+    assert len(got_t) == len(full)
+    key_got = np.lexsort((got_t, got_tid))
+    key_ref = np.lexsort((full.time_s, full.track_id))
+    np.testing.assert_array_equal(got_tid[key_got], full.track_id[key_ref])
+    np.testing.assert_array_equal(got_t[key_got], full.time_s[key_ref])
+    # windowed (lagged) smoothing vs the full fixed-interval smoother: the difference must be
+    # small against the smoother's own position sigma (rows far from the ends of their window)
+    diff = np.linalg.norm(got_enu[key_got] - full.enu[key_ref], axis=1)
+    sigma = np.sqrt(np.trace(full.cov[key_ref], axis1=1, axis2=2))
+    assert np.median(diff / sigma) < 0.25
+    assert np.quantile(diff / sigma, 0.95) < 1.0
+    assert win.held_rows() == 0
+
+
+def test_covariance_packing_round_trip():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(5, 3, 3))
+    cov = a @ np.swapaxes(a, 1, 2)
+    np.testing.assert_array_equal(upper_to_cov(cov_to_upper(cov)), cov)
+
+
+def test_estimate_window_relabels_and_slides(sim):
+    win = EstimateWindow(sim.sites, None, window_s=100.0)
+    ids = [s.radar_id for s in sim.sites]
+    n = 6
+    cols = {c: np.zeros(n) for c in ("range_m", "azimuth_rad", "altitude_m", "east_m", "north_m", "up_m",
+                                     "east_mps", "north_mps", "up_mps", "smoothed_range_m",
+                                     "smoothed_azimuth_rad", "smoothed_altitude_m")}
+    cols.update(time_s=np.array([0.0, 1, 2, 150, 151, 152]), track_id=np.array([1, 1, 2, 3, 3, 4]),
+                aircraft_id=np.array([-1, -1, 2, 3, 3, 4]), target_address=np.zeros(n, np.uint32),
+                track_number=np.zeros(n, np.uint32), position_covariance=np.zeros(6 * n))
+    # radar index 5 is out of the message's list: counted, not kept
+    assert win.add(ids, np.array([0, 1, 5, 0, 1, 2]), cols) == 5
+    assert win.unknown_radar_rows == 1
+    win.aircraft.update([3, 4], [3, 3])   # tracks 3 and 4: one aircraft
+    inp = win.estimator_input()
+    assert len(inp.plots) == 3            # rows older than newest - 100 s left
+    assert len(np.unique(inp.aircraft_id)) == 1 and inp.aircraft_id[0] >= 0
+
+
+def test_estimate_state_keeps_last_valid_and_round_trips(tmp_path):
+    st = EstimateState(["A", "B"])
+    good_a = RadarBias("A", range_offset_m=10.0, valid=True)
+    assert [c[0] for c in st.merge("least-squares", [good_a, RadarBias("B", valid=False)])] == ["A"]
+    # an invalid new estimate of A does not replace the valid one
+    st.merge("geometric", [RadarBias("A", range_offset_m=99.0, valid=False)])
+    pub = {b.radar_id: b for b in st.published()}
+    assert pub["A"].valid and pub["A"].range_offset_m == 10.0 and not pub["B"].valid
+    changes = st.merge("geometric", [RadarBias("A", range_offset_m=12.0, valid=True)])
+    assert "10 -> 12" in describe_change(*changes[0])
+    path = tmp_path / "state.json"
+    st.save(str(path))
+    restored = EstimateState(["A", "B"])
+    assert restored.load(str(path)) is None
+    assert restored.current["A"].range_offset_m == 12.0 and restored.method == "geometric"
+    assert "B" not in restored.current
+    # a damaged file is reported, not raised, and restores nothing
+    path.write_text("{not json")
+    again = EstimateState()
+    assert "unreadable" in again.load(str(path)) and again.current == {}
+    assert "no state file" in again.load(str(tmp_path / "missing.json"))
+    json.dumps(restored.published()[0].to_dict())
