@@ -16,7 +16,7 @@ estimator's comes after its final estimate, and the recorder exits once it has w
 everything announced. Then the other nodes get SIGINT (then SIGTERM, then SIGKILL) and
 the command prints the final estimates. A node that exits early is reported with its name
 and exit code, and everything else is stopped; Ctrl-C stops every node. Node logs:
-``OUT.logs/<node>.log``.
+``OUT.logs/<node>.log`` (and ``OUT.logs/pids.json``).
 
 Environment: each run uses its own ``ROS_DOMAIN_ID`` unless the caller set one, and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, so that runs on one machine do
@@ -40,6 +40,7 @@ and end markers), so any node can run on another host:
 """
 from __future__ import annotations
 
+import json
 import os
 import random
 import shutil
@@ -203,6 +204,7 @@ def run(args) -> int:
     try:
         for name in NODES_BEFORE_REPLAY + ("replay",):
             sup.start(name, node_command(name, params, overrides[name]))
+        (log_dir / "pids.json").write_text(json.dumps({n: p.pid for n, p in sup.procs.items()}))
         while True:
             if interrupted:
                 print("pipeline: interrupted; stopping every node", file=sys.stderr)
