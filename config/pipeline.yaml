@@ -25,10 +25,11 @@ association:
     window_s: 3600.0
 tracker:
   ros__parameters:
-    window_s: 300.0               # smoothing window per track [s, data time]
-    lag_s: 60.0                   # rows become final this long behind their track's head
+    window_s: 180.0               # smoothing window per track [s, data time]
+    lag_s: 30.0                   # rows become final this long behind their track's head
     end_s: 60.0                   # a track silent this long is final
-    period_s: 1.0                 # smoothing period [s, wall clock]
+    period_s: 1.0                 # look for new rows this often [s, wall clock]
+    min_step_s: 10.0              # ... and smooth once the data advanced this much [s, data time]
     model: adaptive
     q_horizontal: 1.0
     q_vertical: 0.5

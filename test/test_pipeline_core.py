@@ -34,31 +34,47 @@ def sim():
 def test_intake_rejects_by_reason_and_keeps_good_plots(sim):
     intake = PlotIntake(sim.sites)
     a = sim.sites[0].radar_id
-    good = intake.accept(a, _columns(10))
+    good = intake.table(a, intake.accept(a, _columns(10)))
     assert len(good) == 10 and np.all(good.radar == 0)
     # the same batch again: duplicate, nothing kept
-    assert len(intake.accept(a, _columns(10))) == 0
-    assert intake.counts["duplicate_batch"] == 10
+    assert intake.accept(a, _columns(10)) is None
+    assert intake.counts["duplicate_batch"] == 10 and intake.last_rejected == {"duplicate_batch": 10}
     # unequal lengths: whole batch, counted by the longest array
     bad = _columns(7, t0=1002.0, seed=1)
     bad["range_m"] = bad["range_m"][:5]
-    assert len(intake.accept(a, bad)) == 0 and intake.counts["unequal_lengths"] == 7
+    assert intake.accept(a, bad) is None and intake.counts["unequal_lengths"] == 7
     # unknown radar
-    assert len(intake.accept("NOPE", _columns(4, t0=1003.0, seed=2))) == 0
+    assert intake.accept("NOPE", _columns(4, t0=1003.0, seed=2)) is None
     assert intake.counts["unknown_radar"] == 4
     # a batch straddling the newest accepted time: only its older plots go
     mixed = _columns(6, t0=1000.5, seed=3)      # times in [1000.5, 1001.5), newest so far < 1001
     newest = intake.newest[0]
     n_old = int(np.sum(mixed["time_s"] < newest))
-    kept = intake.accept(a, mixed)
+    kept = intake.table(a, intake.accept(a, mixed))
     assert n_old > 0 and len(kept) == 6 - n_old
     assert intake.counts["time_backwards"] == n_old
     assert np.all(kept.time_s >= newest)
     # an unsorted batch is sorted, not rejected
     cols = _columns(5, t0=1010.0, seed=4)
     cols = {k: v[::-1].copy() for k, v in cols.items()}
-    kept = intake.accept(a, cols)
+    kept = intake.table(a, intake.accept(a, cols))
     assert len(kept) == 5 and np.all(np.diff(kept.time_s) >= 0) and intake.unsorted_batches == 1
+
+
+def test_reorder_buffer_releases_up_to_the_slowest_live_radar():
+    from radar_bias.core.intake import ReorderBuffer
+    buf = ReorderBuffer(2, hold_s=5.0)
+    buf.push(0, _columns(4, t0=100.0, seed=0), now=0.0)
+    buf.push(0, _columns(4, t0=110.0, seed=1), now=0.0)
+    buf.push(1, _columns(4, t0=101.0, seed=2), now=0.0)
+    out = buf.pop(now=1.0)
+    w = buf.newest[1]                       # radar 1 is the slowest
+    assert np.all(out.time_s <= w) and len(out) + buf.pending == 12 and buf.pending > 0
+    # radar 1 announced as late in delivery: everything waits, whatever the clock says
+    assert len(buf.pop(now=100.0, delayed=[False, True])) == 0
+    # radar 1 quiet for longer than hold_s and not late: radar 0 goes on
+    rest = buf.pop(now=100.0)
+    assert len(rest) == 4 and buf.pending == 0 and np.all(rest.radar == 0)
 
 
 def test_intake_silent_radar_by_data_time(sim):
@@ -122,7 +138,7 @@ def test_smoothing_window_publishes_every_row_once_and_matches_full_smoother(sim
     ref = track_plots(sim.sites, plots, cfg)
     full = smooth_tracks(ref, cfg)
     tracks, labels = aircraft_labels(ref.track_id[ref.track_id >= 0], ref.aircraft_id[ref.track_id >= 0])
-    window_s, lag_s = 300.0, 60.0
+    window_s, lag_s = 180.0, 30.0          # the tracker node's defaults
     win = SmoothingWindow(sim.sites, ref.frame, cfg, window_s=window_s, lag_s=lag_s, end_s=60.0)
     win.set_aircraft(tracks, labels)
     order = np.argsort(ref.plots.time_s, kind="stable")
@@ -150,8 +166,9 @@ def test_smoothing_window_publishes_every_row_once_and_matches_full_smoother(sim
     # small against the smoother's own position sigma (rows far from the ends of their window)
     diff = np.linalg.norm(got_enu[key_got] - full.enu[key_ref], axis=1)
     sigma = np.sqrt(np.trace(full.cov[key_ref], axis1=1, axis2=2))
-    assert np.median(diff / sigma) < 0.25
-    assert np.quantile(diff / sigma, 0.95) < 1.0
+    print("lagged vs full smoother, diff/sigma median, p95:", np.median(diff / sigma), np.quantile(diff / sigma, 0.95))
+    assert np.median(diff / sigma) < 0.2
+    assert np.quantile(diff / sigma, 0.95) < 0.6
     assert win.held_rows() == 0
 
 
@@ -203,3 +220,26 @@ def test_estimate_state_keeps_last_valid_and_round_trips(tmp_path):
     assert "unreadable" in again.load(str(path)) and again.current == {}
     assert "no state file" in again.load(str(tmp_path / "missing.json"))
     json.dumps(restored.published()[0].to_dict())
+
+
+@pytest.mark.parametrize("n", [0, 1, 5])
+@pytest.mark.parametrize("radar_id", ["A", "AB", "ABC", "ABCDE"])
+def test_cdr_view_reads_and_rewrites_plot_batches(n, radar_id):
+    """Views into serialized PlotBatch bytes equal the fields (odd string lengths and empty
+    arrays exercise the CDR alignment); a rewritten column deserializes as written."""
+    from radar_bias.core.bagio import PLOT_BATCH, deserialize, plot_batch_msg, serialize
+    from radar_bias.core.cdr import PlotBatchView
+    cols = _columns(n, seed=n)
+    cols["track_number"] = np.arange(n, dtype=np.uint32)
+    raw = serialize(plot_batch_msg(radar_id, **cols), PLOT_BATCH)
+    view = PlotBatchView(raw)
+    assert view.radar_id == radar_id and view.frame_id == radar_id and view.equal_lengths()
+    for k, v in view.columns().items():
+        np.testing.assert_array_equal(v, cols[k])
+    new_range = cols["range_m"] * 0.5 - 3.0
+    back = deserialize(view.with_columns(range_m=new_range), PLOT_BATCH)
+    np.testing.assert_array_equal(back.range_m, new_range)
+    np.testing.assert_array_equal(back.azimuth_rad, cols["azimuth_rad"])
+    assert back.radar_id == radar_id
+    with pytest.raises(ValueError):
+        PlotBatchView(raw[: len(raw) // 2 + 2]) if n else PlotBatchView(raw[:10])

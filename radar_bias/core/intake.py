@@ -55,10 +55,14 @@ class PlotIntake:
 
     def _reject(self, reason, n):
         self.counts[reason] += int(n)
-        return PlotTable.empty()
+        self.last_rejected = {reason: int(n)}
+        return None
 
-    def accept(self, radar_id: str, columns: dict, now: float | None = None) -> PlotTable:
-        """Good plots of one batch as a PlotTable (radar = site index); counts the rest."""
+    def accept(self, radar_id: str, columns: dict, now: float | None = None):
+        """Check one batch. Returns the good plots as a dict of BATCH_COLUMNS arrays (possibly
+        empty), or None if the whole batch is rejected; ``last_rejected`` holds this
+        batch's rejections by reason. A few scalar numpy calls per batch, nothing per plot."""
+        self.last_rejected = {}
         lengths = {len(columns[c]) for c in BATCH_COLUMNS}
         if len(lengths) != 1:
             return self._reject("unequal_lengths", max(lengths))
@@ -69,32 +73,45 @@ class PlotIntake:
         if now is not None:
             self.last_heard[i] = now
         self.batches[i] += 1
+        cols = columns
         if n == 0:
-            return PlotTable.empty()
-        t = np.asarray(columns["time_s"], dtype=np.float64)
-        digest = hashlib.blake2b(t.tobytes() + np.asarray(columns["range_m"], np.float64).tobytes(),
-                                 digest_size=16).digest()
+            return cols
+        t = cols["time_s"]
+        digest = hashlib.blake2b(t.tobytes() + cols["range_m"].tobytes(), digest_size=16).digest()
         if digest in self.history[i]:
             return self._reject("duplicate_batch", n)
         self.history[i].append(digest)
-        cols = {c: np.asarray(columns[c]) for c in BATCH_COLUMNS}
-        finite = np.isfinite(t)
-        if np.any(np.diff(t[finite]) < 0):
-            # NaN times sort last; the chain rejects them per plot
-            order = np.argsort(np.where(finite, t, np.inf), kind="stable")
-            cols = {c: v[order] for c, v in cols.items()}
-            t = cols["time_s"]
-            self.unsorted_batches += 1
-        back = np.isfinite(t) & (t < self.newest[i] - self.backwards_tolerance_s)
-        if back.any():
-            self.counts["time_backwards"] += int(back.sum())
-            cols = {c: v[~back] for c, v in cols.items()}
-            t = cols["time_s"]
-        fin = t[np.isfinite(t)]
-        if len(fin):
-            self.newest[i] = max(self.newest[i], float(fin.max()))
+        if n > 1 and not bool(np.all(t[1:] >= t[:-1])):
+            finite = np.isfinite(t)
+            if np.any(np.diff(t[finite]) < 0):
+                # NaN times sort last; the chain rejects them per plot
+                order = np.argsort(np.where(finite, t, np.inf), kind="stable")
+                cols = {c: v[order] for c, v in cols.items()}
+                t = cols["time_s"]
+                self.unsorted_batches += 1
+        if t.min() < self.newest[i] - self.backwards_tolerance_s or np.isnan(t[0]):
+            back = t < self.newest[i] - self.backwards_tolerance_s     # NaN: not backwards
+            if back.any():
+                nb = int(back.sum())
+                self.counts["time_backwards"] += nb
+                self.last_rejected = {"time_backwards": nb}
+                cols = {c: v[~back] for c, v in cols.items()}
+                t = cols["time_s"]
+        if len(t):
+            top = t.max()
+            if top != top:                       # NaN present
+                fin = t[np.isfinite(t)]
+                top = fin.max() if len(fin) else -np.inf
+            if top > self.newest[i]:
+                self.newest[i] = top
         self.plots[i] += len(t)
-        return PlotTable.from_arrays(radar=i, **cols)
+        return cols
+
+    def table(self, radar_id: str, cols) -> PlotTable:
+        """PlotTable of an accepted batch (for callers that want one per batch)."""
+        if cols is None:
+            return PlotTable.empty()
+        return PlotTable.from_arrays(radar=self.index[radar_id], **{c: cols[c] for c in BATCH_COLUMNS})
 
     def silent_radars(self, delayed=None) -> list[str]:
         """Radars heard before whose newest plot is more than ``silence_scans`` of their scan
@@ -136,19 +153,24 @@ class ReorderBuffer:
         self.hold_s = float(hold_s)
         self.newest = np.full(n_radars, -np.inf)
         self.arrival = np.full(n_radars, -np.inf)
-        self._pieces = []
+        self._parts = []              # (radar index, {column: array})
+        self._held = None             # PlotTable kept back by the last pop
         self.pending = 0
 
-    def push(self, table: PlotTable, now: float) -> None:
-        if len(table) == 0:
+    def push(self, radar: int, cols: dict, now: float) -> None:
+        """Queue one accepted batch of radar ``radar`` (dict of BATCH_COLUMNS arrays)."""
+        t = cols["time_s"]
+        if len(t) == 0:
             return
-        r = table.radar.astype(np.int64)
-        fin = np.isfinite(table.time_s)
-        if fin.any():
-            np.maximum.at(self.newest, r[fin], table.time_s[fin])
-        self.arrival[np.unique(r)] = now
-        self._pieces.append(table)
-        self.pending += len(table)
+        top = t.max()
+        if top != top:
+            fin = t[np.isfinite(t)]
+            top = fin.max() if len(fin) else -np.inf
+        if top > self.newest[radar]:
+            self.newest[radar] = top
+        self.arrival[radar] = now
+        self._parts.append((radar, cols))
+        self.pending += len(t)
 
     def watermark(self, now: float, delayed=None) -> float:
         """min newest time over live radars: heard within ``hold_s``, or ``delayed`` (a
@@ -159,12 +181,22 @@ class ReorderBuffer:
         return float(np.min(self.newest[live])) if live.any() else np.inf
 
     def pop(self, now: float, flush: bool = False, delayed=None) -> PlotTable:
-        if not self._pieces:
+        """Plots up to the watermark (every plot if ``flush``), as one PlotTable."""
+        tables = [self._held] if self._held is not None else []
+        if self._parts:
+            lengths = np.array([len(c["time_s"]) for _, c in self._parts])
+            radar = np.repeat(np.array([r for r, _ in self._parts], np.int16), lengths)
+            cols = {k: np.concatenate([c[k] for _, c in self._parts]) for k in BATCH_COLUMNS}
+            tables.append(PlotTable.from_arrays(radar=radar, **cols))
+            self._parts = []
+        if not tables:
             return PlotTable.empty()
-        table = PlotTable.concat(self._pieces)
+        table = PlotTable.concat(tables) if len(tables) > 1 else tables[0]
         w = np.inf if flush else self.watermark(now, delayed)
         out = ~(table.time_s > w)           # NaN times go out too
+        if out.all():
+            self._held, self.pending = None, 0
+            return table
         rest = table.select(~out)
-        self._pieces = [rest] if len(rest) else []
-        self.pending = len(rest)
+        self._held, self.pending = rest, len(rest)
         return table.select(out)

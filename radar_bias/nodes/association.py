@@ -31,6 +31,7 @@ from dataclasses import fields
 import numpy as np
 from rclpy.node import Node
 
+from radar_bias.core.cdr import PlotBatchView
 from radar_bias.core.chain import TrackingConfig
 from radar_bias.core.intake import PlotIntake, ReorderBuffer
 from radar_bias.core.model import PlotTable, RadarSite
@@ -168,30 +169,36 @@ class Association(Node):
         for rid in self.radar_ids:
             topic = qos.plots_topic(rid)
             self.subs[rid] = self.create_subscription(
-                PlotBatch, topic, lambda m, t=topic: self.on_plots(m, t), qos.STREAM)
+                PlotBatch, topic, lambda m, t=topic: self.on_plots(m, t), qos.STREAM, raw=True)
         self.get_logger().info(f"tracking {len(sites)} radars from {source}: {', '.join(self.radar_ids)}")
 
     # -- plots
-    def on_plots(self, msg, topic):
+    def on_plots(self, raw, topic):
+        """One serialized PlotBatch (core.cdr views, no message object)."""
         self.received[topic] = self.received.get(topic, 0) + 1
         self.diag.count("batches")
-        cols = convert.plot_batch_arrays(msg)
+        try:
+            view = PlotBatchView(raw)
+        except ValueError as exc:
+            self.diag.count("malformed_batches")
+            self.get_logger().error(f"{topic}: {exc}; rejected")
+            return
+        cols = view.columns()
         rid = topic.split("/")[2]
-        if msg.radar_id != rid:
+        self.diag.count("plots", len(cols["time_s"]))
+        if view.radar_id != rid:
             n = max(len(c) for c in cols.values())
             self.intake.counts["unknown_radar"] += n
-            self.get_logger().error(f"{topic}: batch carries radar_id {msg.radar_id!r}; rejected")
+            self.get_logger().error(f"{topic}: batch carries radar_id {view.radar_id!r}; rejected")
             return
-        before = dict(self.intake.counts)
-        table = self.intake.accept(rid, cols, now=time.monotonic())
-        if self.intake.counts != before:
-            bad = {k: v - before[k] for k, v in self.intake.counts.items() if v != before[k]}
-            self.get_logger().error(f"{topic}: rejected {bad}")
-        self.diag.count("plots", max(len(c) for c in cols.values()))
-        if len(table):
-            self.buffer.push(table, time.monotonic())
+        cols = self.intake.accept(rid, cols, now=time.monotonic())
+        if self.intake.last_rejected:
+            self.get_logger().error(f"{topic}: rejected {self.intake.last_rejected}")
+        if cols is not None and len(cols["time_s"]):
+            now = time.monotonic()
+            self.buffer.push(self.intake.index[rid], cols, now)
             if self.pending_since is None:
-                self.pending_since = time.monotonic()
+                self.pending_since = now
             if self.buffer.pending - self.held_after_pop >= self.p["max_batch_plots"]:
                 self.process()
 
@@ -289,7 +296,7 @@ class Association(Node):
         if self.end.ready("replay", self.received, topics):
             self.process(flush=True)
             self.publish_aircraft()
-            self.end.send(dict(self.published))
+            self.end.send(dict(self.published), cpu_s=time.process_time(), chain_s=self.process_seconds)
             self.diag.publish()       # final counters, before the recorder stops
 
     def rejected_counts(self) -> dict:

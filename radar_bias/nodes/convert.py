@@ -24,11 +24,15 @@ def _to_array(values, code):
     return out
 
 
-def plot_batch_arrays(msg) -> dict:
-    """PlotBatch -> {field: numpy array} (copies; lengths are NOT checked here)."""
-    return {name: np.frombuffer(getattr(msg, name), dtype=_NP[code]).copy()
-            if len(getattr(msg, name)) else np.zeros(0, _NP[code])
-            for name, code in PLOT_FIELDS.items()}
+def plot_batch_arrays(msg, copy: bool = True) -> dict:
+    """PlotBatch -> {field: numpy array} (lengths are NOT checked here). ``copy=False``
+    gives read-only views of the message's buffers (they keep the buffers alive)."""
+    out = {}
+    for name, code in PLOT_FIELDS.items():
+        buf = getattr(msg, name)
+        a = np.frombuffer(buf, dtype=_NP[code]) if len(buf) else np.zeros(0, _NP[code])
+        out[name] = a.copy() if copy else a
+    return out
 
 
 def fill_plot_batch(msg, radar_id: str, columns: dict, stamp=None):

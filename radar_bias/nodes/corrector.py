@@ -6,7 +6,8 @@ Subscribes ``/bias/estimates`` (latched) and every ``/radar/<id>/plots`` (radars
 
     r = (z_r - dr) / (1 + g),   az = (z_az - da) mod 2 pi,   t = t_reported - dt
 
-(``RadarBias.correct``). A radar without a valid estimate yet is passed through unchanged
+(``RadarBias.correct``), working on the serialized batch (``core.cdr.PlotBatchView``: the
+corrected bytes are the incoming bytes with three columns rewritten). A radar without a valid estimate yet is passed through unchanged
 (counted as ``uncorrected_plots``). Plots failing the per-plot input checks
 (``model.validate_plots``: NaN, negative or absurd range, azimuth outside [0, 2 pi), ...)
 are left out of the corrected batch and counted by reason; a batch with arrays of unequal
@@ -15,9 +16,15 @@ per batch is a handful of numpy operations (O(1) Python per message).
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from rclpy.node import Node
 
+from rclpy.serialization import serialize_message
+
+from radar_bias.core.cdr import PlotBatchView
+from radar_bias.core.geodesy import TWO_PI
 from radar_bias.core.model import REJECT_REASONS, validate_plots
 from radar_bias.nodes import convert, qos
 from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
@@ -42,7 +49,7 @@ class Corrector(Node):
         self.method = ""
         self.pubs, self.subs = {}, {}
         self.received, self.published = {}, {}
-        self.rejected = dict.fromkeys(REJECT_REASONS + ("unequal_lengths", "radar_id_mismatch"), 0)
+        self.rejected = dict.fromkeys(REJECT_REASONS + ("unequal_lengths", "radar_id_mismatch", "malformed"), 0)
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
                                 rate_keys=("batches", "plots"))
         self.end = EndOfStream(self, "corrector")
@@ -71,9 +78,10 @@ class Corrector(Node):
             if rid in self.subs or not rid:
                 continue
             topic = qos.plots_topic(rid)
-            self.pubs[rid] = self.create_publisher(PlotBatch, qos.corrected_topic(rid), qos.PLOTS)
+            # KEEP_ALL: a slow reader slows the corrector down instead of losing batches
+            self.pubs[rid] = self.create_publisher(PlotBatch, qos.corrected_topic(rid), qos.STREAM)
             self.subs[rid] = self.create_subscription(
-                PlotBatch, topic, lambda m, r=rid, t=topic: self.on_plots(m, r, t), qos.STREAM)
+                PlotBatch, topic, lambda m, r=rid, t=topic: self.on_plots(m, r, t), qos.STREAM, raw=True)
             self.received[topic] = 0
             self.published[qos.corrected_topic(rid)] = 0
 
@@ -83,41 +91,56 @@ class Corrector(Node):
         self.method = msg.method
         self.diag.count("estimate_updates")
 
-    def on_plots(self, msg, rid, topic):
+    def on_plots(self, raw, rid, topic):
+        """One serialized PlotBatch in, one out (core.cdr: no message objects on the fast path)."""
         self.received[topic] += 1
         self.diag.count("batches")
-        cols = convert.plot_batch_arrays(msg)
-        lengths = {len(v) for v in cols.values()}
-        if len(lengths) != 1:
-            self.rejected["unequal_lengths"] += max(lengths)
+        try:
+            view = PlotBatchView(raw)
+        except ValueError as exc:
+            self.rejected["malformed"] += 1
+            self.get_logger().error(f"{topic}: {exc}; batch dropped")
+            return
+        if not view.equal_lengths():
+            self.rejected["unequal_lengths"] += max(view.lengths.values())
             self.get_logger().error(f"{topic}: arrays of unequal length; batch dropped")
             return
-        if msg.radar_id != rid:
-            self.rejected["radar_id_mismatch"] += lengths.pop()
-            self.get_logger().error(f"{topic}: radar_id {msg.radar_id!r}; batch dropped")
+        if view.radar_id != rid:
+            self.rejected["radar_id_mismatch"] += view.lengths["time_s"]
+            self.get_logger().error(f"{topic}: radar_id {view.radar_id!r}; batch dropped")
             return
-        n = len(cols["time_s"])
-        self.diag.count("plots", n)
-        good, counts = validate_plots(cols["time_s"], cols["range_m"], cols["azimuth_rad"],
-                                      cols["altitude_m"], self.p["max_range_m"])
-        if not good.all():
+        cols = view.columns()
+        self.diag.count("plots", view.lengths["time_s"])
+        t, r, az, h = cols["time_s"], cols["range_m"], cols["azimuth_rad"], cols["altitude_m"]
+        # fast path: one combined test (NaN fails every comparison); counts only when it fails
+        ok = bool(np.all((np.abs(t) < np.inf) & (r >= 0) & (r <= self.p["max_range_m"])
+                         & (az >= 0) & (az < TWO_PI) & ~((h < -1000.0) | (h > 30000.0) | np.isinf(h))))
+        b = self.biases.get(rid)
+        if b is None:
+            self.diag.count("uncorrected_plots", len(t))
+        if ok:
+            out = raw
+            if b is not None:
+                r, az, t = b.correct(r, az, t)
+                out = view.with_columns(range_m=r, azimuth_rad=az, time_s=t)
+        else:
+            good, counts = validate_plots(t, r, az, h, self.p["max_range_m"])
             for k, c in counts.items():
                 self.rejected[k] += c
             cols = {k: v[good] for k, v in cols.items()}
-        b = self.biases.get(rid)
-        if b is not None:
-            cols["range_m"], cols["azimuth_rad"], cols["time_s"] = b.correct(
-                cols["range_m"], cols["azimuth_rad"], cols["time_s"])
-        else:
-            self.diag.count("uncorrected_plots", len(cols["time_s"]))
-        out = convert.fill_plot_batch(PlotBatch(), rid, cols, stamp=msg.header.stamp)
-        out.header.frame_id = msg.header.frame_id
+            if b is not None:
+                cols["range_m"], cols["azimuth_rad"], cols["time_s"] = b.correct(
+                    cols["range_m"], cols["azimuth_rad"], cols["time_s"])
+            msg = convert.fill_plot_batch(PlotBatch(), rid, cols)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = view.sec, view.nanosec
+            msg.header.frame_id = view.frame_id
+            out = serialize_message(msg)
         self.pubs[rid].publish(out)
         self.published[qos.corrected_topic(rid)] += 1
 
     def _check_end(self):
         if not self.end.sent and self.subs and self.end.ready("replay", self.received, set(self.received)):
-            self.end.send(dict(self.published))
+            self.end.send(dict(self.published), cpu_s=time.process_time())
             self.diag.publish()
 
     def _status(self):

@@ -5,7 +5,8 @@ fast as possible), ``topics`` (empty = every topic), ``clock`` (publish /clock f
 ``use_sim_time``), ``wait_subscribers`` (before the first message, wait until every plot
 topic has that many matched subscribers), ``wait_topics`` (topics that must also show a
 publisher and a subscriber in the graph, e.g. the corrected topics a recorder reads),
-``start_delay_s``, ``exit_when_done``.
+``start_delay_s``, ``exit_when_done``, ``duration_s`` (play only the first seconds),
+``progress_every`` (progress markers for the consumers' reorder buffers).
 
 Publishing is done from a timer in slices of at most ~50 ms of work, so the executor stays
 responsive; at a finite rate every message goes out when its bag time (relative to the
@@ -40,6 +41,15 @@ def message_class(msgtype: str):
     return getattr(importlib.import_module(pkg.replace("/", ".")), name)
 
 
+def _first_seconds(messages, duration_s):
+    t0 = None
+    for m in messages:
+        t0 = m[2] if t0 is None else t0
+        if (m[2] - t0) * 1e-9 > duration_s:
+            return
+        yield m
+
+
 class Replay(Node):
     def __init__(self, **node_kwargs):
         super().__init__("replay", **node_kwargs)
@@ -58,6 +68,9 @@ class Replay(Node):
             "start_delay_s": declare(self, "start_delay_s", 0.5, "pause after the wait [s]",
                                      value_range=(0.0, 3600.0)),
             "exit_when_done": declare(self, "exit_when_done", True, "exit after the end marker"),
+            "duration_s": declare(self, "duration_s", 0.0, "play only this many seconds of bag time "
+                                  "after the first message (0 = all)", read_only=True,
+                                  value_range=(0.0, 1e9)),
             "progress_every": declare(self, "progress_every", 20, "publish a progress marker (messages "
                                       "sent per topic) every this many messages (0 = never)",
                                       value_range=(0, 10**6)),
@@ -66,6 +79,8 @@ class Replay(Node):
         if not self.p["bag"]:
             raise SystemExit("replay: parameter 'bag' is required")
         self.messages = iter_raw(self.p["bag"], self.p["topics"] or None)
+        if self.p["duration_s"] > 0:
+            self.messages = _first_seconds(self.messages, self.p["duration_s"])
         self.pubs = {}
         self.counts = {}
         self.sent = 0

@@ -42,14 +42,17 @@ class Tracker(Node):
     def __init__(self, **node_kwargs):
         super().__init__("tracker", **node_kwargs)
         self.p = {
-            "window_s": declare(self, "window_s", 300.0, "smoothing window per track [s, data time]",
+            "window_s": declare(self, "window_s", 180.0, "smoothing window per track [s, data time]",
                                 value_range=(1.0, 86400.0)),
-            "lag_s": declare(self, "lag_s", 60.0, "rows are final this long before their track's "
+            "lag_s": declare(self, "lag_s", 30.0, "rows are final this long before their track's "
                              "newest plot [s]", value_range=(0.0, 86400.0)),
             "end_s": declare(self, "end_s", 60.0, "a track silent this long is final [s]",
                              value_range=(0.1, 86400.0)),
-            "period_s": declare(self, "period_s", 1.0, "smoothing period [s, wall]",
+            "period_s": declare(self, "period_s", 1.0, "how often to look for new rows [s, wall]",
                                 value_range=(0.01, 3600.0)),
+            "min_step_s": declare(self, "min_step_s", 10.0, "smooth only once the data has advanced "
+                                  "this much since the last step [s, data time]",
+                                  value_range=(0.0, 3600.0)),
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
                                             value_range=(0.05, 3600.0)),
             "max_rows_per_message": declare(self, "max_rows_per_message", 500,
@@ -59,6 +62,7 @@ class Tracker(Node):
         self.config = TrackingConfig(**self.filter).validate()
         self.guard = ParameterGuard(self, self._check, self._apply)
         self.window = None
+        self.last_step_data = -float("inf")
         self.received = {qos.TRACK_PLOTS_TOPIC: 0, qos.TRACK_AIRCRAFT_TOPIC: 0}
         self.published = {qos.TRACK_SMOOTHED_TOPIC: 0}
         self.smooth_seconds = 0.0
@@ -162,6 +166,10 @@ class Tracker(Node):
         if getattr(self, "aircraft", None) is not None:
             self.window.set_aircraft(*self.aircraft)
             self.aircraft = None
+        if not final and self.window.newest - self.last_step_data < self.p["min_step_s"]:
+            self._check_end()
+            return
+        self.last_step_data = self.window.newest
         t0 = time.perf_counter()
         rows = self.window.step(final)
         self.smooth_seconds += time.perf_counter() - t0
@@ -188,7 +196,7 @@ class Tracker(Node):
         if self.end.ready("association", self.received):
             if self.window is not None:
                 self.step(final=True)
-            self.end.send(dict(self.published))
+            self.end.send(dict(self.published), cpu_s=time.process_time(), smooth_s=self.smooth_seconds)
             self.diag.publish()
 
     def _status(self):
