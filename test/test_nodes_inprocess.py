@@ -210,3 +210,50 @@ def test_estimator_switches_method_and_restores_state(ros, tmp_path):
     finally:
         h.close()
 
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory):
+    import subprocess
+    import sys
+    from ros_helpers import ROOT
+    out = tmp_path_factory.mktemp("bag") / "small"
+    subprocess.run([sys.executable, "-m", "radar_bias.cli", "simulate", "config/scenarios/small.yaml",
+                    "--out", str(out)], cwd=ROOT, check=True, capture_output=True)
+    return out
+
+
+def test_replay_publishes_raw_bytes_and_clock_and_record_writes_them(ros, small_bag, tmp_path):
+    """replay (rate 0, /clock on) -> record (raw bytes) in one process: the recorded bag holds
+    the source bag's messages byte for byte, and /clock carries the bag times."""
+    from rosgraph_msgs.msg import Clock
+    from radar_bias.core.bagio import iter_raw
+    from radar_bias.nodes.record import Record
+    from radar_bias.nodes.replay import Replay
+    topics = ["/radar/sites", "/radar/A/plots"]
+    out = tmp_path / "rec"
+    rec = Record(parameter_overrides=[Parameter("output", value=str(out)), Parameter("topics", value=topics),
+                                      Parameter("end_stages", value=["replay"])])
+    h = Harness(rec)
+    try:
+        h.got["/clock"] = []
+        h.node.create_subscription(Clock, "/clock", h.got["/clock"].append,
+                                   rclpy.qos.QoSProfile(depth=100000, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE))
+        rep = Replay(parameter_overrides=[Parameter("bag", value=str(small_bag)), Parameter("rate", value=0.0),
+                                          Parameter("topics", value=topics), Parameter("clock", value=True),
+                                          Parameter("duration_s", value=60.0),
+                                          Parameter("wait_subscribers", value=1),
+                                          Parameter("exit_when_done", value=False)])
+        h.nodes.append(rep)
+        h.executor.add_node(rep)
+        assert h.spin_until(lambda: getattr(rec, "done", False), 60)
+        src = [(t, bytes(raw), ts) for t, _, ts, raw in iter_raw(small_bag, topics)]
+        t0 = src[0][2]
+        src = [m for m in src if (m[2] - t0) * 1e-9 <= 60.0]
+        got = [(t, bytes(raw)) for t, _, _, raw in iter_raw(out, topics)]
+        assert sorted(got) == sorted((t, raw) for t, raw, _ in src)
+        assert h.spin_until(lambda: len(h.got["/clock"]) >= len(src) - 1, 10)
+        clock = [c.clock.sec * 10**9 + c.clock.nanosec for c in h.got["/clock"]]
+        assert clock == sorted(clock) and set(clock) <= {ts for _, _, ts in src}
+    finally:
+        h.close()
