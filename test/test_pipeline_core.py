@@ -243,3 +243,22 @@ def test_cdr_view_reads_and_rewrites_plot_batches(n, radar_id):
     assert back.radar_id == radar_id
     with pytest.raises(ValueError):
         PlotBatchView(raw[: len(raw) // 2 + 2]) if n else PlotBatchView(raw[:10])
+
+
+def test_smoothing_window_keeps_rows_until_a_late_map(sim):
+    """A fast replay can deliver far more than a window of plots before the first
+    cross-radar map: nothing may be dropped while it waits."""
+    plots = sim.plots.select(np.argsort(sim.plots.time_s, kind="stable"))
+    cfg = TrackingConfig()
+    ref = track_plots(sim.sites, plots, cfg)
+    conf = ref.track_id >= 0
+    win = SmoothingWindow(sim.sites, ref.frame, cfg, window_s=60.0, lag_s=30.0, end_s=60.0)
+    order = np.argsort(ref.plots.time_s, kind="stable")
+    for rows in np.array_split(order, 30):           # 30 s of data per step, no map yet
+        win.add(ref.plots.select(rows), np.where(conf[rows], ref.track_id[rows], 10**9))
+        assert len(win.step()["time_s"]) == 0
+    assert win.held_rows() == len(order)
+    tracks, labels = aircraft_labels(ref.track_id[conf], ref.aircraft_id[conf])
+    win.set_aircraft(tracks, labels, map_time_s=float(ref.plots.time_s.max()))
+    got = len(win.step()["time_s"]) + len(win.step(final=True)["time_s"])
+    assert got == int(conf.sum()) and win.held_rows() == 0

@@ -90,8 +90,9 @@ class SmoothingWindow:
     """Windowed smoothing of streamed track plots (module docstring)."""
 
     def __init__(self, sites, frame, config, window_s: float = 300.0, lag_s: float = 60.0,
-                 end_s: float = 60.0):
+                 end_s: float = 60.0, max_wait_s: float = 7200.0):
         self.sites, self.frame, self.config = list(sites), frame, config
+        self.max_wait_s = float(max_wait_s)
         self.set_timing(window_s, lag_s, end_s)
         self.aircraft = AircraftMap()
         self.map_time = -np.inf            # newest plot time covered by the map
@@ -191,7 +192,8 @@ class SmoothingWindow:
             # a track confirms within a few scans: unknown to a map that covers a window
             # past its plot, it never will
             done |= unconfirmed & (t < self.map_time - self.window_s)
-            done |= t < self.newest - 10.0 * self.window_s      # memory bound, whatever happens
+            # memory bound should the maps stop coming (rows wait for a map, however late)
+            done |= t < self.newest - self.max_wait_s
             done |= ~np.isfinite(t)
         if done.any():
             keep = ~done
