@@ -150,3 +150,112 @@ def test_field_file_round_trip(tmp_path):
             assert np.array_equal(getattr(g, k), getattr(f, k))
     with pytest.raises(ValueError):
         BiasField.from_dict({"format": "something else"})
+
+
+# --------------------------------------------------------------------------- robustness (issue 5)
+
+def _own_tolerance(b, floor_m, range_m):
+    """Error tolerance of a published estimate: 5 of its own sigmas plus the model-error
+    floor the estimator assumes for every smoothed position (position_sigma_floor_m), in
+    range, and that floor seen at the radar's typical range, in azimuth."""
+    sd = np.sqrt(np.maximum(np.diag(b.covariance), 0.0))
+    return 5 * sd[0] + floor_m, 5 * sd[2] + floor_m / range_m
+
+
+def test_paris_adsb_no_exception_and_valid():
+    """Regression: on paris-adsb.yaml (real ADS-B traffic, a primary radar) every seed used
+    to raise 'array must not contain infs or NaNs'. Cause: the primary radar's smoothed
+    track diverges where the aircraft passes close to the radar (unknown height dominates
+    the geometry) and its rows sit up to hundreds of km from its own plots; plus grid rows
+    interpolated through the cone of silence, where removing a range bias leaves no
+    solution. Now: every radar valid, finite, within its own bound + the model floor."""
+    scn = simulate(load_scenario(SCENARIOS / "paris-adsb.yaml"), seed=0)
+    est = make_estimator("nonparametric")
+    res = est.estimate(EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame))
+    assert "failure" not in res.info
+    for i, (b, t) in enumerate(zip(res.biases, scn.true_biases)):
+        assert b.valid, b.radar_id
+        assert np.all(np.isfinite(b.vector())) and np.all(np.isfinite(b.covariance))
+        mean_range = float(np.mean(scn.plots.range_m[scn.plots.radar == i]))
+        tol_r, tol_a = _own_tolerance(b, est.config.position_sigma_floor_m, mean_range)
+        # the published line dr + g r, compared at the radar's mean range
+        err_r = (b.range_offset_m + b.range_gain * mean_range) - (t.range_offset_m + t.range_gain * mean_range)
+        assert abs(err_r) <= tol_r, (b.radar_id, err_r, tol_r)
+        assert abs(b.azimuth_offset_rad - t.azimuth_offset_rad) <= tol_a, b.radar_id
+
+
+def test_diverged_smoothed_rows_are_rejected(field_scenario):
+    """Rows of a smoothed track moved 30 km away from their plots (a diverged smoother)
+    are found exactly by consistent_smoothed_rows, and the estimate with them equals the
+    clean one within its own sigma."""
+    from radar_bias.estimators.nonparametric import consistent_smoothed_rows, smooth_by_aircraft
+    scn = field_scenario
+    data = EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame)
+    clean = smooth_by_aircraft(data, 60.0)
+    ok = consistent_smoothed_rows(clean, scn.plots, scn.sites, 6.0)
+    # smoothing residuals are below the plot noise: the 6-sigma gate keeps ~all rows
+    assert ok.mean() > 0.999
+    bad = copy.deepcopy(clean)
+    rows = np.flatnonzero(bad.radar == 2)[:200]          # part of the primary's tracks
+    bad.enu[rows, 0] += 30e3
+    bad.range_m[rows] += 30e3 * np.sin(bad.azimuth_rad[rows])
+    bad.azimuth_rad[rows] = np.mod(bad.azimuth_rad[rows] + 0.2, 2 * np.pi)
+    flagged = ~consistent_smoothed_rows(bad, scn.plots, scn.sites, 6.0)
+    assert np.array_equal(np.flatnonzero(flagged & ok), rows)
+    est = make_estimator("nonparametric", SMALL_SPACE)
+    ref = est.estimate(EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame, smoothed=clean))
+    got = est.estimate(EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame, smoothed=bad))
+    for a, b in zip(ref.biases, got.biases):
+        assert a.valid and b.valid
+        sd = np.sqrt(np.diag(a.covariance))
+        assert np.all(np.abs(a.vector() - b.vector()) <= sd), (a.radar_id, a.vector() - b.vector(), sd)
+
+
+def test_gap_rows_are_not_measurements():
+    """A grid row is kept only within max gap of a smoothed plot of its own track."""
+    from types import SimpleNamespace
+    from radar_bias.estimators.nonparametric import supported_grid_rows
+    smoothed = SimpleNamespace(track_id=np.array([0, 0, 0, 1, 1]),
+                               time_s=np.array([0.0, 4.0, 60.0, 0.0, 4.0]))
+    grid = SimpleNamespace(track_id=np.array([0, 0, 0, 0, 1, 1]),
+                           time_s=np.array([0.0, 5.0, 30.0, 57.0, 5.0, 30.0]),
+                           radar=np.array([0, 0, 0, 0, 1, 1]))
+    keep = supported_grid_rows(smoothed, grid, np.array([4.0, 4.0]))
+    assert keep.tolist() == [True, True, False, True, True, False]
+
+
+def test_numerical_failure_marks_radars_invalid(field_scenario, monkeypatch, caplog):
+    """Guard at the entry: a non-finite system inside leaves every radar invalid with the
+    reason logged and in info['failure'], never an exception or a NaN."""
+    from radar_bias.estimators import nonparametric as npm
+    scn = field_scenario
+    monkeypatch.setattr(npm.NonparametricEstimator, "_lipschitz",
+                        lambda self, layout, *a: np.full((layout.n, layout.n), np.nan))
+    res = make_estimator("nonparametric", SMALL_SPACE).estimate(
+        EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame))
+    assert "non-finite" in res.info["failure"]
+    assert "numerical failure" in caplog.text
+    for b in res.biases:
+        assert not b.valid and np.all(b.vector() == 0) and np.all(np.isfinite(b.covariance))
+
+
+def test_group_without_live_rows_is_finite():
+    """A group whose rows all dropped out of a pass (zero weight) adds nothing."""
+    from radar_bias.estimators.nonparametric import FieldLayout, NonparametricEstimator, PolarBasis
+    layout = FieldLayout([PolarBasis(1, 1, 1e5), PolarBasis(1, 1, 1e5)])
+    rng = np.random.default_rng(0)
+    n = 6
+    radar = np.array([0, 1, 0, 1, 0, 1])
+    group = np.array([0, 0, 1, 1, 2, 2])
+    sens = rng.normal(size=(n, 2, 3))
+    y = rng.normal(size=(n, 2))
+    weight = np.tile(np.eye(2), (n, 1, 1))
+    weight[4:] = 0.0                                     # group 2 dead
+    est = NonparametricEstimator()
+    az = rng.uniform(0, 6, n)
+    info, rhs = est._data_normal(layout, radar, np.full(n, 5e4), az, np.zeros(n), sens, y,
+                                 weight, group, 3)
+    info2, rhs2 = est._data_normal(layout, radar[:4], np.full(4, 5e4), az[:4], np.zeros(4),
+                                   sens[:4], y[:4], weight[:4], group[:4], 2)
+    assert np.all(np.isfinite(info)) and np.all(np.isfinite(rhs))
+    assert np.allclose(info, info2) and np.allclose(rhs, rhs2)

@@ -67,6 +67,7 @@ least ``min_support`` groups with it and its sigmas are within the config's limi
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,14 +75,16 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from radar_bias.core.fieldio import BiasField, save_field
+from radar_bias.core.geodesy import wrap_angle
 from radar_bias.core.model import BIAS_PARAMETERS, PlotTable, RadarBias
 from radar_bias.estimators.base import (AZIMUTH_OFFSET, RANGE_GAIN, RANGE_OFFSET, TIME_OFFSET,
                                         EstimateResult, Estimator, EstimatorConfig,
-                                        EstimatorInput, SiteFrames, Timer, plots_to_enu,
-                                        register_estimator, segment_tracks)
+                                        EstimatorInput, SiteFrames, Timer, plot_jacobians,
+                                        plots_to_enu, register_estimator, segment_tracks)
 from radar_bias.estimators.least_squares import position_sensitivity
 
 RANGE_FIELD, AZIMUTH_FIELD = 0, 1
+LOG = logging.getLogger(__name__)
 
 
 @dataclass
@@ -98,14 +101,23 @@ class NonparametricConfig(EstimatorConfig):
     min_support: float = 20.0
     max_track_gap_s: float = 60.0       # when smoothing here: a longer gap splits a track
     default_height_m: float = 8000.0
+    # height of a plot's position: a secondary's smoothed altitude, or (primary plots) the
+    # group's; its error moves the ground position by ~tan(elevation) x itself
+    height_sigma_m: float = 30.0
+    default_height_sigma_m: float = 3000.0   # primary rows in groups without altitude
+    max_row_gap_scans: float = 1.0      # grid rows farther (scans) from a plot are dropped
+    max_smoothing_residual_sigma: float = 6.0  # smoothed row vs its own plot, in plot sigmas
     field_path: str = ""                # write the field here (.npz or .json) when set
 
     def validate(self):
         super().validate()
         if not (self.grid_spacing_m > 0 and self.grid_step_s > 0 and self.lipschitz_sigma > 0
-                and self.position_sigma_floor_m >= 0):
-            raise ValueError("grid_spacing_m, grid_step_s, lipschitz_sigma must be > 0 and "
-                             "position_sigma_floor_m >= 0")
+                and self.position_sigma_floor_m >= 0 and self.height_sigma_m >= 0
+                and self.default_height_sigma_m >= 0 and self.max_row_gap_scans > 0
+                and self.max_smoothing_residual_sigma > 0):
+            raise ValueError("grid_spacing_m, grid_step_s, lipschitz_sigma, max_row_gap_scans, "
+                             "max_smoothing_residual_sigma must be > 0; position_sigma_floor_m, height_sigma_m, "
+                             "default_height_sigma_m >= 0")
         if (self.iterations < 1 or self.azimuth_harmonics < 0 or self.range_degree < 0
                 or self.drift_degree < 0):
             raise ValueError("iterations must be >= 1; azimuth_harmonics, range_degree and "
@@ -149,6 +161,104 @@ def track_velocity(track_id, time_s, enu):
     out = np.zeros_like(vel)
     out[order] = vel
     return out
+
+
+def consistent_smoothed_rows(smoothed, plots: PlotTable, sites, max_sigma: float) -> np.ndarray:
+    """Mask of smoothed rows that agree with the raw plot they smooth:
+
+        |r_s - z_r| <= k sigma_r   and   |wrap(az_s - z_az)| <= k sigma_az
+
+    (k = ``max_sigma``; r_s, az_s the smoothed position seen from the plot's radar, still
+    biased like the plot, so the residual is noise only). A smoother that diverged -- a
+    primary track without altitude passing close to its radar, where the unknown height
+    dominates the geometry -- leaves rows kilometres (up to hundreds of km) from its own
+    plots; an outlying plot fails too. Rows whose plot is unknown are kept."""
+    n = len(smoothed)
+    idx = np.asarray(smoothed.plot_index, dtype=np.int64)
+    ok = np.ones(n, dtype=bool)
+    known = (idx >= 0) & (idx < len(plots))
+    if not known.any():
+        return ok
+    rows, pi = np.flatnonzero(known), idx[known]
+    radar = np.asarray(smoothed.radar, dtype=np.int64)[rows]
+    sig_r = np.array([s.range_sigma_m for s in sites], dtype=float)[radar]
+    sig_a = np.array([s.azimuth_sigma_rad for s in sites], dtype=float)[radar]
+    e_r = np.abs(smoothed.range_m[rows] - plots.range_m[pi]) / sig_r
+    e_a = np.abs(wrap_angle(smoothed.azimuth_rad[rows] - plots.azimuth_rad[pi])) / sig_a
+    good = (e_r <= max_sigma) & (e_a <= max_sigma)
+    ok[rows] = good & (np.asarray(plots.radar, dtype=np.int64)[pi] == radar)
+    return ok
+
+
+def select_smoothed_rows(smoothed, keep):
+    """SmoothedTracks restricted to ``keep`` (row order kept)."""
+    from dataclasses import replace
+    rows = np.flatnonzero(keep)
+    arrays = {k: getattr(smoothed, k)[rows] for k in
+              ("track_id", "radar", "aircraft_id", "time_s", "enu", "cov", "range_m",
+               "azimuth_rad", "altitude_m", "vel", "plot_index")}
+    return replace(smoothed, **arrays)
+
+
+def supported_grid_rows(smoothed, g, max_gap_s_per_radar) -> np.ndarray:
+    """Mask of grid rows that stand for raw plots: a row is kept when its track has a
+    smoothed plot within ``max_gap_s_per_radar[radar]`` of the row's time.
+
+    A row interpolated across a gap in its track (missed scans, or the cone of silence
+    that a track crosses near its radar) is a prediction, not a measurement: it carries no
+    plot's information, and over the cone of silence it sits at elevations the radar never
+    measures, where (range, azimuth, height) -> ground position is ill-conditioned and
+    removing a range bias can leave the slant range shorter than the height difference
+    (no solution at all)."""
+    n = int(np.asarray(g.time_s).size)
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    tid_s = np.asarray(smoothed.track_id, dtype=np.int64)
+    t_s = np.asarray(smoothed.time_s, dtype=float)
+    # one sortable key per (track, time); the span keeps tracks apart
+    span = 4.0 * (max(np.ptp(t_s), np.ptp(g.time_s)) + 1.0) if t_s.size else 1.0
+    t_ref = min(t_s.min(), g.time_s.min()) if t_s.size else 0.0
+    ks = np.sort(tid_s * span + (t_s - t_ref))
+    kg = np.asarray(g.track_id, dtype=np.int64) * span + (g.time_s - t_ref)
+    if ks.size == 0:
+        return np.zeros(n, dtype=bool)
+    j = np.searchsorted(ks, kg)
+    lo = np.abs(kg - ks[np.clip(j - 1, 0, ks.size - 1)])
+    hi = np.abs(ks[np.clip(j, 0, ks.size - 1)] - kg)
+    limit = np.asarray(max_gap_s_per_radar, dtype=float)[np.asarray(g.radar, dtype=np.int64)]
+    return np.minimum(lo, hi) <= limit
+
+
+def select_grid_rows(g, keep, min_radars: int = 2):
+    """GridSamples restricted to ``keep``, then to groups still seen by >= ``min_radars``
+    distinct radars; groups relabelled 0..G-1."""
+    from radar_bias.core.smoothing import GridSamples
+    keep = np.asarray(keep, dtype=bool).copy()
+    if keep.any():
+        grp, rad = g.group[keep], np.asarray(g.radar)[keep]
+        pairs = np.unique(np.stack([grp, rad]), axis=1)
+        n_radars = np.bincount(pairs[0], minlength=int(g.group.max()) + 1)
+        keep[keep] = n_radars[grp] >= min_radars
+    rows = np.flatnonzero(keep)
+    _, group = np.unique(g.group[rows], return_inverse=True)
+    return GridSamples(aircraft_id=g.aircraft_id[rows], radar=g.radar[rows],
+                       track_id=g.track_id[rows], time_s=g.time_s[rows],
+                       group=group.ravel().astype(np.int64), enu=g.enu[rows], cov=g.cov[rows],
+                       range_m=g.range_m[rows], azimuth_rad=g.azimuth_rad[rows],
+                       altitude_m=g.altitude_m[rows])
+
+
+def height_sensitivity(geo: SiteFrames, radar, pos, frame) -> np.ndarray:
+    """(n, 2) horizontal displacement of the position computed from a plot per metre of
+    error in the height it is solved at, range and azimuth held: column 3 of H_pos^-1
+    (rows of H_pos: d range, d azimuth, d height w.r.t. position). Its size is about
+    tan(elevation): negligible at long range, dominant near the cone of silence."""
+    h_pos, _ = plot_jacobians(geo, radar, pos, np.zeros_like(pos), np.zeros((len(pos), 4)), frame)
+    return np.linalg.inv(h_pos)[:, :2, 2]
+
+
+class NumericalFailure(RuntimeError):
+    """The estimator's linear algebra met a non-finite or singular system."""
 
 
 class PolarBasis:
@@ -258,20 +368,39 @@ class NonparametricEstimator(Estimator):
     config_class = NonparametricConfig
 
     def estimate(self, data: EstimatorInput) -> EstimateResult:
+        """Never raises on data: a numerical failure inside (a singular or non-finite
+        system) leaves every radar of the problem invalid, with the reason logged and in
+        ``info["failure"]``."""
         with Timer() as timer:
-            out = self._estimate(data)
+            try:
+                out = self._estimate(data)
+            except (NumericalFailure, np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+                reason = f"{type(exc).__name__}: {exc}"
+                LOG.warning("nonparametric: numerical failure, all radars invalid (%s)", reason)
+                out = self._empty(data.sites)
+                out.info["failure"] = reason
         out.seconds = timer.seconds
         return out
 
     # ------------------------------------------------------------------ preparation
     def _groups(self, data: EstimatorInput, geo: SiteFrames):
-        """Grid rows of groups seen by >= 2 radars, with heights and velocities."""
+        """Grid rows of groups seen by >= 2 radars, with heights, their sigmas and
+        velocities. Rows that stand for no raw plot (``supported_grid_rows``) are dropped."""
         from radar_bias.core.smoothing import resample_common_grid
         cfg = self.config
         smoothed = data.smoothed
         if smoothed is None or not len(smoothed):
             smoothed = smooth_by_aircraft(data, cfg.max_track_gap_s)
+        consistent = consistent_smoothed_rows(smoothed, data.plots, data.sites,
+                                              cfg.max_smoothing_residual_sigma)
+        if not consistent.all():
+            LOG.info("nonparametric: %d of %d smoothed rows far from their plots dropped",
+                     int((~consistent).sum()), consistent.size)
+            smoothed = select_smoothed_rows(smoothed, consistent)
         g = resample_common_grid(smoothed, cfg.grid_step_s, min_radars=2)
+        period = np.array([s.scan_period_s for s in data.sites], dtype=float)
+        keep = supported_grid_rows(smoothed, g, cfg.max_row_gap_scans * period)
+        g = select_grid_rows(g, keep, min_radars=2)
         radar = np.asarray(g.radar, dtype=np.int64)
         ng = int(g.group.max()) + 1 if len(g) else 0
         # height: secondary radars' smoothed altitude; primary rows take the group's mean
@@ -279,11 +408,12 @@ class NonparametricEstimator(Estimator):
         s_h = np.bincount(g.group, np.where(sec, g.altitude_m, 0.0), minlength=ng)
         c_h = np.bincount(g.group, sec.astype(float), minlength=ng)
         group_h = np.where(c_h > 0, s_h / np.maximum(c_h, 1), np.nan)
+        borrowed = np.isfinite(group_h[g.group]) if ng else np.zeros(0, bool)
         own = np.where(np.isfinite(g.altitude_m), g.altitude_m, cfg.default_height_m)
-        height = np.where(sec, g.altitude_m, np.where(np.isfinite(group_h[g.group]),
-                                                     group_h[g.group], own))
+        height = np.where(sec, g.altitude_m, np.where(borrowed, group_h[g.group] if ng else 0.0, own))
+        height_sigma = np.where(sec | borrowed, cfg.height_sigma_m, cfg.default_height_sigma_m)
         vel = track_velocity(g.track_id, g.time_s, g.enu)
-        return g, radar, ng, height, vel
+        return g, radar, ng, height, height_sigma, vel
 
     # ------------------------------------------------------------------ estimate
     def _estimate(self, data: EstimatorInput) -> EstimateResult:
@@ -291,11 +421,12 @@ class NonparametricEstimator(Estimator):
         sites, frame = data.sites, data.frame
         m = len(sites)
         geo = SiteFrames(sites, frame)
-        g, radar, ng, height, vel = self._groups(data, geo)
+        g, radar, ng, height, height_sigma, vel = self._groups(data, geo)
         if ng == 0:
             return self._empty(sites)
         has_data = np.bincount(radar, minlength=m) > 0
-        r_ref = np.array([g.range_m[radar == i].max() if has_data[i] else 1.0 for i in range(m)])
+        r_ref = np.array([max(g.range_m[radar == i].max(), 1.0) if has_data[i] else 1.0
+                          for i in range(m)])
         span = (float(g.time_s.min()), float(g.time_s.max()))
         layout = FieldLayout(self._bases(r_ref, span))
         weight = None
@@ -307,19 +438,26 @@ class NonparametricEstimator(Estimator):
                                          azimuth_rad=np.mod(g.azimuth_rad - beta_rows[:, 1], 2 * np.pi),
                                          **table_cols)
             pos = plots_to_enu(sites, corr, frame, None, height)[0]
+            # a row whose corrected range no longer reaches its height has no position:
+            # it drops out of this pass (zero weight) instead of poisoning the system
+            solved = np.isfinite(pos).all(axis=1)
+            pos[~solved] = g.enu[~solved]
             dt = theta[layout.n_field:]
             pos[:, :2] += vel[:, :2] * dt[radar][:, None]  # y(tau) = x(tau) - v dt
             sens, plot_cov = position_sensitivity(geo, radar, pos, vel, np.zeros((len(g), 4)),
                                                   frame, [RANGE_OFFSET, AZIMUTH_OFFSET, TIME_OFFSET])
             if weight is None:
-                weight = self._row_weights(sites, radar, plot_cov)
+                a_h = height_sensitivity(geo, radar, pos, frame)
+                height_cov = height_sigma[:, None, None] ** 2 * np.einsum("ni,nj->nij", a_h, a_h)
+                weight = self._row_weights(sites, radar, plot_cov + height_cov)
             if not cfg.estimate_time:
                 sens[:, :, 2] = 0.0
             rho_rows, az_rows = geo.polar(radar, pos)[:2]
             beta_full = np.c_[beta_rows, dt[radar]]
             y = pos[:, :2] + np.einsum("nij,nj->ni", sens, beta_full)   # total-bias form
+            w_pass = np.where(solved[:, None, None], weight, 0.0)
             info, rhs = self._data_normal(layout, radar, rho_rows, az_rows, g.time_s, sens, y,
-                                          weight, g.group, ng)
+                                          w_pass, g.group, ng)
             prior = self._lipschitz(layout, geo, radar, pos, rho_rows, az_rows)
             mat = self._system(info, prior, layout, has_data)
             theta = self._solve(mat, rhs)
@@ -336,7 +474,8 @@ class NonparametricEstimator(Estimator):
 
             W_row = (step / T_i) (C_plot + floor^2 I)^-1
 
-        with C_plot the horizontal covariance of one plot from the radar's sigmas. The
+        with C_plot the horizontal covariance of one plot from the radar's sigmas and the
+        height it is solved at (``height_sensitivity``: a_h a_h^T sigma_h^2). The
         track's rows then carry its plots' information once, and the covariance of the
         result is the bound for those plots."""
         cfg = self.config
@@ -384,7 +523,11 @@ class NonparametricEstimator(Estimator):
         np.add.at(s, group, weight)
         sy = np.zeros((ng, 2))
         np.add.at(sy, group, wy)
-        s_inv = np.linalg.inv(s)
+        # a group whose rows all dropped out has S = 0 and no contribution (u = sy = 0)
+        det = np.linalg.det(s)
+        live = det > 1e-300 * np.maximum(np.einsum("gii->g", s) ** 2, 1e-300)
+        s_inv = np.zeros_like(s)
+        s_inv[live] = np.linalg.inv(s[live])
         su = np.einsum("gij,gjq->giq", s_inv, u)
         info -= np.einsum("gip,giq->pq", u, su)
         rhs -= np.einsum("giq,gi->q", su, sy)
@@ -436,6 +579,8 @@ class NonparametricEstimator(Estimator):
     def _solve(mat, rhs):
         """Symmetric positive definite solve, Jacobi-scaled (metres and radians differ by
         orders of magnitude)."""
+        if not (np.all(np.isfinite(mat)) and np.all(np.isfinite(rhs))):
+            raise NumericalFailure("non-finite normal equations")
         d = 1.0 / np.sqrt(np.maximum(np.diag(mat), 1e-300))
         scaled = mat * np.outer(d, d)
         try:
@@ -468,7 +613,8 @@ class NonparametricEstimator(Estimator):
         support = np.asarray((kern @ onehot).todense())    # (nodes, m)
         supported = support >= cfg.min_support
         nodes = np.c_[grid.positions(), np.full(grid.n, float(np.median(height)))]
-        cov = np.linalg.inv(mat)
+        d = 1.0 / np.sqrt(np.maximum(np.diag(mat), 1e-300))
+        cov = np.linalg.inv(mat * np.outer(d, d)) * np.outer(d, d)   # Jacobi-scaled inverse
         field = np.zeros((m, 2, grid.n))
         sigma = np.zeros((m, 2, grid.n))
         # linear maps theta -> published (range offset, range gain, azimuth mean, time offset):
@@ -505,7 +651,10 @@ class NonparametricEstimator(Estimator):
             if not cfg.estimate_time:
                 c4[3, :] = c4[:, 3] = 0.0
             sig = np.sqrt(np.maximum(np.diag(c4)[params], 0.0))
-            valid = bool(supported[:, i].any() and np.all(sig <= limits[params]))
+            finite = np.all(np.isfinite(means[sl])) and np.all(np.isfinite(c4))
+            valid = bool(supported[:, i].any() and finite and np.all(sig <= limits[params]))
+            if supported[:, i].any() and not finite:
+                LOG.warning("nonparametric: %s invalid, non-finite estimate", s.radar_id)
             vec = means[sl] if valid else np.zeros(4)
             biases.append(RadarBias(s.radar_id, range_offset_m=float(vec[0]),
                                     range_gain=float(vec[1]),
