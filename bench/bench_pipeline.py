@@ -18,8 +18,9 @@
 
 Usage: scripts/run python bench/bench_pipeline.py [--bag DIR] [--skip-agreement]
 (``--bag`` default: simulate config/scenarios/default.yaml into a temporary directory).
-Prints one JSON document. The machine's other load shows in every figure: compare (2) with
-(1) of the same run, not across runs.
+Prints one JSON document. The machine's other load shows in every wall-clock figure: compare
+(2) with (1) of the same run, not across runs; ``plots_per_cpu_s`` (CPU seconds of each node
+from its first input to its end marker) is the figure the load does not change.
 """
 from __future__ import annotations
 
@@ -228,6 +229,13 @@ def throughput(bag, work, topics, corrected, radar_ids, msgs, n_plots, transport
         # CPU seconds of each node process (whole life, start-up included): the load-free figure
         "cpu_s": {s: thr["markers"][s][1].get("cpu_s") for s in ("association", "tracker", "corrector")
                   if s in thr["markers"]},
+        # CPU seconds from each node's first input to its end marker, and plots per such second:
+        # what each stage does with a core of its own (the machine's other load left out)
+        "stream_cpu_s": {s: thr["markers"][s][1].get("stream_cpu_s") for s in ("association", "tracker", "corrector")
+                         if s in thr["markers"]},
+        "plots_per_cpu_s": {s: n_plots / thr["markers"][s][1]["stream_cpu_s"]
+                            for s in ("association", "tracker", "corrector")
+                            if s in thr["markers"] and thr["markers"][s][1].get("stream_cpu_s")},
         "association_chain_s": thr["markers"].get("association", [0, {}])[1].get("chain_s"),
         "tracker_smooth_s": thr["markers"].get("tracker", [0, {}])[1].get("smooth_s"),
     }

@@ -70,6 +70,7 @@ def check_node_params(v: dict) -> None:
 class Association(Node):
     def __init__(self, **node_kwargs):
         super().__init__("association", **node_kwargs)
+        self.cpu_at_first = None
         p = {}
         p["sites"] = declare(self, "sites", [], "radars as 'id,lat,lon,h,range_sigma,az_sigma_rad,"
                              "scan_s,alt'; empty = learn them from /radar/sites", read_only=True)
@@ -175,6 +176,8 @@ class Association(Node):
     # -- plots
     def on_plots(self, raw, topic):
         """One serialized PlotBatch (core.cdr views, no message object)."""
+        if self.cpu_at_first is None:           # CPU of the stream, start-up excluded
+            self.cpu_at_first = time.process_time()
         self.received[topic] = self.received.get(topic, 0) + 1
         self.diag.count("batches")
         try:
@@ -296,7 +299,8 @@ class Association(Node):
         if self.end.ready("replay", self.received, topics):
             self.process(flush=True)
             self.publish_aircraft()
-            self.end.send(dict(self.published), cpu_s=time.process_time(), chain_s=self.process_seconds)
+            self.end.send(dict(self.published), cpu_s=time.process_time(),
+                          stream_cpu_s=time.process_time() - (self.cpu_at_first or 0.0), chain_s=self.process_seconds)
             self.diag.publish()       # final counters, before the recorder stops
 
     def rejected_counts(self) -> dict:

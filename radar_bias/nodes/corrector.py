@@ -36,6 +36,7 @@ from radar_bias_msgs.msg import BiasEstimateArray, PlotBatch, RadarSiteArray
 class Corrector(Node):
     def __init__(self, **node_kwargs):
         super().__init__("corrector", **node_kwargs)
+        self.cpu_at_first = None
         self.p = {
             "radar_ids": declare(self, "radar_ids", [], "radars to correct; empty = from /radar/sites",
                                  read_only=True),
@@ -93,6 +94,8 @@ class Corrector(Node):
 
     def on_plots(self, raw, rid, topic):
         """One serialized PlotBatch in, one out (core.cdr: no message objects on the fast path)."""
+        if self.cpu_at_first is None:           # CPU of the stream, start-up excluded
+            self.cpu_at_first = time.process_time()
         self.received[topic] += 1
         self.diag.count("batches")
         try:
@@ -140,7 +143,8 @@ class Corrector(Node):
 
     def _check_end(self):
         if not self.end.sent and self.subs and self.end.ready("replay", self.received, set(self.received)):
-            self.end.send(dict(self.published), cpu_s=time.process_time())
+            self.end.send(dict(self.published), cpu_s=time.process_time(),
+                          stream_cpu_s=time.process_time() - (self.cpu_at_first or 0.0))
             self.diag.publish()
 
     def _status(self):

@@ -41,6 +41,7 @@ def map_sequence(msg) -> int:
 class Tracker(Node):
     def __init__(self, **node_kwargs):
         super().__init__("tracker", **node_kwargs)
+        self.cpu_at_first = None
         self.p = {
             "window_s": declare(self, "window_s", 180.0, "smoothing window per track [s, data time]",
                                 value_range=(1.0, 86400.0)),
@@ -77,6 +78,8 @@ class Tracker(Node):
         self.create_subscription(TrackPlots, qos.TRACK_PLOTS_TOPIC, self.on_tracks, qos.STREAM)
         self.create_subscription(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, self.on_aircraft, qos.LATCHED)
         self.timer = self.create_timer(self.p["period_s"], self.step)
+        # the end of stream is looked for more often than the smoothing period
+        self.end_timer = self.create_timer(0.05, self._check_end)
 
     def _config_from(self, v):
         return TrackingConfig(**{n: v[n] for n in FILTER_NAMES}).validate()
@@ -119,6 +122,8 @@ class Tracker(Node):
         self.waiting = []
 
     def on_tracks(self, msg, counted=False):
+        if self.cpu_at_first is None:           # CPU of the stream, start-up excluded
+            self.cpu_at_first = time.process_time()
         if not counted:
             self.received[qos.TRACK_PLOTS_TOPIC] += 1
         if self.sites is None:
@@ -196,7 +201,8 @@ class Tracker(Node):
         if self.end.ready("association", self.received):
             if self.window is not None:
                 self.step(final=True)
-            self.end.send(dict(self.published), cpu_s=time.process_time(), smooth_s=self.smooth_seconds)
+            self.end.send(dict(self.published), cpu_s=time.process_time(),
+                          stream_cpu_s=time.process_time() - (self.cpu_at_first or 0.0), smooth_s=self.smooth_seconds)
             self.diag.publish()
 
     def _status(self):
