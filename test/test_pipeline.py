@@ -220,7 +220,12 @@ def test_pipeline_counts_faults_and_survives_a_silent_radar(small_bag, offline, 
     assert int(assoc["tracked_plots"]) == n_plots - sum(expect.values())
     assert int(assoc["silence_events"]) >= 1
     log = (Path(str(out) + ".logs") / "association.log").read_text()
-    assert f"radar {SILENT_RADAR} silent" in log and f"radar {SILENT_RADAR} back" in log
+    import re
+    gap = re.search(rf"radar {SILENT_RADAR} silent for ([0-9.]+) s of data time .* now back", log)
+    assert gap, log[-3000:]
+    # the gap seen is the one cut out, to within one scan of B either side
+    scan_b = {s.radar_id: s.scan_period_s for s in read_bag(small_bag).sites}[SILENT_RADAR]
+    assert abs(float(gap.group(1)) - (SILENCE[1] - SILENCE[0])) < 2 * scan_b
     assert int(assoc.get("rejected_out_of_order", 0)) == 0
     # estimates still right (tolerance from the clean bag's CRLB, widened by the 2 minutes
     # of B that are missing: at most sqrt(900 / 780) more sigma)

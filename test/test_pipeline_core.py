@@ -90,6 +90,9 @@ def test_intake_silent_radar_by_data_time(sim):
     assert intake.silent_radars() == [ids[0]]
     intake.accept(ids[0], _columns(3, t0=1000.0 + 3.6 * scan0, seed=20))
     assert intake.silent_radars() == []
+    # the gap is recorded on return, in the radar's own data time
+    assert len(intake.gaps) == 1 and intake.gaps[0][0] == ids[0]
+    assert 3.0 * scan0 < intake.gaps[0][2] - intake.gaps[0][1] < 3.6 * scan0
 
 
 def test_streaming_chain_in_sector_batches_equals_one_shot(sim):

@@ -19,8 +19,10 @@ never costs the good plots of its batch:
 
 Per-plot checks (NaN, negative range, azimuth outside [0, 2 pi), ...) are
 ``model.validate_plots``, which the chain applies; this module leaves them alone.
-``silent_radars()`` lists the radars whose newest plot lags the newest plot of the others
-by more than ``silence_scans`` scan periods (for diagnostics; the chain's
+A radar silent for more than ``silence_scans`` of its scan periods (in its own data time)
+is recorded in ``gaps`` when it comes back, whatever the order in which the streams
+arrive; ``silent_radars()`` lists the radars whose newest plot lags the newest plot of the
+others by more than ``silence_scans`` scan periods now (for diagnostics; the chain's
 ``max_latency_s`` keeps the other radars going meanwhile).
 """
 from __future__ import annotations
@@ -49,6 +51,7 @@ class PlotIntake:
         self.backwards_tolerance_s = float(backwards_tolerance_s)
         self.silence_scans = float(silence_scans)
         self.counts = dict.fromkeys(INTAKE_REASONS, 0)
+        self.gaps = []           # (radar_id, last time before, first time after) of each silence
         self.unsorted_batches = 0
         self.batches = np.zeros(len(self.sites), np.int64)
         self.plots = np.zeros(len(self.sites), np.int64)
@@ -98,6 +101,11 @@ class PlotIntake:
                 cols = {c: v[~back] for c, v in cols.items()}
                 t = cols["time_s"]
         if len(t):
+            first = t[0] if t[0] == t[0] else np.nanmin(t) if np.isfinite(t).any() else np.nan
+            scan = self.sites[i].scan_period_s
+            if np.isfinite(self.newest[i]) and first - self.newest[i] > self.silence_scans * scan:
+                # the radar was silent (in its own data time) and is back
+                self.gaps.append((radar_id, float(self.newest[i]), float(first)))
             top = t.max()
             if top != top:                       # NaN present
                 fin = t[np.isfinite(t)]

@@ -194,7 +194,15 @@ class Association(Node):
             self.intake.counts["unknown_radar"] += n
             self.get_logger().error(f"{topic}: batch carries radar_id {view.radar_id!r}; rejected")
             return
+        n_gaps = len(self.intake.gaps)
         cols = self.intake.accept(rid, cols, now=time.monotonic())
+        if len(self.intake.gaps) > n_gaps:
+            _, before, after = self.intake.gaps[-1]
+            self.diag.count("silence_events")
+            self.get_logger().warning(
+                f"radar {rid} silent for {after - before:.1f} s of data time "
+                f"({(after - before) / self.intake.sites[self.intake.index[rid]].scan_period_s:.1f} scans), "
+                "now back")
         if self.intake.last_rejected:
             self.get_logger().error(f"{topic}: rejected {self.intake.last_rejected}")
         if cols is not None and len(cols["time_s"]):
@@ -232,7 +240,6 @@ class Association(Node):
             return
         silent = set(self.intake.silent_radars(self.delayed()))
         for rid in sorted(silent - self.silent):
-            self.diag.count("silence_events")
             self.get_logger().warning(f"radar {rid} silent (no plot for {self.p['silence_scans']} scans "
                                       f"of data time); the others go on after max_latency_s")
         for rid in sorted(self.silent - silent):
