@@ -53,7 +53,6 @@ def sink_main(argv):
     ap.add_argument("--timeout", type=float, default=600.0)
     ap.add_argument("--stamps", action="store_true", help="record header stamps (latency matching)")
     a = ap.parse_args(argv)
-    import rclpy
     from rclpy.node import Node
     from std_msgs.msg import String
 
@@ -148,7 +147,6 @@ def run_stage(bag, nodes, sink_topics, sink_expect, end_stages, workdir, name, r
 
 
 def replay_topics(bag):
-    from radar_bias.core.bagio import iter_raw
     from rosbags.rosbag2 import Reader
     with Reader(Path(bag)) as r:
         return [c.topic for c in r.connections

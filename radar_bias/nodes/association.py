@@ -34,7 +34,7 @@ from rclpy.node import Node
 from radar_bias.core.cdr import PlotBatchView
 from radar_bias.core.chain import TrackingConfig
 from radar_bias.core.intake import PlotIntake, ReorderBuffer
-from radar_bias.core.model import PlotTable, RadarSite
+from radar_bias.core.model import RadarSite
 from radar_bias.nodes import convert, qos
 from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
 from radar_bias.nodes.params import (TRACKING_DOC, TRACKING_READ_ONLY, ParameterGuard, declare,

@@ -20,7 +20,6 @@ from pathlib import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from radar_bias.nodes import qos
 from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
 from radar_bias.nodes.params import ParameterGuard, declare
 from radar_bias.nodes.replay import message_class
