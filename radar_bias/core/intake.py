@@ -51,6 +51,8 @@ class PlotIntake:
         self.backwards_tolerance_s = float(backwards_tolerance_s)
         self.silence_scans = float(silence_scans)
         self.counts = dict.fromkeys(INTAKE_REASONS, 0)
+        self.last_rejected = {}
+        self.last_top = -np.inf
         self.gaps = []           # (radar_id, last time before, first time after) of each silence
         self.unsorted_batches = 0
         self.batches = np.zeros(len(self.sites), np.int64)
@@ -64,8 +66,10 @@ class PlotIntake:
     def accept(self, radar_id: str, columns: dict, now: float | None = None):
         """Check one batch. Returns the good plots as a dict of BATCH_COLUMNS arrays (possibly
         empty), or None if the whole batch is rejected; ``last_rejected`` holds this
-        batch's rejections by reason. A few scalar numpy calls per batch, nothing per plot."""
+        batch's rejections by reason and ``last_top`` the newest finite time of the good
+        plots (-inf if none). A few scalar numpy calls per batch, nothing per plot."""
         self.last_rejected = {}
+        self.last_top = -np.inf
         lengths = {len(columns[c]) for c in BATCH_COLUMNS}
         if len(lengths) != 1:
             return self._reject("unequal_lengths", max(lengths))
@@ -80,11 +84,21 @@ class PlotIntake:
         if n == 0:
             return cols
         t = cols["time_s"]
-        digest = hashlib.blake2b(t.tobytes() + cols["range_m"].tobytes(), digest_size=16).digest()
+        r = cols["range_m"]
+        # blake2b(time bytes + range bytes), fed from the arrays' buffers (no copies)
+        h = hashlib.blake2b(t if t.flags.c_contiguous else t.tobytes(), digest_size=16)
+        h.update(r if r.flags.c_contiguous else r.tobytes())
+        digest = h.digest()
         if digest in self.history[i]:
             return self._reject("duplicate_batch", n)
         self.history[i].append(digest)
-        if n > 1 and not bool(np.all(t[1:] >= t[:-1])):
+        if n > 1:
+            in_order = bool((t[1:] >= t[:-1]).all())     # False if any NaN
+        else:
+            in_order = bool(t[0] == t[0])
+        if in_order:
+            return self._accept_in_order(i, radar_id, cols, t)
+        if n > 1:
             finite = np.isfinite(t)
             if np.any(np.diff(t[finite]) < 0):
                 # NaN times sort last; the chain rejects them per plot
@@ -100,20 +114,45 @@ class PlotIntake:
                 self.last_rejected = {"time_backwards": nb}
                 cols = {c: v[~back] for c, v in cols.items()}
                 t = cols["time_s"]
+        self.last_top = -np.inf
         if len(t):
             first = t[0] if t[0] == t[0] else np.nanmin(t) if np.isfinite(t).any() else np.nan
-            scan = self.sites[i].scan_period_s
-            if np.isfinite(self.newest[i]) and first - self.newest[i] > self.silence_scans * scan:
-                # the radar was silent (in its own data time) and is back
-                self.gaps.append((radar_id, float(self.newest[i]), float(first)))
+            self._note_gap(i, radar_id, first)
             top = t.max()
             if top != top:                       # NaN present
                 fin = t[np.isfinite(t)]
                 top = fin.max() if len(fin) else -np.inf
+            self.last_top = top
             if top > self.newest[i]:
                 self.newest[i] = top
         self.plots[i] += len(t)
         return cols
+
+    def _accept_in_order(self, i, radar_id, cols, t):
+        """The common case of ``accept``: times sorted, none NaN, so the first and last plots
+        are the oldest and newest and the backwards plots (if any) are a prefix."""
+        limit = self.newest[i] - self.backwards_tolerance_s
+        if t[0] < limit:
+            nb = int(np.searchsorted(t, limit, side="left"))      # plots with t < limit
+            self.counts["time_backwards"] += nb
+            self.last_rejected = {"time_backwards": nb}
+            cols = {c: v[nb:] for c, v in cols.items()}
+            t = cols["time_s"]
+        self.last_top = -np.inf
+        if len(t):
+            self._note_gap(i, radar_id, t[0])
+            top = t[-1]
+            self.last_top = top
+            if top > self.newest[i]:
+                self.newest[i] = top
+        self.plots[i] += len(t)
+        return cols
+
+    def _note_gap(self, i, radar_id, first):
+        scan = self.sites[i].scan_period_s
+        if np.isfinite(self.newest[i]) and first - self.newest[i] > self.silence_scans * scan:
+            # the radar was silent (in its own data time) and is back
+            self.gaps.append((radar_id, float(self.newest[i]), float(first)))
 
     def table(self, radar_id: str, cols) -> PlotTable:
         """PlotTable of an accepted batch (for callers that want one per batch)."""
@@ -165,15 +204,17 @@ class ReorderBuffer:
         self._held = None             # PlotTable kept back by the last pop
         self.pending = 0
 
-    def push(self, radar: int, cols: dict, now: float) -> None:
-        """Queue one accepted batch of radar ``radar`` (dict of BATCH_COLUMNS arrays)."""
+    def push(self, radar: int, cols: dict, now: float, top: float | None = None) -> None:
+        """Queue one accepted batch of radar ``radar`` (dict of BATCH_COLUMNS arrays);
+        ``top``: its newest finite time if the caller knows it (PlotIntake.last_top)."""
         t = cols["time_s"]
         if len(t) == 0:
             return
-        top = t.max()
-        if top != top:
-            fin = t[np.isfinite(t)]
-            top = fin.max() if len(fin) else -np.inf
+        if top is None:
+            top = t.max()
+            if top != top:
+                fin = t[np.isfinite(t)]
+                top = fin.max() if len(fin) else -np.inf
         if top > self.newest[radar]:
             self.newest[radar] = top
         self.arrival[radar] = now

@@ -46,6 +46,27 @@ NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "silenc
                "diagnostics_period_s", "reorder_hold_s")
 
 
+def batch_columns(view: PlotBatchView) -> dict:
+    """The six columns of a PlotBatch view, in two numpy views instead of six.
+
+    In CDR, consecutive float64 sequences of the same length n > 0 lie 8 n + 8 bytes apart
+    (n values, then the next uint32 count padded to 8) and the two uint32 sequences 4 n + 4
+    apart, so each group is one strided (rows, n) array; anything else (unequal lengths,
+    empty batch) goes through ``view.columns()``."""
+    o, lengths = view.offsets, view.lengths
+    n = lengths["time_s"]
+    step_f, step_u = 8 * n + 8, 4 * n + 4
+    if n and all(v == n for v in lengths.values()) and \
+            o["range_m"] - o["time_s"] == step_f and o["azimuth_rad"] - o["range_m"] == step_f and \
+            o["altitude_m"] - o["azimuth_rad"] == step_f and \
+            o["track_number"] - o["target_address"] == step_u:
+        f = np.ndarray((4, n), np.float64, view.raw, o["time_s"], (step_f, 8))
+        u = np.ndarray((2, n), np.uint32, view.raw, o["target_address"], (step_u, 4))
+        return {"time_s": f[0], "range_m": f[1], "azimuth_rad": f[2], "altitude_m": f[3],
+                "target_address": u[0], "track_number": u[1]}
+    return view.columns()
+
+
 def sites_from_strings(items) -> list[RadarSite]:
     """Parse the ``sites`` parameter (module docstring); raises ValueError with the reason."""
     out = []
@@ -186,7 +207,7 @@ class Association(Node):
             self.diag.count("malformed_batches")
             self.get_logger().error(f"{topic}: {exc}; rejected")
             return
-        cols = view.columns()
+        cols = batch_columns(view)
         rid = topic.split("/")[2]
         self.diag.count("plots", len(cols["time_s"]))
         if view.radar_id != rid:
@@ -195,7 +216,8 @@ class Association(Node):
             self.get_logger().error(f"{topic}: batch carries radar_id {view.radar_id!r}; rejected")
             return
         n_gaps = len(self.intake.gaps)
-        cols = self.intake.accept(rid, cols, now=time.monotonic())
+        now = time.monotonic()
+        cols = self.intake.accept(rid, cols, now=now)
         if len(self.intake.gaps) > n_gaps:
             _, before, after = self.intake.gaps[-1]
             self.diag.count("silence_events")
@@ -206,8 +228,7 @@ class Association(Node):
         if self.intake.last_rejected:
             self.get_logger().error(f"{topic}: rejected {self.intake.last_rejected}")
         if cols is not None and len(cols["time_s"]):
-            now = time.monotonic()
-            self.buffer.push(self.intake.index[rid], cols, now)
+            self.buffer.push(self.intake.index[rid], cols, now, top=self.intake.last_top)
             if self.pending_since is None:
                 self.pending_since = now
             if self.buffer.pending - self.held_after_pop >= self.p["max_batch_plots"]:
