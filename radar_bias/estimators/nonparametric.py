@@ -107,6 +107,10 @@ class NonparametricConfig(EstimatorConfig):
     default_height_sigma_m: float = 3000.0   # primary rows in groups without altitude
     max_row_gap_scans: float = 1.0      # grid rows farther (scans) from a plot are dropped
     max_smoothing_residual_sigma: float = 6.0  # smoothed row vs its own plot, in plot sigmas
+    # a group (one aircraft, one time) whose corrected positions disagree by more than this
+    # many times the median group's chi-square per degree of freedom is a mis-association
+    # (two aircraft under one label): it is left out of the next pass
+    outlier_ratio: float = 25.0
     field_path: str = ""                # write the field here (.npz or .json) when set
 
     def validate(self):
@@ -259,6 +263,33 @@ def height_sensitivity(geo: SiteFrames, radar, pos, frame) -> np.ndarray:
 
 class NumericalFailure(RuntimeError):
     """The estimator's linear algebra met a non-finite or singular system."""
+
+
+def inconsistent_groups(xy, weight, group, n_groups, usable, ratio):
+    """Groups whose rows' corrected horizontal positions do not agree on one position.
+
+    Per group the weighted mean x = (sum W_n)^-1 sum W_n p_n and chi2 = sum (p_n - x)^T W_n
+    (p_n - x) with 2 (rows - 1) degrees of freedom; a group is inconsistent when its chi2
+    per degree of freedom exceeds ``ratio`` times the median over groups (a robust scale:
+    the weights stand for correlated smoothed rows, so the absolute chi-square level is
+    not calibrated, but a mis-associated aircraft sits orders of magnitude above it).
+    """
+    w = np.where(usable[:, None, None], weight, 0.0)
+    w_sum = np.zeros((n_groups, 2, 2))
+    np.add.at(w_sum, group, w)
+    wy = np.zeros((n_groups, 2))
+    np.add.at(wy, group, np.einsum("nij,nj->ni", w, xy))
+    rows = np.bincount(group, weights=usable.astype(float), minlength=n_groups)
+    ok = (rows >= 2) & (np.abs(np.linalg.det(w_sum)) > 0)
+    mean = np.zeros((n_groups, 2))
+    mean[ok] = np.linalg.solve(w_sum[ok], wy[ok][..., None])[..., 0]
+    r = xy - mean[group]
+    chi2 = np.bincount(group, weights=np.einsum("ni,nij,nj->n", r, w, r), minlength=n_groups)
+    per_dof = np.where(ok, chi2 / np.maximum(2.0 * (rows - 1), 1.0), 0.0)
+    if not ok.any():
+        return np.zeros(n_groups, dtype=bool)
+    scale = np.median(per_dof[ok])
+    return ok & (per_dof > ratio * max(scale, 1e-12))
 
 
 class PolarBasis:
@@ -433,7 +464,10 @@ class NonparametricEstimator(Estimator):
         table_cols = dict(radar=radar, time_s=g.time_s, altitude_m=height)
         theta = np.zeros(layout.n)
         beta_rows = np.zeros((len(g), 2))
-        for _ in range(cfg.iterations):
+        consistent = np.ones(ng, dtype=bool)
+        passes, extra = 0, 0
+        while passes < cfg.iterations + extra:
+            passes += 1
             corr = PlotTable.from_arrays(range_m=g.range_m - beta_rows[:, 0],
                                          azimuth_rad=np.mod(g.azimuth_rad - beta_rows[:, 1], 2 * np.pi),
                                          **table_cols)
@@ -450,6 +484,13 @@ class NonparametricEstimator(Estimator):
                 a_h = height_sensitivity(geo, radar, pos, frame)
                 height_cov = height_sigma[:, None, None] ** 2 * np.einsum("ni,nj->nij", a_h, a_h)
                 weight = self._row_weights(sites, radar, plot_cov + height_cov)
+            elif cfg.outlier_ratio > 0:
+                newly = inconsistent_groups(pos[:, :2], weight, g.group, ng, solved,
+                                            cfg.outlier_ratio) & consistent
+                if newly.any():
+                    consistent &= ~newly
+                    extra = min(extra + 1, 3) if passes == cfg.iterations + extra else extra
+            solved &= consistent[g.group]
             if not cfg.estimate_time:
                 sens[:, :, 2] = 0.0
             rho_rows, az_rows = geo.polar(radar, pos)[:2]
@@ -465,7 +506,9 @@ class NonparametricEstimator(Estimator):
             tcols = layout.n_field + np.flatnonzero(has_data)
             theta[tcols] -= theta[tcols].mean()
             beta_rows = self._field_at(layout, theta, radar, rho_rows, az_rows, g.time_s)
-        return self._result(sites, geo, layout, theta, mat, g, radar, ng, height)
+        result = self._result(sites, geo, layout, theta, mat, g, radar, ng, height)
+        result.info["inconsistent_groups"] = int(np.count_nonzero(~consistent))
+        return result
 
     def _row_weights(self, sites, radar, plot_cov):
         """Information of one grid row: the raw plots it stands for, not the smoothed
