@@ -3,7 +3,11 @@
 For each scenario and seed: simulate (radar_bias.core.simulation), run each method on the
 plots labelled with the simulator's aircraft (the estimator alone, not the tracking chain),
 compute the CRLB at the true positions, and collect error/CRLB-sigma for every radar and
-estimated parameter. Also, on the first seed of the first scenario, the parametric method's
+estimated parameter. Reported per method and scenario: the RMS of error/CRLB over all
+estimated parameters (``rms_error_over_crlb``), per parameter
+(``rms_error_over_crlb_by_parameter``, e.g. the issue-5 target of <= 3 for range and
+azimuth offsets of geometric and least-squares) and per radar and parameter
+(``rms_error_over_crlb_by_radar``, to see which radar drives the error). Also, on the first seed of the first scenario, the parametric method's
 Hooke-Jeeves solver against its Gauss-Newton default on the same data (the same aircraft
 subset for both), and peak memory (tracemalloc) of each method.
 
@@ -63,7 +67,7 @@ def run_method(method, data, sc, bound, measure_memory=False):
     cfg = est.config
     names = [BIAS_PARAMETERS[i] for i in cfg.estimated_parameters]
     truth = truth_of(sc, "time_offset_s" in names)
-    z, err_r, err_a = [], [], []
+    z, z_param, z_radar, err_r, err_a = [], [], [], [], []
     for i, b in enumerate(res.biases):
         if not b.valid:
             continue
@@ -71,9 +75,12 @@ def run_method(method, data, sc, bound, measure_memory=False):
             j = BIAS_PARAMETERS.index(p)
             if bound.sigma[i, j] > 0:
                 z.append((b.vector()[j] - truth[i, j]) / bound.sigma[i, j])
+                z_param.append(p)
+                z_radar.append(b.radar_id)
         err_r.append(abs(b.range_offset_m - truth[i, 0]))
         err_a.append(abs(np.degrees(b.azimuth_offset_rad - truth[i, 2])))
-    return {"seconds": sec, "peak_mib": peak, "z": z, "valid": sum(b.valid for b in res.biases),
+    return {"seconds": sec, "peak_mib": peak, "z": z, "z_param": z_param, "z_radar": z_radar,
+            "valid": sum(b.valid for b in res.biases),
             "max_range_err_m": max(err_r) if err_r else None,
             "max_azimuth_err_deg": max(err_a) if err_a else None}, res
 
@@ -103,6 +110,32 @@ def hooke_jeeves_comparison(sc, n_aircraft):
     return out
 
 
+def rms(values):
+    return float(np.sqrt(np.mean(np.square(values)))) if len(values) else None
+
+
+def summarise(a):
+    """One method's figures over all seeds of a scenario."""
+    z = np.asarray(a["z"], dtype=float)
+    par = np.asarray(a["z_param"], dtype=object)
+    rad = np.asarray(a["z_radar"], dtype=object)
+    by_param = {p: rms(z[par == p]) for p in BIAS_PARAMETERS if np.any(par == p)}
+    by_radar = {r: {p: rms(z[(rad == r) & (par == p)]) for p in by_param
+                    if np.any((rad == r) & (par == p))} for r in dict.fromkeys(rad.tolist())}
+    max_by_param = {p: float(np.max(np.abs(z[par == p]))) for p in by_param}
+    return {"errors": a.get("errors", []),
+            "rms_error_over_crlb": rms(z),
+            "rms_error_over_crlb_by_parameter": by_param,
+            "max_abs_z_by_parameter": max_by_param,
+            "rms_error_over_crlb_by_radar": by_radar,
+            "n_z": int(z.size), "max_abs_z": float(np.max(np.abs(z))) if z.size else None,
+            "mean_seconds": float(np.mean(a["seconds"])) if a["seconds"] else None,
+            "max_seconds": float(np.max(a["seconds"])) if a["seconds"] else None,
+            "peak_mib_seed0": a["peak_mib"], "max_range_err_m": a["max_range_err_m"],
+            "max_azimuth_err_deg": a["max_azimuth_err_deg"],
+            "min_valid_radars": int(min(a["valid"])) if a["valid"] else 0}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=20)
@@ -116,7 +149,7 @@ def main(argv=None):
     report = {"methods": methods, "scenarios": {}}
     for si, name in enumerate(args.scenarios.split(",")):
         cfg = load_scenario(ROOT / "config" / "scenarios" / f"{name}.yaml")
-        acc = {m: {"z": [], "seconds": [], "peak_mib": None, "max_range_err_m": 0.0,
+        acc = {m: {"z": [], "z_param": [], "z_radar": [], "seconds": [], "peak_mib": None, "max_range_err_m": 0.0,
                    "max_azimuth_err_deg": 0.0, "valid": []} for m in methods}
         for seed in range(args.seeds):
             sc = simulate(cfg, seed=seed)
@@ -135,6 +168,8 @@ def main(argv=None):
                     continue
                 a = acc[m]
                 a["z"] += r["z"]
+                a["z_param"] += r["z_param"]
+                a["z_radar"] += r["z_radar"]
                 a["seconds"].append(r["seconds"])
                 a["valid"].append(r["valid"])
                 if r["peak_mib"] is not None:
@@ -145,14 +180,7 @@ def main(argv=None):
             print(f"# {name} seed {seed} done", file=sys.stderr, flush=True)
             if seed == 0 and si == 0 and not args.no_hj and "parametric" in methods:
                 report["hooke_jeeves_vs_gauss_newton"] = hooke_jeeves_comparison(sc, args.hj_aircraft)
-        report["scenarios"][name] = {
-            m: {"errors": a.get("errors", []),"rms_error_over_crlb": float(np.sqrt(np.mean(np.square(a["z"])))) if a["z"] else None,
-                "n_z": len(a["z"]), "max_abs_z": float(np.max(np.abs(a["z"]))) if a["z"] else None,
-                "mean_seconds": float(np.mean(a["seconds"])) if a["seconds"] else None,
-                "max_seconds": float(np.max(a["seconds"])) if a["seconds"] else None,
-                "peak_mib_seed0": a["peak_mib"], "max_range_err_m": a["max_range_err_m"],
-                "max_azimuth_err_deg": a["max_azimuth_err_deg"],
-                "min_valid_radars": int(min(a["valid"])) if a["valid"] else 0} for m, a in acc.items()}
+        report["scenarios"][name] = {m: summarise(a) for m, a in acc.items()}
     text = json.dumps(report, indent=1)
     print(text)
     if args.out:

@@ -94,3 +94,102 @@ def test_parallel_segments_determine_only_cross_track():
     normal = np.array([[[0.0, 0.0], [0.0, 4.0]]])   # all normals along north
     rhs = np.array([[0.0, 8.0]])
     assert np.allclose(solve_2x2_min_norm(normal, rhs), [[0.0, 2.0]])
+
+
+# --------------------------------------------------------------------------- curved tracks (issue 5)
+
+def _circle_figure(radius, n, step_rad, cov, max_segment_m=8000.0):
+    th = np.arange(n) * step_rad
+    xy = np.c_[radius * np.cos(th), radius * np.sin(th)]
+    return make_figure(xy, np.zeros(n, int), np.zeros((n, 2, 3)), np.tile(cov, (n, 1, 1)),
+                       max_segment_m), th
+
+
+def test_segment_curvature_of_a_circle():
+    """A counter-clockwise circle of radius R: kappa = +1/R (towards the left normal);
+    clockwise: -1/R (chord angles over midpoint paths: exact to O(step^2))."""
+    from radar_bias.estimators.geometric import segment_curvature
+    fig, _ = _circle_figure(3000.0, 30, 0.05, np.eye(2))
+    k = segment_curvature(fig)[:-1]
+    assert np.allclose(k, 1 / 3000.0, rtol=2e-3)
+    fig.xy[:, 1] *= -1
+    assert np.allclose(segment_curvature(fig)[:-1], -1 / 3000.0, rtol=2e-3)
+
+
+def test_curvature_bias_against_monte_carlo():
+    """Points scattered isotropically (sigma) around a circular track, compared with the
+    chords of a noise-free polyline: the mean signed distance equals curvature_bias
+    (sigma^2 kappa / 2 outside, chord u(1-u) L^2 kappa / 2 inside) within 4 standard
+    errors; the uncorrected distance does not."""
+    from radar_bias.estimators.geometric import curvature_bias
+    radius, sigma, step = 2500.0, 150.0, 0.25          # ~600 m chords, a tight turn
+    fig, th = _circle_figure(radius, 26, step, np.zeros((2, 2)), max_segment_m=1e4)
+    rng = np.random.default_rng(3)
+    n = 200_000
+    ang = rng.uniform(th[2], th[-3], n)
+    pts = np.c_[radius * np.cos(ang), radius * np.sin(ang)] + sigma * rng.normal(size=(n, 2))
+    tree = cKDTree(np.c_[fig.xy, np.zeros(len(fig.xy))])
+    c = nearest_segments(pts, np.zeros(n, int), fig, tree, 1e7)
+    ok = c["ok"]
+    cov = np.tile(sigma ** 2 * np.eye(2), (n, 1, 1))
+    expected = curvature_bias(fig, c["s"], c["u"], c["n"], cov)
+    se = c["d"][ok].std() / np.sqrt(ok.sum())
+    assert abs(np.mean(c["d"][ok] - expected[ok])) <= 4 * se, (np.mean(c["d"][ok] - expected[ok]), se)
+    assert abs(np.mean(c["d"][ok])) > 10 * se          # the effect is real at this size
+
+
+def test_smooth_figure_keeps_turns_and_reduces_noise():
+    """Local quadratic fit over 7 vertices: a circle is kept to second order (error
+    << the vertex noise), and on a straight track the centre vertex's variance is the
+    Savitzky-Golay factor 1/3 of the raw one (checked against the sample variance within
+    its 99.9% chi-square band)."""
+    from scipy.stats import chi2
+    from radar_bias.estimators.geometric import smooth_figure
+    fig, _ = _circle_figure(3000.0, 40, 0.04, np.eye(2))
+    sm = smooth_figure(fig, 3)
+    assert np.max(np.abs(np.hypot(*sm.xy.T) - 3000.0)) < 0.05
+    rng = np.random.default_rng(5)
+    n_tracks, n_v, sigma = 4000, 7, 100.0
+    x = np.tile(np.arange(n_v) * 800.0, n_tracks)
+    y = sigma * rng.normal(size=x.size)
+    air = np.repeat(np.arange(n_tracks), n_v)
+    straight = make_figure(np.c_[x, y], air, np.zeros((x.size, 2, 3)),
+                           np.tile(sigma ** 2 * np.eye(2), (x.size, 1, 1)), 8000.0)
+    out = smooth_figure(straight, 3)
+    centre = out.xy[3::n_v, 1]
+    # the chord parameter is itself noisy (100 m on 800 m): the weights vary a little
+    assert abs(np.mean(out.cov[3::n_v, 1, 1]) / (sigma ** 2 / 3) - 1) < 0.01
+    assert np.allclose(out.cov[3::n_v, 1, 1], sigma ** 2 / 3, rtol=0.1)
+    dof = n_tracks
+    ratio = np.sum(centre ** 2) / (sigma ** 2 / 3)
+    assert chi2.ppf(0.0005, dof) <= ratio <= chi2.ppf(0.9995, dof)
+
+
+def test_noise_free_turning_traffic_is_unbiased():
+    """paris-adsb.yaml (real terminal-area traffic, many turns) with noise-free plots: the
+    model error of the method (chords, curvature, linearisation) is below half a
+    Cramer-Rao sigma of the real, noisy data, for every radar and estimated parameter.
+    Without the curvature correction the chords alone put PAR_SW's range offset 1.3 sigma
+    off."""
+    from dataclasses import replace
+    from radar_bias.core.bound import crlb
+    scn = simulate(load_scenario(SCENARIOS / "paris-adsb.yaml"), seed=0)
+    p = scn.plots
+    rng, az = p.range_m.copy(), p.azimuth_rad.copy()
+    for i, site in enumerate(scn.sites):
+        sel = np.flatnonzero((p.radar == i) & (p.truth_id >= 0))
+        r, a, _ = site.geometry().ecef_to_polar(scn.true_ecef[sel])
+        b = scn.true_biases[i]
+        rng[sel] = (1 + b.range_gain) * r + b.range_offset_m
+        az[sel] = np.mod(a + b.azimuth_offset_rad, 2 * np.pi)
+    clean = replace(p, range_m=rng, azimuth_rad=az)
+    est = make_estimator("geometric")
+    res = est.estimate(EstimatorInput(scn.sites, clean, clean.truth_id, scn.frame))
+    bound = crlb(scn.sites, p, p.truth_id, frame=scn.frame,
+                 positions=scn.frame.ecef_to_enu(scn.true_ecef), biases=scn.true_biases,
+                 estimate_gain=True, estimate_time=True)
+    for i, (b, t) in enumerate(zip(res.biases, scn.true_biases)):
+        assert b.valid
+        for j in est.config.estimated_parameters:
+            z = (b.vector()[j] - t.vector()[j]) / bound.sigma[i, j]
+            assert abs(z) <= 0.5, (b.radar_id, j, z)

@@ -35,6 +35,17 @@ from the plots' range/azimuth noise, Huber-downweighted beyond ``huber_k`` sigma
 dropped beyond ``outlier_sigma``; covariance = s^2 H^+ with s the robust residual scale
 (when above 1).
 
+Two second-order effects of noise on a curved track matter at Cramer-Rao precision
+(paris-adsb.yaml: terminal-area turns; they biased range offsets and gains by 4-6 sigma):
+
+- radar b's vertices zigzag with their noise, which a nearest-segment distance treats
+  non-linearly; each vertex is replaced by a local quadratic fit along the polyline
+  (``smooth_figure``, time-free, ``polyline_half_window``), which keeps turns;
+- a point scattered along a curved track lies on average sigma_t^2 kappa / 2 outside it,
+  for radar a's points and b's vertices alike, and a chord lies inside its arc:
+  ``curvature_bias`` gives the expected distance, removed from every d
+  (``curvature_correction``).
+
 Plot times are never used as times: only the order of a radar's plots (to join them into
 polylines, which a time-stamp offset does not change) and, for plots without altitude,
 the aircraft's height interpolated from the secondary radars. Time offsets are therefore
@@ -71,6 +82,8 @@ class GeometricConfig(EstimatorConfig):
     iterations: int = 3               # Gauss-Newton passes
     min_points_per_cell: int = 5      # fewer keep the cell's shift at zero (still used in the solve)
     default_height_m: float = 8000.0
+    polyline_half_window: int = 3      # local quadratic fit of radar b's vertices over +-3 (0: raw chords)
+    curvature_correction: bool = True  # remove the expected distance of noisy points to a curved track
 
     def validate(self):
         super().validate()
@@ -82,6 +95,8 @@ class GeometricConfig(EstimatorConfig):
                              "outlier_sigma must be > 0")
         if self.icp_iterations < 1 or self.iterations < 1:
             raise ValueError("icp_iterations and iterations must be >= 1")
+        if self.polyline_half_window < 0:
+            raise ValueError("polyline_half_window must be >= 0")
 
     @property
     def estimated_parameters(self):
@@ -119,6 +134,57 @@ def make_figure(xy, aircraft, sens, cov, max_segment_m) -> Figure:
     piece_start = np.r_[True, ~seg_ok[:-1]] if nv else np.zeros(0, bool)
     piece_end = ~seg_ok
     return Figure(xy, aircraft, sens, cov, seg_ok, piece_start, piece_end)
+
+
+def smooth_figure(fig: Figure, half_window: int) -> Figure:
+    """The polylines with each vertex replaced by a local quadratic fit through its
+    neighbours (time-free: the fit is in the chord length along the polyline, not in time).
+
+    For vertex i and the vertices j of its polyline piece with |j - i| <= half_window, with
+    s_j the chord length from i, the quadratic x(s) = c0 + c1 s + c2 s^2 fitted by least
+    squares gives the smoothed vertex c0 = sum_j a_ij x_j, a linear map of the vertices, so
+
+        xy' = A xy,   sens' = A sens,   cov'_i = sum_j a_ij^2 C_j
+
+    (the covariance of one vertex; neighbours become correlated). A quadratic keeps a
+    circle's curvature to second order, so turns are not cut while the zigzag of vertex
+    noise -- which a nearest-segment distance treats non-linearly -- shrinks. Pieces with
+    fewer than 3 vertices fall back to a straight line or the vertex itself."""
+    nv = fig.xy.shape[0]
+    if half_window < 1 or nv < 3:
+        return fig
+    piece = np.cumsum(fig.piece_start) - 1
+    step = np.r_[np.hypot(*(np.diff(fig.xy, axis=0).T)), 0.0]
+    chord = np.r_[0.0, np.cumsum(np.where(fig.seg_ok, step, 0.0))[:-1]]
+    offs = np.arange(-half_window, half_window + 1)
+    j = np.arange(nv)[:, None] + offs[None, :]
+    jc = np.clip(j, 0, nv - 1)
+    inside = (j >= 0) & (j < nv) & (piece[jc] == piece[:, None])
+    ds = np.where(inside, chord[jc] - chord[:, None], 0.0)
+    scale = np.maximum(np.max(np.abs(ds), axis=1, keepdims=True), 1.0)
+    x = ds / scale
+    w = inside.astype(float)
+    design = np.stack([np.ones_like(x), x, x * x], axis=-1)           # (nv, K, 3)
+    normal = np.einsum("nk,nkp,nkq->npq", w, design, design)
+    count = inside.sum(axis=1)
+    # degree per vertex: 2 with >= 3 points, else 1 with 2, else the vertex itself
+    degree = np.where(count >= 3, 2, np.where(count == 2, 1, 0))
+    normal = normal + np.einsum("n,pq->npq", 1e-9 * np.ones(nv), np.eye(3))
+    for deg in (0, 1):    # drop the unused columns for low-degree vertices
+        sel = degree == deg
+        normal[np.ix_(sel, np.arange(deg + 1, 3), np.arange(3))] = 0.0
+        normal[np.ix_(sel, np.arange(3), np.arange(deg + 1, 3))] = 0.0
+        for c in range(deg + 1, 3):
+            normal[sel, c, c] = 1.0
+    mask_cols = (np.arange(3)[None, :] <= degree[:, None]).astype(float)
+    e0 = np.linalg.solve(normal, np.tile(np.array([1.0, 0.0, 0.0]), (nv, 1))[..., None])[..., 0]
+    a = np.einsum("nkp,np,nk->nk", design * mask_cols[:, None, :], e0, w)
+    xy = np.einsum("nk,nkc->nc", a, fig.xy[jc])
+    sens = np.einsum("nk,nkce->nce", a, fig.sens[jc])
+    cov = np.einsum("nk,nkij->nij", a ** 2, fig.cov[jc])
+    out = Figure(xy, fig.aircraft, sens, cov, fig.seg_ok, fig.piece_start, fig.piece_end)
+    out.cov_raw = fig.cov
+    return out
 
 
 def nearest_segments(points, point_aircraft, fig: Figure, tree: cKDTree, group_sep: float):
@@ -159,6 +225,54 @@ def nearest_segments(points, point_aircraft, fig: Figure, tree: cKDTree, group_s
     ok &= ~((u <= 0.0) & fig.piece_start[s]) & ~((u >= 1.0) & fig.piece_end[s + 1 if nv > 1 else s])
     d = np.einsum("nc,nc->n", n, points - q)
     return {"s": s, "u": u, "q": q, "n": n, "d": d, "ok": ok}
+
+
+def segment_curvature(fig: Figure) -> np.ndarray:
+    """Signed curvature (1/m, > 0 when the track turns towards the segment's left normal n)
+    of each segment of the polylines, from the change of direction between its neighbour
+    segments over the path between their midpoints (one-sided at a polyline's ends, 0 for
+    a lone segment):  kappa_s = wrap(phi_{s+1} - phi_{s-1}) / (|m_{s+1} - m_s| + |m_s - m_{s-1}|)."""
+    nv = fig.xy.shape[0]
+    kappa = np.zeros(nv)
+    if nv < 3:
+        return kappa
+    dv = np.diff(fig.xy, axis=0)
+    phi = np.r_[np.arctan2(dv[:, 1], dv[:, 0]), 0.0]
+    mid = np.r_[fig.xy[:-1] + 0.5 * dv, fig.xy[-1:]]
+    ok = fig.seg_ok
+    prev_ok = np.r_[False, ok[:-1]] & ok
+    next_ok = np.r_[ok[1:], False] & ok
+    i = np.arange(nv)
+    lo = np.where(prev_ok, i - 1, i)
+    hi = np.where(next_ok, np.minimum(i + 1, nv - 1), i)
+    turn = np.angle(np.exp(1j * (phi[hi] - phi[lo])))
+    path = (np.hypot(*(mid[hi] - mid[i]).T) + np.hypot(*(mid[i] - mid[lo]).T))
+    return np.where(ok & (hi > lo) & (path > 0), turn / np.where(path > 0, path, 1.0), 0.0)
+
+
+def curvature_bias(fig: Figure, s, u, n, cov_points):
+    """Expected signed distance d = n.(p - q) of a noisy point to the polyline when the
+    track is curved (curvature kappa towards +n; zero for a straight track). On a circle of
+    radius R = 1/kappa a position scattered along the tangent t by sigma_t lies on average
+    sigma_t^2 / (2R) outside it (|p - c| = sqrt(R^2 + delta_t^2)); this holds both for the
+    sample point (sigma_ta^2 = t^T C_a t) and for the polyline's vertices (sigma_tb^2, which
+    moves the polyline outwards), and the chord between two vertices lies u (1 - u) L^2 / (2R)
+    inside the arc:
+
+        E[d] = -kappa [ (sigma_ta^2 - sigma_tb^2) / 2 + u (1 - u) L^2 / 2 ]
+
+    With noise of ~100 m at 100 km and turns of a few km radius this is metres, of one
+    sign over a turn: around terminal areas it biases range offsets and gains by several
+    Cramer-Rao sigmas."""
+    kappa = segment_curvature(fig)[s]
+    t = np.stack([n[:, 1], -n[:, 0]], axis=1)
+    seg = fig.xy[np.minimum(s + 1, fig.xy.shape[0] - 1)] - fig.xy[s]
+    length2 = np.einsum("nc,nc->n", seg, seg)
+    raw = getattr(fig, "cov_raw", fig.cov)
+    cov_v = (1 - u)[:, None, None] * raw[s] + u[:, None, None] * raw[np.minimum(s + 1, fig.xy.shape[0] - 1)]
+    var_a = np.einsum("ni,nij,nj->n", t, cov_points, t)
+    var_b = np.einsum("ni,nij,nj->n", t, cov_v, t)   # raw vertices: their scatter, not the fit's
+    return -kappa * (0.5 * (var_a - var_b) + 0.5 * u * (1 - u) * length2)
 
 
 def solve_2x2_min_norm(normal, rhs, rcond=1e-3):
@@ -290,6 +404,7 @@ class GeometricEstimator(Estimator):
         sens_b, cov_b = position_sensitivity(geo, vtab.radar[ib], p_vtx[ib], zero_v,
                                              b[vtab.radar[ib]], geo.frame, est)
         fig = make_figure(p_vtx[ib, :2], v_air[ib], sens_b, cov_b, cfg.max_segment_m)
+        fig = smooth_figure(fig, cfg.polyline_half_window)
         span = 4.0 * (np.abs(np.r_[fig.xy.ravel(), p_pts[ia, :2].ravel()]).max() + 1e5)
         # aircraft as a third coordinate, so that one tree serves every aircraft
         _, air_rank = np.unique(np.r_[fig.aircraft, aircraft[ia]], return_inverse=True)
@@ -310,7 +425,12 @@ class GeometricEstimator(Estimator):
             n, s, u = c["n"], c["s"], c["u"]
             # distance of the unshifted point (the shift is along n to first order)
             d = np.einsum("nc,nc->n", n, pts - c["q"])
-            cov_q = (1 - u)[:, None, None] ** 2 * fig.cov[s] + u[:, None, None] ** 2 * fig.cov[s + 1]
+            if cfg.curvature_correction:
+                d = d - curvature_bias(fig, s, u, n, cov_a)
+            # smoothed vertices are correlated with their neighbours: interpolate the
+            # variance linearly (its value at full correlation is below that, so an upper bound)
+            wq = (1 - u, u) if cfg.polyline_half_window > 0 else ((1 - u) ** 2, u ** 2)
+            cov_q = wq[0][:, None, None] * fig.cov[s] + wq[1][:, None, None] * fig.cov[s + 1]
             sigma = np.sqrt(np.einsum("ni,nij,nj->n", n, cov_a + cov_q, n))
             resid = d - np.einsum("nc,nc->n", n, shift[cell])
             z = resid / sigma
