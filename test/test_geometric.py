@@ -193,3 +193,17 @@ def test_noise_free_turning_traffic_is_unbiased():
         for j in est.config.estimated_parameters:
             z = (b.vector()[j] - t.vector()[j]) / bound.sigma[i, j]
             assert abs(z) <= 0.5, (b.radar_id, j, z)
+
+
+def test_numerical_failure_marks_radars_invalid(small, monkeypatch, caplog):
+    """Guard at the entry: a failure inside leaves every radar invalid (zeros, finite),
+    with the reason logged and in info['failure'], never an exception."""
+    from radar_bias.estimators import geometric as gm
+
+    def broken(*args, **kwargs):
+        raise np.linalg.LinAlgError("singular matrix")
+    monkeypatch.setattr(gm, "biases_from_information", broken)
+    res = _estimate(small)
+    assert "singular" in res.info["failure"] and "numerical failure" in caplog.text
+    for b in res.biases:
+        assert not b.valid and np.all(b.vector() == 0) and np.all(np.isfinite(b.covariance))

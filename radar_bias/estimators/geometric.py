@@ -53,13 +53,14 @@ neither needed nor estimated (reported 0 with zero covariance).
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from itertools import combinations
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from radar_bias.core.model import BIAS_PARAMETERS, PlotTable
+from radar_bias.core.model import BIAS_PARAMETERS, PlotTable, RadarBias
 from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer,
                                         biases_from_information, plots_to_enu,
@@ -67,6 +68,7 @@ from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConf
 from radar_bias.estimators.least_squares import aircraft_heights, position_sensitivity
 
 POLYLINE_SOURCES = ("raw", "smoothed")
+LOG = logging.getLogger(__name__)
 
 
 @dataclass
@@ -296,8 +298,16 @@ class GeometricEstimator(Estimator):
     config_class = GeometricConfig
 
     def estimate(self, data: EstimatorInput) -> EstimateResult:
+        """Never raises on data: a numerical failure inside leaves every radar invalid,
+        with the reason logged and in ``info["failure"]``."""
         with Timer() as timer:
-            out = self._estimate(data)
+            try:
+                out = self._estimate(data)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+                reason = f"{type(exc).__name__}: {exc}"
+                LOG.warning("geometric: numerical failure, all radars invalid (%s)", reason)
+                out = EstimateResult(self.name, [RadarBias(s.radar_id, valid=False) for s in data.sites],
+                                     {"failure": reason}, 0.0)
         out.seconds = timer.seconds
         return out
 
