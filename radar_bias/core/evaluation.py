@@ -28,6 +28,9 @@ pictures there, and
     systematic_rms_m = sqrt( sum_c n_c (|m_c|^2 - s_c^2 / n_c) / sum_c n_c )
 
 is the misalignment a controller would see on a map, without the random error.
+Chunks whose mean offset |m_c| exceeds both ``outlier_factor`` x the median chunk's and
+``outlier_floor_m`` are mis-associations (two aircraft under one label), not misalignment:
+they are left out of every figure and counted in ``excluded_chunks``.
 
 Correction error (``correction_error``, needs the truth): per plot, the error of the
 position and time the estimated biases assign, relative to the true biases,
@@ -355,11 +358,12 @@ class Misalignment:
     samples: int
     chunks: int
     per_pair: dict = field(default_factory=dict)   # "A/B" -> {rms_m, systematic_rms_m, samples}
+    excluded_chunks: int = 0                       # mis-associated chunks left out
 
     def to_dict(self) -> dict:
         return {"rms_m": self.rms_m, "systematic_rms_m": self.systematic_rms_m,
                 "median_m": self.median_m, "samples": self.samples, "chunks": self.chunks,
-                "per_pair": self.per_pair}
+                "per_pair": self.per_pair, "excluded_chunks": self.excluded_chunks}
 
 
 def pair_differences(sites, time_s, enu, radar, aircraft_id, max_gap_scans: float = 1.5):
@@ -433,7 +437,8 @@ def systematic_rms(d, chunk_key):
 
 
 def misalignment(sites, plots, aircraft_id, frame, biases=None, chunk_s: float = 120.0,
-                 max_gap_scans: float = 1.5, heights=None) -> Misalignment:
+                 max_gap_scans: float = 1.5, heights=None, outlier_factor: float = 10.0,
+                 outlier_floor_m: float = 500.0) -> Misalignment:
     """Misalignment between radars after correcting ``plots`` by ``biases`` (None: raw).
 
     ``aircraft_id``: cross-radar aircraft of each plot (-1: none), e.g. from the tracking
@@ -451,6 +456,11 @@ def misalignment(sites, plots, aircraft_id, frame, biases=None, chunk_s: float =
     # chunk of one aircraft and pair: (aircraft, pair, time // chunk_s) as one integer key
     chunk = np.floor((tk - np.min(tk)) / chunk_s).astype(np.int64)
     key = (ak * (len(pairs) + 1) + pk) * (int(chunk.max()) + 1) + chunk
+    keep = ~mis_associated(d, key, outlier_factor, outlier_floor_m)
+    excluded = int(np.unique(key[~keep]).size)
+    d, dist, key, pk = d[keep], dist[keep], key[keep], pk[keep]
+    if len(d) == 0:
+        return Misalignment(float("nan"), float("nan"), float("nan"), 0, 0, {}, excluded)
     sysm, nchunks = systematic_rms(d, key)
     per_pair = {}
     for p, (i, j) in enumerate(pairs):
@@ -460,7 +470,17 @@ def misalignment(sites, plots, aircraft_id, frame, biases=None, chunk_s: float =
             "rms_m": float(np.sqrt(np.mean(dist[m] ** 2))), "systematic_rms_m": s,
             "samples": int(m.sum())}
     return Misalignment(float(np.sqrt(np.mean(dist ** 2))), sysm, float(np.median(dist)),
-                        len(d), nchunks, per_pair)
+                        len(d), nchunks, per_pair, excluded)
+
+
+def mis_associated(d, chunk_key, factor: float, floor_m: float) -> np.ndarray:
+    """Per sample: does its chunk's mean offset exceed factor x the median chunk's mean
+    offset and floor_m (see the module docstring)?"""
+    _, c = np.unique(chunk_key, return_inverse=True)
+    n = np.bincount(c).astype(float)
+    mean = np.hypot(np.bincount(c, d[:, 0]) / n, np.bincount(c, d[:, 1]) / n)
+    bad = (mean > factor * np.median(mean)) & (mean > floor_m)
+    return bad[c]
 
 
 def track_velocity(time_s, enu, group, lag: int = 2) -> np.ndarray:
