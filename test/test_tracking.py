@@ -6,8 +6,8 @@ from filterpy.common import Q_continuous_white_noise
 from _tracking_fixture import chain_order, small_sim, stripped
 from radar_bias.core.chain import TrackingConfig, track_plots
 from radar_bias.core.geodesy import LocalFrame
-from radar_bias.core.smoothing import (resample_common_grid, smooth_track_filterpy, smooth_tracks,
-                                       smoothing_error)
+from radar_bias.core.smoothing import (borrowed_altitude, resample_common_grid, smooth_track_filterpy,
+                                       smooth_tracks, smoothing_error)
 from radar_bias.core.tracking import FilterParams, RadarMeasurementModel, cv_process_noise, cv_transition
 
 
@@ -40,15 +40,26 @@ def test_batched_smoother_equals_filterpy_reference():
     cfg = TrackingConfig()
     data = track_plots(sim.sites, stripped(sim.plots), cfg)
     sm = smooth_tracks(data, cfg)
-    # one track of a secondary radar and one of the primary radar
+    alt, alt_sigma = borrowed_altitude(data, cfg)
+    # one track of a secondary radar and, of the primary radar, its longest track and its
+    # longest track with both borrowed and pinned heights
+    p = data.plots
+    tracks = []
     for radar in (0, 2):
         tids, counts = np.unique(sm.track_id[sm.radar == radar], return_counts=True)
-        tid = tids[np.argmax(counts)]
+        tracks.append(tids[np.argmax(counts)])
+    prim = sm.radar == 2
+    known = np.isfinite(alt[sm.plot_index])
+    mixed = [t for t in np.unique(sm.track_id[prim])
+             if known[sm.track_id == t].any() and not known[sm.track_id == t].all()]
+    assert mixed
+    tracks.append(max(mixed, key=lambda t: np.count_nonzero(sm.track_id == t)))
+    for tid in tracks:
         rows = np.flatnonzero(sm.track_id == tid)
         pi = sm.plot_index[rows]
-        p = data.plots
+        radar = int(sm.radar[rows[0]])
         xs, ps = smooth_track_filterpy(sim.sites[radar], data.frame, p.time_s[pi], p.range_m[pi],
-                                       p.azimuth_rad[pi], p.altitude_m[pi], cfg)
+                                       p.azimuth_rad[pi], alt[pi], cfg, alt_sigma[pi])
         np.testing.assert_allclose(sm.enu[rows], xs[:, :3], rtol=0, atol=1e-6)
         np.testing.assert_allclose(sm.cov[rows], ps[:, :3, :3], rtol=1e-6, atol=1e-6)
 

@@ -9,10 +9,30 @@ Rauch-Tung-Striebel backward pass
     xs_k = xf_k + G_k (xs_{k+1} - xp_{k+1})
     Ps_k = Pf_k + G_k (Ps_{k+1} - Pp_{k+1}) G_k'
 
+(Ps symmetrised at every step). The forward pass uses the iterated EKF update
+(``tracking.update_iterated``): near the antenna r = |p| is far from linear over the
+state's uncertainty.
+
 Each track is smoothed with its own radar's plots only, with times as reported, so the
 smoothed track keeps that radar's biases (range offset and gain, azimuth offset, time
 offset): smoothing removes noise, not bias. The smoothed range/azimuth of a row is the
 smoothed position seen from that row's radar.
+
+Height of plots without altitude (primary radars). A primary radar does not see height,
+and near its antenna the height decides the horizontal position (slant range ~ height).
+1. Where the cross-radar association gives the plot's aircraft a reported altitude (any
+   radar's plots of that aircraft around the plot's time), the plot takes it
+   (``borrowed_altitude``): an altitude is the aircraft's, not a radar measurement, so no
+   radar's range/azimuth bias comes with it.
+2. Elsewhere the height is not estimated (the tracks' dynamics would make it "observable"
+   through the straightness of the path, and on real, manoeuvring traffic that drove it to
+   -26 km or +49 km and the ground position tens of km off). It is pinned to an honest
+   prior, the truncated normal of ``tracking.truncated_height_prior`` between the bounds
+   that the beam (h <= site height + r) and the track's known altitudes impose through a
+   climb rate of at most ``MAX_CLIMB_MPS`` (``pinned_height``), and the prior's variance is
+   added to the smoothed covariance along the arc of constant range and azimuth, to second
+   order (``_consider_height``). The ambiguity then shows as a large covariance, never as
+   a diverged state; the smoothed point stays on its plots' (range, azimuth).
 
 Batched: tracks of one radar are stepped together (step k of every track in one numpy
 operation), so the cost is a loop over the longest track's length, not over plots.
@@ -33,9 +53,18 @@ import numpy as np
 
 from radar_bias.core.geodesy import LocalFrame, ecef_to_geodetic, enu_to_polar
 from radar_bias.core.tracking import (MEAS_DIM, STATE_DIM, RadarMeasurementModel, adapt_q_scale,
-                                      cv_transition, innovation, predict, update)
+                                      cv_transition, height_arc_direction, innovation, predict,
+                                      truncated_height_prior, update_iterated)
 
 SMOOTH_BATCH_PLOTS = 40000   # bounds the memory of one batch of tracks (~35 MB)
+EKF_ITERATIONS = 4           # iterated EKF: converges in 1-3 where range ~ height, 1 elsewhere
+BORROW_MAX_GAP_SCANS = 3.0   # altitude interpolated between donor plots at most this many
+                             # (longest) scan periods apart
+MAX_CLIMB_MPS = 30.0         # bound on |dh/dt| of an aircraft (6000 ft/min): the height
+                             # envelope of a primary track
+EKF_TOL_M = 0.5              # iterate while the linearisation error (or a step) exceeds this: ~1% of a range sigma
+PIN_SIGMA_M = 100.0          # sigma of the pinned height in the filter (its full prior
+                             # variance is carried by the consider covariance instead)
 
 
 @dataclass
@@ -102,8 +131,9 @@ def _polar_and_height(models, radar, enu, frame):
 def _forward(model, params, t, z, r_cov, start, length, q_rows=None):
     """Forward EKF over a batch of tracks laid out contiguously in the plot arrays (track j
     holds rows start[j] .. start[j] + length[j] - 1, in time order), step k of every track
-    in one numpy operation. Process noise: the filter's own (CV or adaptive q) when
-    ``q_rows`` is None, else q x q_rows[row] on the prediction to each row.
+    in one numpy operation, with the iterated EKF update (``tracking.update_iterated``).
+    Process noise: the filter's own (CV or adaptive q) when ``q_rows`` is None, else
+    q x q_rows[row] on the prediction to each row.
     Returns filtered (xf, pf), predicted (xp, pp) and the NIS of every row (1 at track starts)."""
     n = len(t)
     xf = np.zeros((n, STATE_DIM))
@@ -122,8 +152,8 @@ def _forward(model, params, t, z, r_cov, start, length, q_rows=None):
         dt = t[cur] - t[prev]
         q = q_scale[act] if q_rows is None else q_rows[cur]
         x_pred, p_pred = predict(xf[prev], pf[prev], dt, params, q)
-        zp, h = model.predict_measurement(x_pred[:, :3])
-        xu, pu, nis = update(x_pred, p_pred, innovation(z[cur], zp), h, r_cov[cur])
+        xu, pu, nis = update_iterated(x_pred, p_pred, z[cur], r_cov[cur], model.predict_measurement,
+                                      EKF_ITERATIONS, EKF_TOL_M)
         if q_rows is None:
             nis_avg[act], q_scale[act] = adapt_q_scale(nis_avg[act], nis, params)
         xp[cur], pp[cur], nis_rows[cur] = x_pred, p_pred, nis
@@ -140,7 +170,9 @@ def _rts(t, xf, pf, xp, pp, start, length):
         nxt = cur + 1
         g = pf[cur] @ np.swapaxes(cv_transition(t[nxt] - t[cur]), 1, 2) @ np.linalg.inv(pp[nxt])
         xs[cur] = xf[cur] + (g @ (xs[nxt] - xp[nxt])[:, :, None])[:, :, 0]
-        ps[cur] = pf[cur] + g @ (ps[nxt] - pp[nxt]) @ np.swapaxes(g, -1, -2)
+        pc = pf[cur] + g @ (ps[nxt] - pp[nxt]) @ np.swapaxes(g, -1, -2)
+        # exact symmetry (rounding asymmetry would otherwise propagate backwards)
+        ps[cur] = 0.5 * (pc + np.swapaxes(pc, -1, -2))
     return xs, ps
 
 
@@ -178,8 +210,163 @@ def _smooth_batch(model, params, t, z, r_cov, start, length, smoother="manoeuvre
     return _rts(t, xf, pf, xp, pp, start, length)
 
 
+def borrowed_altitude(data, config):
+    """Altitude (n,) and its sigma (n,) for every plot of ``data`` (TrackedData): the plot's
+    own reported altitude where it has one (sigma ``altitude_sigma_m``); else, for a plot of
+    a confirmed track whose aircraft (cross-radar ``aircraft_id``) also has plots with
+    altitude, the reported altitude of that aircraft linearly interpolated at the plot's
+    time between the two bracketing ones (any radar, at most ``BORROW_MAX_GAP_SCANS``
+    longest scan periods apart), with
+
+        sigma^2 = altitude_sigma^2 + (dh/dt x max_time_offset_s)^2
+
+    (the other radar's clock may be off by up to the association's time tolerance); NaN
+    where there is none (the filter then uses the pseudo height). The altitude is the
+    aircraft's, not a radar measurement, so it carries no radar's range/azimuth bias: the
+    smoothed track still holds its own radar's biases only.
+    """
+    p = data.plots
+    alt = np.asarray(p.altitude_m, dtype=float).copy()
+    sigma = np.full(len(alt), float(config.altitude_sigma_m))
+    air = np.asarray(data.aircraft_id, dtype=np.int64)
+    t = p.time_s
+    has = np.isfinite(alt)
+    donor = np.flatnonzero(has & (air >= 0) & (data.track_id >= 0) & np.isfinite(t))
+    need = np.flatnonzero(~has & (air >= 0) & (data.track_id >= 0) & np.isfinite(t))
+    if len(donor) == 0 or len(need) == 0:
+        return alt, sigma
+    max_gap = BORROW_MAX_GAP_SCANS * max(s.scan_period_s for s in data.sites)
+    t0 = float(min(t[donor].min(), t[need].min()))
+    span = float(max(t[donor].max(), t[need].max())) - t0 + 4.0 * max_gap + 1.0
+    # one sorted key per (aircraft, time): aircraft blocks far apart on the time axis
+    key_d = air[donor] * span + (t[donor] - t0)
+    o = np.argsort(key_d, kind="stable")
+    donor, key_d = donor[o], key_d[o]
+    key_n = air[need] * span + (t[need] - t0)
+    j = np.searchsorted(key_d, key_n, side="right")
+    ok = (j > 0) & (j < len(donor))
+    jl, jr = np.clip(j - 1, 0, len(donor) - 1), np.clip(j, 0, len(donor) - 1)
+    dl, dr = donor[jl], donor[jr]
+    gap = t[dr] - t[dl]
+    ok &= (air[dl] == air[need]) & (air[dr] == air[need]) & (gap <= max_gap)
+    u = np.where(gap > 0, (t[need] - t[dl]) / np.where(gap > 0, gap, 1.0), 0.5)
+    h = (1.0 - u) * alt[dl] + u * alt[dr]
+    slope = np.where(gap > 0, (alt[dr] - alt[dl]) / np.where(gap > 0, gap, 1.0), 0.0)
+    alt[need[ok]] = h[ok]
+    sigma[need[ok]] = np.hypot(config.altitude_sigma_m, slope[ok] * config.max_time_offset_s)
+    return alt, sigma
+
+
+def _grouped_running(values, track, reduce, reverse=False):
+    """Running minimum (``np.minimum``) or maximum (``np.maximum``) of ``values`` within each
+    track (rows of a track contiguous, ``track`` its index), forward or backward, as one
+    accumulate: a per-track offset larger than the finite values' span makes each track's
+    values dominate the earlier ones. Non-finite values are neutral (+-inf); rows whose
+    track has no finite value so far get the neutral value."""
+    fin = np.isfinite(values)
+    neutral = np.inf if reduce is np.minimum else -np.inf
+    if not fin.any():
+        return np.full(len(values), neutral)
+    big = 4.0 * (float(np.ptp(values[fin])) + 1.0)
+    sign = -1.0 if reduce is np.minimum else 1.0
+    order = (track.max() - track) if reverse else track
+    sl = slice(None, None, -1) if reverse else slice(None)
+    off = sign * big * order
+    out = reduce.accumulate(np.where(fin, values + off, neutral)[sl])[sl] - off
+    # finite values seen so far in the row's own track (else the value leaked from another)
+    count = np.cumsum(fin[sl])[sl]
+    first = np.flatnonzero(np.r_[True, track[sl][1:] != track[sl][:-1]])
+    base = np.repeat(count[sl][first] - fin[sl][first], np.diff(np.r_[first, len(track)]))[sl]
+    return np.where(count - base > 0, out, neutral)
+
+
+def pinned_height(t, range_m, altitude_m, site_height_m, params, start, length):
+    """Height prior of every plot of a batch of tracks (laid out as in ``_forward``), for
+    the plots whose altitude is unknown (NaN in ``altitude_m``: neither reported nor
+    borrowed).
+
+    The beam bounds each plot's height, h_k <= site height + r_k, and a known altitude
+    pins its own time; with a climb rate of at most v = ``MAX_CLIMB_MPS`` the aircraft's
+    height at plot j is bounded by every plot k of its track:
+
+        U_j = min( min_k (site height + r_k + v |t_j - t_k|),  min_{k known} (h_k + v |t_j - t_k|) )
+        L_j = max( min(0, site height),                         max_{k known} (h_k - v |t_j - t_k|) )
+
+    (a smooth envelope: near the radar it dips to what the closest plots allow; next to a
+    known altitude it closes on it). Where noise makes them cross, the beam wins,
+    L_j <= U_j - 1 m (the pinned height must stay reachable at the plot's own range). The
+    prior of h_j is ``truncated_height_prior`` on
+    [L_j, U_j]: returns (mean (n,), variance (n,)). Two running minima/maxima per bound
+    (forward, backward), vectorised over the batch.
+    """
+    t = np.asarray(t, dtype=float)
+    v = MAX_CLIMB_MPS
+    track = np.repeat(np.arange(len(start)), length)
+    beam = site_height_m + np.asarray(range_m, dtype=float)
+    alt = np.asarray(altitude_m, dtype=float)
+    known = np.isfinite(alt)
+    up_src = np.where(known, np.minimum(alt, beam), beam)
+    # forward: min_{k<=j} (b_k + v (t_j - t_k)) = v t_j + running min of (b - v t); backward alike
+    upper = np.minimum(_grouped_running(up_src - v * t, track, np.minimum) + v * t,
+                       _grouped_running(up_src + v * t, track, np.minimum, reverse=True) - v * t)
+    lower = np.full(len(t), min(0.0, float(site_height_m)))
+    if known.any():
+        lo_src = np.where(known, alt, -np.inf)
+        low = np.maximum(_grouped_running(lo_src + v * t, track, np.maximum) - v * t,
+                         _grouped_running(lo_src - v * t, track, np.maximum, reverse=True) + v * t)
+        lower = np.minimum(np.maximum(lower, low), upper - 1.0)
+    return truncated_height_prior(lower, upper, params)
+
+
+def _pin_pseudo_heights(z, r_cov, alt, t, site, params, start, length):
+    """Replace the per-plot pseudo height of rows without altitude (NaN in ``alt``) by the
+    pinned track prior (``pinned_height``), held at ``PIN_SIGMA_M`` (at most a quarter of
+    its prior sigma). Returns the prior variance of every row (0 where the height is known)."""
+    pseudo = ~np.isfinite(alt)
+    if not pseudo.any():
+        return np.zeros(len(alt))
+    mean, var = pinned_height(t, z[:, 0], alt, site.height_m, params, start, length)
+    z[pseudo, 2] = mean[pseudo]
+    r_cov[pseudo, 2, 2] = np.minimum(PIN_SIGMA_M ** 2, var[pseudo] / 16.0)
+    return np.where(pseudo, var, 0.0)
+
+
+def _consider_height(model, pos, cov, height_var):
+    """Position covariance plus the pinned height's prior (a consider parameter: the
+    unobservable height error dh moves the position along its arc of constant range and
+    azimuth, a circle of radius r about the antenna). To second order, arc length
+    s = |J| dh (J = ``tracking.height_arc_direction``) along the tangent and
+    d = s^2 / (2 r) towards the antenna (u = antenna-to-position unit vector), so with
+    dh ~ N(0, var) the second moment about the pinned point is
+
+        P + var J J' + (3 (var |J|^2)^2 / (4 r^2)) u u'
+
+    (E s^4 = 3 (var |J|^2)^2). var |J|^2 is capped at r^2: the position cannot leave the
+    arc's quarter circle, however steep the elevation. The second term is what keeps the
+    Gaussian honest for the banana-shaped ambiguity (without it a 5 km height error at
+    50 km range leaves the truth 250 m off the tangent, seven range sigmas)."""
+    sel = np.flatnonzero(height_var > 0)
+    if len(sel):
+        p = pos[sel]
+        j = height_arc_direction(p, model.rot, model.trans, model.frame)
+        ps = model.to_site(p)
+        r = np.linalg.norm(ps, axis=1)
+        u = (ps / r[:, None]) @ model.rot                # antenna frame -> common frame
+        jj = np.sum(j * j, axis=1)
+        var = height_var[sel]
+        s2 = np.minimum(var * jj, r * r)
+        var_t = s2 / jj
+        var_u = 0.75 * s2 * s2 / (r * r)
+        cov[sel] = (cov[sel] + var_t[:, None, None] * (j[:, :, None] * j[:, None, :])
+                    + var_u[:, None, None] * (u[:, :, None] * u[:, None, :]))
+    return cov
+
+
 def smooth_tracks(data, config) -> SmoothedTracks:
-    """Fixed-interval RTS smoothing of every confirmed track in ``data`` (TrackedData)."""
+    """Fixed-interval RTS smoothing of every confirmed track in ``data`` (TrackedData).
+
+    Plots without altitude take their aircraft's altitude from the other radars where the
+    cross-radar association gives one (``borrowed_altitude``), else the pseudo height."""
     params = config.filter_params()
     models = [RadarMeasurementModel(s, data.frame, params) for s in data.sites]
     conf = np.flatnonzero(data.track_id >= 0)
@@ -193,6 +380,7 @@ def smooth_tracks(data, config) -> SmoothedTracks:
     radar = p.radar[order].astype(np.int64)
     t = p.time_s[order]
     if n:
+        alt, alt_sigma = borrowed_altitude(data, config)
         new_track = np.r_[True, tid[1:] != tid[:-1]]
         starts = np.flatnonzero(new_track)
         lengths = np.diff(np.r_[starts, n])
@@ -205,35 +393,61 @@ def smooth_tracks(data, config) -> SmoothedTracks:
                 tb = tr[batch == b]
                 lo, hi = starts[tb[0]], starts[tb[-1]] + lengths[tb[-1]]
                 rows = order[lo:hi]
-                z, r_cov = m.measurement(p.range_m[rows], p.azimuth_rad[rows], p.altitude_m[rows])
-                xs, ps = _smooth_batch(m, params, t[lo:hi], z, r_cov, starts[tb] - lo, lengths[tb],
+                z, r_cov = m.measurement(p.range_m[rows], p.azimuth_rad[rows], alt[rows], alt_sigma[rows])
+                st, ln = starts[tb] - lo, lengths[tb]
+                height_var = _pin_pseudo_heights(z, r_cov, alt[rows], t[lo:hi], m.site, params, st, ln)
+                xs, ps = _smooth_batch(m, params, t[lo:hi], z, r_cov, st, ln,
                                        config.smoother, config.smoother_half_window)
-                enu[lo:hi], vel[lo:hi], cov[lo:hi] = xs[:, :3], xs[:, 3:], ps[:, :3, :3]
+                enu[lo:hi], vel[lo:hi] = xs[:, :3], xs[:, 3:]
+                cov[lo:hi] = _consider_height(m, xs[:, :3], ps[:, :3, :3], height_var)
     rng, az, h = _polar_and_height(models, radar, enu, data.frame)
     return SmoothedTracks(track_id=tid, radar=radar, aircraft_id=data.aircraft_id[order], time_s=t,
                           enu=enu, cov=cov, range_m=rng, azimuth_rad=az, altitude_m=h, vel=vel,
                           plot_index=order, sites=data.sites, frame=data.frame)
 
 
-def smooth_track_filterpy(site, frame, time_s, range_m, azimuth_rad, altitude_m, config):
+def smooth_track_filterpy(site, frame, time_s, range_m, azimuth_rad, altitude_m, config, altitude_sigma_m=None):
     """Reference: one track through filterpy's ExtendedKalmanFilter and
     KalmanFilter.rts_smoother with the same model and smoother (``config.smoother``: for
     "manoeuvre" a first CV pass gives the NIS, ``manoeuvre_q_schedule`` the q factors of the
-    second pass). Returns (xs (n, 6), Ps (n, 6, 6))."""
+    second pass). ``altitude_m``/``altitude_sigma_m``: the plots' altitudes (reported or
+    borrowed, ``borrowed_altitude``), NaN where unknown (pinned, ``pinned_height``). The
+    iterated update is filterpy's ``update`` linearised at the iterate x_i: measurement
+    function h(x_i) + H_i (x - x_i) and Jacobian H_i, from the prior each time.
+    Returns (xs (n, 6), Ps (n, 6, 6)), the position block of Ps with the consider term."""
     from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
 
     from radar_bias.core.tracking import cv_process_noise
 
     params = config.filter_params()
     model = RadarMeasurementModel(site, frame, params)
-    z, r_cov = model.measurement(np.asarray(range_m, float), np.asarray(azimuth_rad, float),
-                                 np.asarray(altitude_m, float))
+    alt = np.asarray(altitude_m, float)
+    z, r_cov = model.measurement(np.asarray(range_m, float), np.asarray(azimuth_rad, float), alt,
+                                 altitude_sigma_m)
     n = len(time_s)
+    height_var = _pin_pseudo_heights(z, r_cov, alt, np.asarray(time_s, float), site, params,
+                                     np.array([0]), np.array([n]))
     hx = lambda x: model.predict_measurement(x[None, :3])[0][0]
     hjac = lambda x: model.predict_measurement(x[None, :3])[1][0]
 
     def residual(a, b):
         return innovation(np.asarray(a, float)[None], np.asarray(b, float)[None])[0]
+
+    def iterated_update(ekf, zk, rk):
+        x_prior, p_prior = ekf.x.copy(), ekf.P.copy()
+        r_pred = hx(x_prior)[0]
+        ekf.update(zk, hjac, hx, R=rk, residual=residual)
+        nis = float(ekf.y @ np.linalg.solve(ekf.S, ekf.y))
+        if np.sum((ekf.x[:3] - x_prior[:3]) ** 2) <= EKF_TOL_M * max(r_pred, 1.0):
+            return nis
+        for _ in range(EKF_ITERATIONS - 1):
+            xi = ekf.x.copy()
+            hi, zi = hjac(xi), hx(xi)
+            ekf.x, ekf.P = x_prior.copy(), p_prior.copy()
+            ekf.update(zk, lambda x: hi, lambda x: zi + hi @ (x - xi), R=rk, residual=residual)
+            if np.max(np.abs(ekf.x[:3] - xi[:3])) <= EKF_TOL_M:
+                break
+        return nis
 
     def run(prm, q_rows=None):
         x0, p0 = model.initial_state(z[:1], r_cov[:1])
@@ -249,8 +463,7 @@ def smooth_track_filterpy(site, frame, time_s, range_m, azimuth_rad, altitude_m,
             ekf.F = cv_transition(np.array([dt]))[0]
             ekf.Q = cv_process_noise(np.array([dt]), prm.q_horizontal, prm.q_vertical, q)[0]
             ekf.predict()
-            ekf.update(z[k], hjac, hx, R=r_cov[k], residual=residual)
-            nis = float(ekf.y @ np.linalg.solve(ekf.S, ekf.y))
+            nis = iterated_update(ekf, z[k], r_cov[k])
             if q_rows is None:
                 nis_avg, q_scale = adapt_q_scale(nis_avg, np.array([nis]), prm)
             nis_rows.append(nis)
@@ -267,6 +480,7 @@ def smooth_track_filterpy(site, frame, time_s, range_m, azimuth_rad, altitude_m,
         xs, ps, fs, qs, _ = run(params)
     kf = KalmanFilter(dim_x=STATE_DIM, dim_z=3)
     xsm, psm, _, _ = kf.rts_smoother(xs, ps, fs, qs)
+    psm[:, :3, :3] = _consider_height(model, xsm[:, :3], psm[:, :3, :3].copy(), height_var)
     return xsm, psm
 
 

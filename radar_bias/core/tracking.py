@@ -26,12 +26,28 @@ ENU frame is related to the common frame by p_site = R p + t,
     h(x) = [slant range(p_site), azimuth(p_site), height above ellipsoid(p)]
     H    = [d(r, az)/dp_site @ R ; normal(p)^T]  padded with zeros for the velocity.
 
-Plots without altitude (primary radars) get a pseudo-measurement of height
-h_p = min(``assumed_altitude_m``, site height + r / 2) with sigma
-min(``assumed_altitude_sigma_m``, (h_p - site height) / 2 + 300 m) (near the radar the beam
-cannot put the target high, and a loose height there would wreck the geometry), which keeps the unobservable height bounded
-while range and azimuth carry the information. The azimuth innovation is wrapped to
-[-pi, pi).
+Plots without altitude (primary radars) get a pseudo-measurement of height from an honest
+prior (``height_prior``): the height of an aircraft is N(``assumed_altitude_m``,
+``assumed_altitude_sigma_m``^2) truncated to what the beam can reach, [min(0, site height),
+site height + slant range], with the truncated normal's mean and variance as the pseudo
+height and its variance (near the radar the interval, not a guess, narrows it). This is
+what the causal tracker uses. Fed every scan as if independent, that prior piles up to
+sigma / sqrt(scans), so the filtered height of a primary track is over-confident; the
+smoother (``smoothing.py``) therefore does not estimate that height at all: it pins it to a
+smooth, physically bounded prior curve and carries the prior's variance as a consider
+covariance along the arc of constant range and azimuth (``height_arc_direction``).
+
+Near the antenna the slant range is comparable with the height, and one linearisation of
+r = |p| across a height uncertainty of kilometres overshoots (the single-step EKF moved
+the state to heights of -6 km, then +200 km, within a few scans). ``update_iterated`` is
+the iterated EKF (Gauss-Newton on the posterior, Bell & Cathey 1993):
+
+    x_{i+1} = x^- + K_i (z - h(x_i) - H_i (x^- - x_i)) ,  K_i = P^- H_i' (H_i P^- H_i' + R)^-1
+
+with the covariance of the last linearisation; it is exact where h is linear across the
+uncertainty (secondary radars: one step) and converges where it is not.
+
+The azimuth innovation is wrapped to [-pi, pi).
 
 Everything here is vectorised over a leading axis of tracks (or of track/plot pairs):
 one numpy operation per batch, not per track. The equations are exactly filterpy's
@@ -44,6 +60,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import ndtr
 
 from radar_bias.core.geodesy import (WGS84_A, WGS84_B, WGS84_E2, WGS84_EP2, LocalFrame, enu_to_polar,
                                      wrap_angle)
@@ -67,6 +84,42 @@ class FilterParams:
     assumed_altitude_sigma_m: float = 5000.0
     init_speed_sigma_mps: float = 150.0      # sigma of each horizontal velocity at track start
     init_vspeed_sigma_mps: float = 20.0
+
+
+def truncated_height_prior(lower_m, upper_m, params: FilterParams):
+    """Mean and variance of N(mu, s^2) (``assumed_altitude_m``, ``assumed_altitude_sigma_m``)
+    truncated to [a, b] = [lower_m, upper_m]:
+
+        alpha = (a - mu) / s ,  beta = (b - mu) / s ,  Z = Phi(beta) - Phi(alpha)
+        mean  = mu + s (phi(alpha) - phi(beta)) / Z
+        var   = s^2 [1 + (alpha phi(alpha) - beta phi(beta)) / Z - ((phi(alpha) - phi(beta)) / Z)^2]
+
+    (the uniform moments (a + b) / 2, (b - a)^2 / 12 where Z underflows).
+    """
+    a = np.asarray(lower_m, dtype=float)
+    b = np.maximum(np.asarray(upper_m, dtype=float), a + 1.0)
+    mu, sig = params.assumed_altitude_m, params.assumed_altitude_sigma_m
+    al, be = (a - mu) / sig, (b - mu) / sig
+    z = ndtr(be) - ndtr(al)
+    phi_a = np.exp(-0.5 * al * al) / np.sqrt(2.0 * np.pi)
+    phi_b = np.exp(-0.5 * be * be) / np.sqrt(2.0 * np.pi)
+    ok = z > 1e-9
+    zs = np.where(ok, z, 1.0)
+    d = (phi_a - phi_b) / zs
+    mean = np.where(ok, mu + sig * d, 0.5 * (a + b))
+    var = np.where(ok, sig * sig * (1.0 + (al * phi_a - be * phi_b) / zs - d * d), (b - a) ** 2 / 12.0)
+    # a log-concave density on [a, b] has variance <= the uniform's: clip the rounding
+    var = np.clip(var, 1e-6 * (b - a) ** 2, (b - a) ** 2 / 12.0)
+    return np.clip(mean, a, b), var
+
+
+def height_prior(range_m, site_height_m, params: FilterParams):
+    """Prior (mean, variance) of the height of one plot without altitude at slant range r:
+    ``truncated_height_prior`` on [min(0, site height), site height + r]."""
+    r = np.asarray(range_m, dtype=float)
+    site_h = np.asarray(site_height_m, dtype=float)
+    return truncated_height_prior(np.minimum(0.0, site_h) + np.zeros_like(r), site_h + np.maximum(r, 1.0),
+                                  params)
 
 
 def cv_transition(dt):
@@ -205,6 +258,24 @@ def polar_height_measurement(pos, rot, trans, frame: LocalFrame):
     return zp, hp
 
 
+def height_arc_direction(pos, rot, trans, frame: LocalFrame):
+    """J = dp/dh at fixed slant range and azimuth (n, 3), in the common frame: how a
+    position on a radar's (range, azimuth) arc moves per metre of height. In the antenna
+    frame (e, n, u), g = hypot(e, n), the arc's tangent towards higher elevation is
+    t = (-u e / g, -u n / g, g); in the common frame t_c = R' t, and J = t_c / (dh/dp . t_c).
+    Its horizontal part is ~ tan(elevation): small far away, unbounded as the elevation
+    nears 90 deg (there the height decides the horizontal position).
+    """
+    ps = (rot @ pos[:, :, None])[:, :, 0] + trans
+    e, n, u = ps[:, 0], ps[:, 1], ps[:, 2]
+    g = np.maximum(np.hypot(e, n), 1e-3)
+    t_site = np.stack([-u * e / g, -u * n / g, g], axis=-1)
+    t_c = (np.swapaxes(rot, -1, -2) @ t_site[:, :, None])[:, :, 0] if rot.ndim == 3 else t_site @ rot
+    _, normal = height_and_normal(pos @ frame.rotation + frame.origin_ecef)
+    dh = normal @ frame.rotation.T                       # dh/dp in the common frame
+    return t_c / np.sum(dh * t_c, axis=1)[:, None]
+
+
 def pad_jacobian(hp):
     """Position Jacobian (n, 3, 3) -> H (n, 3, 6) with zeros for the velocity."""
     h = np.zeros((hp.shape[0], MEAS_DIM, STATE_DIM))
@@ -231,20 +302,21 @@ class RadarMeasurementModel:
         zp, hp = polar_height_measurement(np.asarray(pos, float), self.rot, self.trans, self.frame)
         return zp, pad_jacobian(hp)
 
-    def measurement(self, range_m, azimuth_rad, altitude_m):
-        """Plot columns -> (z (n, 3), R (n, 3, 3)); pseudo height where altitude is NaN."""
+    def measurement(self, range_m, azimuth_rad, altitude_m, altitude_sigma_m=None):
+        """Plot columns -> (z (n, 3), R (n, 3, 3)); pseudo height where altitude is NaN
+        (``height_prior``). ``altitude_sigma_m`` (n,), optional: the sigma of
+        each given altitude (default ``altitude_sigma_m`` of the params)."""
         p = self.params
+        range_m = np.asarray(range_m, dtype=float)
+        altitude_m = np.asarray(altitude_m, dtype=float)
         has_alt = np.isfinite(altitude_m)
-        # the pseudo height must be reachable by the beam: keep it below site + range
-        pseudo = np.minimum(p.assumed_altitude_m, self.site.height_m + 0.5 * np.asarray(range_m))
+        pseudo, pseudo_var = height_prior(range_m, self.site.height_m, p)
         z = np.stack([range_m, azimuth_rad, np.where(has_alt, altitude_m, pseudo)], axis=-1)
         r = np.zeros(z.shape[:-1] + (MEAS_DIM, MEAS_DIM))
         r[..., 0, 0] = self.site.range_sigma_m ** 2
         r[..., 1, 1] = self.site.azimuth_sigma_rad ** 2
-        # the beam cannot put the target much higher than about half its range: the pseudo
-        # height's sigma shrinks with it (near the radar a loose height wrecks the geometry)
-        pseudo_sigma = np.minimum(p.assumed_altitude_sigma_m, 0.5 * (pseudo - self.site.height_m) + 300.0)
-        r[..., 2, 2] = np.where(has_alt, p.altitude_sigma_m ** 2, pseudo_sigma ** 2)
+        alt_var = p.altitude_sigma_m ** 2 if altitude_sigma_m is None else np.asarray(altitude_sigma_m) ** 2
+        r[..., 2, 2] = np.where(has_alt, alt_var, pseudo_var)
         return z, r
 
     def plot_positions(self, z):
@@ -315,6 +387,34 @@ def update(x, p, nu, h, r_cov, s_inv=None):
     return xu, pu, d2
 
 
+def update_iterated(x, p, z, r_cov, measure, iterations: int = 4, tol_m: float = 0.05):
+    """Batched iterated EKF update (see the module docstring). ``measure(pos)`` returns
+    (z_pred (n, 3), H (n, 3, 6)) at positions (n, 3). Returns (x_post, P_post, nis), the
+    NIS of the innovation at the prior (the one an EKF would gate on).
+
+    Each iteration is ``update`` linearised at the iterate x_i: the innovation it is given
+    is z - h(x_i) - H_i (x^- - x_i), so the first iteration is the plain EKF update. The
+    linearisation error of r = |p| over a correction d is about d^2 / (2 r): only rows with
+    d^2 > ``tol_m`` r iterate (near the antenna, or after a large correction), and a row
+    stops once its step is below ``tol_m``.
+    """
+    zp, h = measure(x[:, :3])
+    nu0 = innovation(z, zp)
+    xi, pu, nis = update(x, p, nu0, h, r_cov)
+    d2 = np.sum((xi[:, :3] - x[:, :3]) ** 2, axis=1)
+    active = np.flatnonzero(d2 > tol_m * np.maximum(zp[:, 0], 1.0))
+    for _ in range(iterations - 1):
+        if len(active) == 0:
+            break
+        zp, h = measure(xi[active, :3])
+        nu = innovation(z[active], zp) - (h[:, :, :3] @ (x[active, :3] - xi[active, :3])[:, :, None])[:, :, 0]
+        xn, pn, _ = update(x[active], p[active], nu, h, r_cov[active])
+        step = np.max(np.abs(xn[:, :3] - xi[active, :3]), axis=1)
+        xi[active], pu[active] = xn, pn
+        active = active[step > tol_m]
+    return xi, pu, nis
+
+
 def adapt_q_scale(nis_avg, nis, params: FilterParams):
     """Adaptive process noise: returns (new nis_avg, q_scale) (see module docstring)."""
     if params.model == "cv":
@@ -375,15 +475,14 @@ class MultiRadarModel:
     def measurement(self, range_m, azimuth_rad, altitude_m, radar):
         """As ``RadarMeasurementModel.measurement`` with per-row radar."""
         p = self.params
+        range_m = np.asarray(range_m, dtype=float)
         has_alt = np.isfinite(altitude_m)
-        pseudo = np.minimum(p.assumed_altitude_m, self.site_height[radar] + 0.5 * np.asarray(range_m))
+        pseudo, pseudo_var = height_prior(range_m, self.site_height[radar], p)
         z = np.stack([range_m, azimuth_rad, np.where(has_alt, altitude_m, pseudo)], axis=-1)
         r = np.zeros((len(z), MEAS_DIM, MEAS_DIM))
         r[:, 0, 0] = self.range_var[radar]
         r[:, 1, 1] = self.azimuth_var[radar]
-        pseudo_sigma = np.minimum(p.assumed_altitude_sigma_m,
-                                  0.5 * (pseudo - self.site_height[radar]) + 300.0)
-        r[:, 2, 2] = np.where(has_alt, p.altitude_sigma_m ** 2, pseudo_sigma ** 2)
+        r[:, 2, 2] = np.where(has_alt, p.altitude_sigma_m ** 2, pseudo_var)
         return z, r
 
     def plot_positions(self, z, radar):
