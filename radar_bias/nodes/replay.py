@@ -21,6 +21,7 @@ from __future__ import annotations
 import importlib
 import time
 
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -177,7 +178,16 @@ class Replay(Node):
                     c = self._clock_cls()
                     c.clock.sec, c.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
                     self.clock_pub.publish(c)
-                self.pubs[topic].publish(bytes(raw))
+                try:
+                    self.pubs[topic].publish(bytes(raw))
+                except RCLError as exc:
+                    # a reliable KEEP_ALL writer whose readers stall refuses the sample
+                    # ("cannot publish data"): keep it and try again on the next tick, so
+                    # a slow consumer slows the replay down instead of ending it
+                    self.diag.count("publish_retries")
+                    self.get_logger().warning(f"publish on {topic} refused ({exc}); retrying",
+                                              throttle_duration_sec=5.0)
+                    break
                 self.counts[topic] += 1
                 self.sent += 1
                 if self.p["progress_every"] and self.sent % self.p["progress_every"] == 0:
