@@ -43,6 +43,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -201,6 +202,7 @@ def run(args) -> int:
     old_term = signal.signal(signal.SIGTERM, lambda *_: interrupted.append(signal.SIGTERM))
     code = 0
     t0 = time.monotonic()
+    progress = ReplayProgress(log_dir / "replay.log", bag_duration_s(args.replay))
     try:
         for name in NODES_BEFORE_REPLAY + ("replay",):
             sup.start(name, node_command(name, params, overrides[name]))
@@ -221,6 +223,7 @@ def run(args) -> int:
                     _tail(log_dir / f"{n}.log")
                 code = 1
                 break
+            progress.show(time.monotonic() - t0)
             if args.timeout and time.monotonic() - t0 > args.timeout:
                 print(f"pipeline: timeout after {args.timeout} s", file=sys.stderr)
                 code = 124
@@ -230,10 +233,62 @@ def run(args) -> int:
         sup.stop()
         signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
+    progress.close()
     if code == 0:
         print(f"pipeline: done in {time.monotonic() - t0:.1f} s, recorded {out}")
         _print_final(out)
     return code
+
+
+def bag_duration_s(bag) -> float:
+    from rosbags.rosbag2 import Reader
+    try:
+        with Reader(bag) as reader:
+            return reader.duration * 1e-9
+    except Exception:   # progress is informative only
+        return 0.0
+
+
+class ReplayProgress:
+    """One progress line (bag time replayed / bag duration), from the replay node's
+    periodic ``progress:`` log lines."""
+
+    PATTERN = re.compile(r"progress: (\d+) messages, bag time ([0-9.]+) s")
+
+    def __init__(self, log_path: Path, duration_s: float, every_s: float = 2.0):
+        self.log_path, self.duration_s, self.every_s = log_path, duration_s, every_s
+        self.last_shown = 0.0
+        self.last_messages = -1
+        self.shown = False
+
+    def show(self, elapsed_s: float):
+        if elapsed_s - self.last_shown < self.every_s:
+            return
+        self.last_shown = elapsed_s
+        try:
+            with open(self.log_path, "rb") as fh:
+                fh.seek(0, os.SEEK_END)
+                fh.seek(max(fh.tell() - 4096, 0))
+                tail = fh.read().decode(errors="replace")
+        except OSError:
+            return
+        found = self.PATTERN.findall(tail)
+        if not found:
+            return
+        messages, bag_s = int(found[-1][0]), float(found[-1][1])
+        if messages == self.last_messages:
+            return
+        self.last_messages = messages
+        share = f"{100 * bag_s / self.duration_s:5.1f}% " if self.duration_s > 0 else ""
+        line = (f"pipeline: replay {share}({bag_s:.0f} of {self.duration_s:.0f} s of data, "
+                f"{messages} messages), {elapsed_s:.0f} s elapsed")
+        end = "\r" if sys.stdout.isatty() else "\n"
+        print(line, end=end, flush=True)
+        self.shown = True
+
+    def close(self):
+        if self.shown and sys.stdout.isatty():
+            print()
 
 
 def _tail(path: Path, lines: int = 15):

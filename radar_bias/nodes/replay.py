@@ -107,6 +107,7 @@ class Replay(Node):
         self.t_wait = time.monotonic()
         self.t0_wall = self.t0_bag = None
         self.t_done = None
+        self._last_progress_log = 0.0
         self.timer = self.create_timer(0.002, self.tick)
 
     def _check(self, v):
@@ -193,6 +194,10 @@ class Replay(Node):
                 if self.p["progress_every"] and self.sent % self.p["progress_every"] == 0:
                     self._progress()
                 self.diag.count("messages")
+                if now - self._last_progress_log >= 2.0:   # read by `radar-bias pipeline`
+                    self._last_progress_log = now
+                    self.get_logger().info(f"progress: {self.sent} messages, bag time "
+                                           f"{(stamp_ns - self.t0_bag) * 1e-9:.1f} s")
                 self._next = next(self.messages, None)
                 if time.monotonic() > deadline:
                     break
