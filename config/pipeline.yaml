@@ -35,7 +35,7 @@ tracker:
     q_vertical: 0.5
 estimator:
   ros__parameters:
-    method: least-squares         # parametric | geometric | nonparametric | least-squares | maximum-likelihood
+    method: parametric            # parametric | geometric | nonparametric | least-squares | maximum-likelihood
     period_s: 30.0                # estimation period [s, wall clock]
     window_s: 3600.0              # sliding window of smoothed tracks [s, data time]
     min_rows: 200

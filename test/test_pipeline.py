@@ -57,10 +57,10 @@ def small_bag(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def offline(small_bag, tmp_path_factory):
-    """``radar-bias estimate`` (least-squares, the pipeline default) with its CRLB."""
+    """``radar-bias estimate`` (parametric, the pipeline default) with its CRLB."""
     js = tmp_path_factory.mktemp("offline") / "ls.json"
     subprocess.run([sys.executable, "-m", "radar_bias.cli", "estimate", str(small_bag), "--method",
-                    "least-squares", "--json", str(js)], cwd=ROOT, check=True, capture_output=True)
+                    "parametric", "--json", str(js)], cwd=ROOT, check=True, capture_output=True)
     return json.loads(js.read_text())
 
 
@@ -112,7 +112,7 @@ def test_pipeline_reproduces_known_biases_and_offline_estimate(small_bag, offlin
     code, text = run_pipeline(small_bag, out)
     assert code == 0, text
     estimates, methods = final_estimates(out)
-    assert methods[-1] == "least-squares"
+    assert methods[-1] == "parametric"
     truth = {b.radar_id: b for b in read_bag(small_bag).truth_biases}
     sigma = crlb_sigma(offline)
     check_against_truth(estimates, truth, sigma)

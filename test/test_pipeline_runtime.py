@@ -64,8 +64,8 @@ def test_switch_method_at_run_time_and_restore_state_on_restart(short_bag, tmp_p
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
     try:
-        # the estimator answers and has published a least-squares estimate
-        assert wait_for(lambda: _param("get", "estimator", "method").stdout.strip() == "least-squares", 60)
+        # the estimator answers and has published a parametric estimate
+        assert wait_for(lambda: _param("get", "estimator", "method").stdout.strip() == "parametric", 60)
         assert wait_for(lambda: state.exists(), 60), "no estimate saved while replaying"
         # a bad value is rejected with the reason; the old one stays
         bad = _param("set", "estimator", "method", "kalman-magic")
@@ -87,11 +87,11 @@ def test_switch_method_at_run_time_and_restore_state_on_restart(short_bag, tmp_p
                 proc.wait()
     msgs = _estimates(out)
     methods = [m.method for m in msgs]
-    assert "least-squares" in methods and methods[-1] == "maximum-likelihood", methods
+    assert "parametric" in methods and methods[-1] == "maximum-likelihood", methods
     final = {e.radar_id: e for e in msgs[-1].estimates}
     assert all(e.valid for e in final.values())
     log = (Path(str(out) + ".logs") / "estimator.log").read_text()
-    assert "method least-squares -> maximum-likelihood" in log and "estimate changed" in log
+    assert "method parametric -> maximum-likelihood" in log and "estimate changed" in log
 
     # restart: a fresh estimator with the same state file publishes the saved estimates
     # at once, before any data

@@ -41,7 +41,7 @@ def add_parser(subparsers):
     src.add_argument("--scenario", default=None, help=f"scenario YAML (default {DEFAULT_SCENARIO})")
     src.add_argument("--bag", default=None, help="replay this bag instead of simulating")
     p.add_argument("--method", default=None,
-                   help="estimator method (default: the params file's, least-squares)")
+                   help="estimator method (default: the params file's, parametric)")
     p.add_argument("--params", default=None, help="node params YAML (default config/pipeline.yaml)")
     p.add_argument("--out", default="report", help="report directory (replaced)")
     p.add_argument("--rate", type=float, default=None,
@@ -103,7 +103,7 @@ def run(args) -> int:
         from radar_bias.commands.pipeline import default_params
         params = default_params()
     est_params, trk_params = ev.load_params(params)
-    method = args.method or est_params.get("method") or "least-squares"
+    method = args.method or est_params.get("method") or "parametric"
 
     # 1. the bag
     if args.bag:

@@ -51,7 +51,7 @@ class Estimator(Node):
     def __init__(self, **node_kwargs):
         super().__init__("estimator", **node_kwargs)
         self.p = {
-            "method": declare(self, "method", "least-squares", "estimator: " + " | ".join(METHODS)),
+            "method": declare(self, "method", "parametric", "estimator: " + " | ".join(METHODS)),
             "period_s": declare(self, "period_s", 30.0, "estimation period [s, wall]",
                                 value_range=(0.05, 86400.0)),
             "window_s": declare(self, "window_s", 3600.0, "sliding window of smoothed tracks [s, data time]",
