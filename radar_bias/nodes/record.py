@@ -22,7 +22,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
 from radar_bias.nodes.params import ParameterGuard, declare
-from radar_bias.nodes.replay import message_class
+from radar_bias.nodes.convert import message_class
 from radar_bias.nodes.runtime import EndOfStream, spin_node
 
 PKG = "radar_bias_msgs/msg"

@@ -18,7 +18,6 @@ are published transient local. At the end the node publishes its end-of-stream m
 """
 from __future__ import annotations
 
-import importlib
 import time
 
 from rclpy._rclpy_pybind11 import RCLError
@@ -27,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from radar_bias.core.bagio import iter_raw
 from radar_bias.nodes import qos
+from radar_bias.nodes.convert import message_class
 from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
 from radar_bias.nodes.params import ParameterGuard, declare
 from radar_bias.nodes.runtime import EndOfStream, spin_node
@@ -34,12 +34,6 @@ from radar_bias.nodes.runtime import EndOfStream, spin_node
 LATCHED_TOPICS = ("/radar/sites", "/bias/truth", "/bias/estimates")
 PUBLISH_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_ALL,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-
-
-def message_class(msgtype: str):
-    """'pkg/msg/Name' -> the rclpy message class."""
-    pkg, _, name = msgtype.rpartition("/")
-    return getattr(importlib.import_module(pkg.replace("/", ".")), name)
 
 
 def _first_seconds(messages, duration_s):
