@@ -26,27 +26,12 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from radar_bias.core import evaluation as ev
+from radar_bias.estimators.base import coerce_value as coerce
 
 
 def _field_types(cls) -> dict:
     return {f.name: (f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type)))
             for f in fields(cls)}
-
-
-def coerce(value, type_name: str):
-    """A parsed value to the config field's type (ROS doubles must be written as floats)."""
-    t = str(type_name)
-    if t == "bool":
-        if isinstance(value, str):
-            return value.strip().lower() in ("1", "true", "yes", "on")
-        return bool(value)
-    if t == "int":
-        return int(value)
-    if t == "float":
-        return float(value)
-    if t == "str":
-        return str(value)
-    return value
 
 
 @dataclass

@@ -144,13 +144,15 @@ class EstimatorConfig:
                 continue
             if key not in names:
                 raise ValueError(f"unknown parameter {key!r} for {cls.__name__}")
-            kwargs[key] = _coerce(value, names[key].type)
+            kwargs[key] = coerce_value(value, names[key].type)
         cfg = cls(**kwargs)
         cfg.validate()
         return cfg
 
 
-def _coerce(value, type_name):
+def coerce_value(value, type_name):
+    """A parsed parameter value to a config field's type (given as the dataclass field's
+    type or its name); ROS doubles must be written as floats, so ints are widened here."""
     t = type_name if isinstance(type_name, str) else getattr(type_name, "__name__", "")
     if t == "bool":
         if isinstance(value, str):
@@ -160,6 +162,8 @@ def _coerce(value, type_name):
         return int(value)
     if t == "float":
         return float(value)
+    if t == "str":
+        return str(value)
     return value
 
 
