@@ -13,7 +13,7 @@ from radar_bias.core.intake import PlotIntake
 from radar_bias.core.model import PlotTable, RadarBias
 from radar_bias.core.smoothing import smooth_tracks
 from radar_bias.core.state import EstimateState, describe_change
-from radar_bias.core.stream import StreamingChain, aircraft_labels
+from radar_bias.core.stream import StickyLabels, StreamingChain, aircraft_labels
 from radar_bias.core.window import EstimateWindow, SmoothingWindow, cov_to_upper, upper_to_cov
 
 from _tracking_fixture import small_sim
@@ -127,6 +127,59 @@ def test_streaming_chain_in_sector_batches_equals_one_shot(sim):
     np.testing.assert_array_equal(got_plots.time_s[order], ref.plots.time_s)
     np.testing.assert_array_equal(np.where(np.isin(got_tid[order], tracks), got_tid[order], -1),
                                   ref.track_id)
+
+
+def _partition(tracks, labels):
+    return {frozenset(tracks[labels == lab].tolist()) for lab in np.unique(labels)}
+
+
+def test_windowed_maps_while_streaming_give_the_offline_grouping(sim):
+    """Maps re-associating only recent tracks (the live node's cross_radar_window_s), taken
+    every 60 s of data, end in the same aircraft grouping as the whole-data association,
+    and a track's label never changes while it stays with the same aircraft."""
+    plots = sim.plots.select(np.argsort(sim.plots.time_s, kind="stable"))
+    cfg = TrackingConfig()
+    ref = track_plots(sim.sites, plots, cfg)
+    conf = ref.track_id >= 0
+    ref_tracks, ref_labels = aircraft_labels(ref.track_id[conf], ref.aircraft_id[conf])
+    chain = StreamingChain(sim.sites, cfg)
+    t = plots.time_s
+    history = []
+    for a in np.arange(t[0], t[-1] + 60.0, 60.0):
+        chain.add(plots.select((t >= a) & (t < a + 60.0)))
+        history.append(dict(zip(*map(np.ndarray.tolist, chain.aircraft_map(window_s=120.0)))))
+    chain.flush()
+    tracks, labels = chain.aircraft_map(window_s=120.0)
+    assert len(history) > 10
+    np.testing.assert_array_equal(tracks, ref_tracks)
+    assert _partition(tracks, labels) == _partition(ref_tracks, ref_labels)
+    final = dict(zip(tracks.tolist(), labels.tolist()))
+    ref_group = dict(zip(ref_tracks.tolist(), ref_labels.tolist()))
+    for m in history:        # a label, once given, only changes by a merge of true partners
+        for tr, lab in m.items():
+            members = [k for k, v in m.items() if v == lab]
+            assert all(ref_group[k] == ref_group[tr] for k in members) or final[tr] != lab
+
+
+def test_sticky_labels_merge_split_and_keep():
+    lab = StickyLabels()
+    fresh = iter(range(1000, 2000)).__next__
+    lab.update([1, 2, 3], [0, 0, 1], fresh)            # {1, 2} {3}
+    np.testing.assert_array_equal(lab.labels, [1, 1, 3])
+    lab.update([2, 3, 4], [5, 5, 6], fresh)            # 1 left the window; 2 and 3 meet
+    np.testing.assert_array_equal(lab.tracks, [1, 2, 3, 4])
+    np.testing.assert_array_equal(lab.labels, [1, 1, 1, 4])   # merged under the older label, 1 too
+    lab.update([2, 3], [0, 1], fresh)                  # 3 splits off: 2 (the smaller) keeps 1
+    np.testing.assert_array_equal(lab.labels, [1, 1, 3, 4])     # 3 starts anew under its own id
+    lab.keep_only([2, 3])
+    np.testing.assert_array_equal(lab.tracks, [2, 3])
+    # a split-off group whose smallest id is still a label elsewhere gets a fresh one
+    lab = StickyLabels()
+    lab.update([7, 8], [0, 0], fresh)
+    lab.update([7, 9, 10], [0, 0, 0], fresh)           # 8 out of the window, still with 7
+    lab.update([7, 9, 10], [0, 1, 1], fresh)           # {9, 10} holds most of label 7: keeps it
+    np.testing.assert_array_equal(lab.tracks, [7, 8, 9, 10])
+    np.testing.assert_array_equal(lab.labels, [1000, 7, 7, 7])
 
 
 def test_aircraft_labels_are_min_track_id():

@@ -14,6 +14,7 @@ arrays out, with the Cartesian axis last (shape ``(..., 3)``).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,6 +85,12 @@ def enu_rotation(lat_rad, lon_rad):
     ])
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
 @dataclass(frozen=True)
 class LocalFrame:
     """A local east-north-up frame tangent to the ellipsoid at (lat, lon, h)."""
@@ -96,13 +103,14 @@ class LocalFrame:
     def from_degrees(cls, latitude_deg, longitude_deg, height_m=0.0):
         return cls(np.radians(latitude_deg), np.radians(longitude_deg), float(height_m))
 
-    @property
+    # computed once per frame (the filters ask for them at every step); read-only arrays
+    @functools.cached_property
     def origin_ecef(self) -> np.ndarray:
-        return geodetic_to_ecef(self.lat_rad, self.lon_rad, self.height_m)
+        return _read_only(geodetic_to_ecef(self.lat_rad, self.lon_rad, self.height_m))
 
-    @property
+    @functools.cached_property
     def rotation(self) -> np.ndarray:
-        return enu_rotation(self.lat_rad, self.lon_rad)
+        return _read_only(enu_rotation(self.lat_rad, self.lon_rad))
 
     def ecef_to_enu(self, xyz):
         return (np.asarray(xyz, dtype=float) - self.origin_ecef) @ self.rotation.T

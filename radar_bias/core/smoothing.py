@@ -34,8 +34,10 @@ and near its antenna the height decides the horizontal position (slant range ~ h
    order (``_consider_height``). The ambiguity then shows as a large covariance, never as
    a diverged state; the smoothed point stays on its plots' (range, azimuth).
 
-Batched: tracks of one radar are stepped together (step k of every track in one numpy
-operation), so the cost is a loop over the longest track's length, not over plots.
+Batched: the tracks of all radars are stepped together (step k of every track in one
+numpy operation, each row with its own radar's measurement model), so the cost is a loop
+over the longest track's length, not over plots or radars; batches bounded in plots take
+the tracks longest first, so the short ones do not pay for the long.
 ``smooth_track_filterpy`` is the per-track reference with filterpy's
 ``ExtendedKalmanFilter`` and ``KalmanFilter.rts_smoother``; the test checks both agree.
 
@@ -52,9 +54,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from radar_bias.core.geodesy import LocalFrame, ecef_to_geodetic, enu_to_polar
-from radar_bias.core.tracking import (MEAS_DIM, STATE_DIM, RadarMeasurementModel, adapt_q_scale,
-                                      cv_transition, height_arc_direction, innovation, predict,
-                                      truncated_height_prior, update_iterated)
+from radar_bias.core.tracking import (MEAS_DIM, STATE_DIM, MultiRadarModel, RadarMeasurementModel,
+                                      adapt_q_scale, cv_transition, height_arc_direction, innovation,
+                                      predict, truncated_height_prior, update_iterated)
 
 SMOOTH_BATCH_PLOTS = 40000   # bounds the memory of one batch of tracks (~35 MB)
 EKF_ITERATIONS = 4           # iterated EKF: converges in 1-3 where range ~ height, 1 elsewhere
@@ -128,10 +130,11 @@ def _polar_and_height(models, radar, enu, frame):
     return rng, az, h
 
 
-def _forward(model, params, t, z, r_cov, start, length, q_rows=None):
+def _forward(model, params, t, z, r_cov, start, length, radar, q_rows=None):
     """Forward EKF over a batch of tracks laid out contiguously in the plot arrays (track j
-    holds rows start[j] .. start[j] + length[j] - 1, in time order), step k of every track
-    in one numpy operation, with the iterated EKF update (``tracking.update_iterated``).
+    holds rows start[j] .. start[j] + length[j] - 1, in time order, of radar ``radar[row]``;
+    ``model`` a ``MultiRadarModel``), step k of every track in one numpy operation, with the
+    iterated EKF update (``tracking.update_iterated``).
     Process noise: the filter's own (CV or adaptive q) when ``q_rows`` is None, else
     q x q_rows[row] on the prediction to each row.
     Returns filtered (xf, pf), predicted (xp, pp) and the NIS of every row (1 at track starts)."""
@@ -141,7 +144,8 @@ def _forward(model, params, t, z, r_cov, start, length, q_rows=None):
     xp = np.zeros((n, STATE_DIM))
     pp = np.zeros((n, STATE_DIM, STATE_DIM))
     nis_rows = np.full(n, float(MEAS_DIM))
-    x0, p0 = model.initial_state(z[start], r_cov[start])
+    r0 = radar[start]
+    x0, p0 = model.initial_state(model.plot_positions(z[start], r0), r0, r_cov[start])
     xf[start], pf[start] = x0, p0
     nis_avg = np.ones(len(start))
     q_scale = np.ones(len(start))
@@ -153,7 +157,7 @@ def _forward(model, params, t, z, r_cov, start, length, q_rows=None):
         q = q_scale[act] if q_rows is None else q_rows[cur]
         x_pred, p_pred = predict(xf[prev], pf[prev], dt, params, q)
         xu, pu, nis = update_iterated(x_pred, p_pred, z[cur], r_cov[cur], model.predict_measurement,
-                                      EKF_ITERATIONS, EKF_TOL_M)
+                                      EKF_ITERATIONS, EKF_TOL_M, radar[cur])
         if q_rows is None:
             nis_avg[act], q_scale[act] = adapt_q_scale(nis_avg[act], nis, params)
         xp[cur], pp[cur], nis_rows[cur] = x_pred, p_pred, nis
@@ -198,15 +202,15 @@ def manoeuvre_q_schedule(nis, start, length, half_window, q_scale_max):
     return np.clip(mean, 1.0, q_scale_max) ** 2
 
 
-def _smooth_batch(model, params, t, z, r_cov, start, length, smoother="manoeuvre", half_window=2):
+def _smooth_batch(model, params, t, z, r_cov, start, length, radar, smoother="manoeuvre", half_window=2):
     """Fixed-interval smoothing of a batch of tracks (see ``smooth_tracks``)."""
     if smoother == "manoeuvre":
         cv = replace(params, model="cv")
-        *_, nis = _forward(model, cv, t, z, r_cov, start, length)
+        *_, nis = _forward(model, cv, t, z, r_cov, start, length, radar)
         q_rows = manoeuvre_q_schedule(nis, start, length, half_window, params.q_scale_max)
-        xf, pf, xp, pp, _ = _forward(model, cv, t, z, r_cov, start, length, q_rows)
+        xf, pf, xp, pp, _ = _forward(model, cv, t, z, r_cov, start, length, radar, q_rows)
     else:
-        xf, pf, xp, pp, _ = _forward(model, params, t, z, r_cov, start, length)
+        xf, pf, xp, pp, _ = _forward(model, params, t, z, r_cov, start, length, radar)
     return _rts(t, xf, pf, xp, pp, start, length)
 
 
@@ -384,22 +388,36 @@ def smooth_tracks(data, config) -> SmoothedTracks:
         new_track = np.r_[True, tid[1:] != tid[:-1]]
         starts = np.flatnonzero(new_track)
         lengths = np.diff(np.r_[starts, n])
+        # measurements and pinned heights per radar (rows of a radar are contiguous)
+        z = np.zeros((n, MEAS_DIM))
+        r_cov = np.zeros((n, MEAS_DIM, MEAS_DIM))
+        height_var = np.zeros(n)
         for k, m in enumerate(models):
             tr = np.flatnonzero(radar[starts] == k)
-            # batches of whole tracks, bounded in plots
-            cum = np.cumsum(lengths[tr])
-            batch = (cum - 1) // SMOOTH_BATCH_PLOTS
-            for b in np.unique(batch):
-                tb = tr[batch == b]
-                lo, hi = starts[tb[0]], starts[tb[-1]] + lengths[tb[-1]]
-                rows = order[lo:hi]
-                z, r_cov = m.measurement(p.range_m[rows], p.azimuth_rad[rows], alt[rows], alt_sigma[rows])
-                st, ln = starts[tb] - lo, lengths[tb]
-                height_var = _pin_pseudo_heights(z, r_cov, alt[rows], t[lo:hi], m.site, params, st, ln)
-                xs, ps = _smooth_batch(m, params, t[lo:hi], z, r_cov, st, ln,
-                                       config.smoother, config.smoother_half_window)
-                enu[lo:hi], vel[lo:hi] = xs[:, :3], xs[:, 3:]
-                cov[lo:hi] = _consider_height(m, xs[:, :3], ps[:, :3, :3], height_var)
+            if len(tr) == 0:
+                continue
+            lo, hi = starts[tr[0]], starts[tr[-1]] + lengths[tr[-1]]
+            rows = order[lo:hi]
+            z[lo:hi], r_cov[lo:hi] = m.measurement(p.range_m[rows], p.azimuth_rad[rows], alt[rows],
+                                                   alt_sigma[rows])
+            height_var[lo:hi] = _pin_pseudo_heights(z[lo:hi], r_cov[lo:hi], alt[rows], t[lo:hi], m.site,
+                                                    params, starts[tr] - lo, lengths[tr])
+        # every radar's tracks in one loop; batches of whole tracks, longest first, bounded in plots
+        multi = MultiRadarModel(data.sites, data.frame, params)
+        by_length = np.argsort(-lengths, kind="stable")
+        batch = (np.cumsum(lengths[by_length]) - 1) // SMOOTH_BATCH_PLOTS
+        for b in np.unique(batch):
+            tb = by_length[batch == b]
+            ln = lengths[tb]
+            st = np.r_[0, np.cumsum(ln)[:-1]]
+            rows = np.repeat(starts[tb] - st, ln) + np.arange(int(ln.sum()))   # batch row -> row
+            xs, ps = _smooth_batch(multi, params, t[rows], z[rows], r_cov[rows], st, ln, radar[rows],
+                                   config.smoother, config.smoother_half_window)
+            enu[rows], vel[rows], cov[rows] = xs[:, :3], xs[:, 3:], ps[:, :3, :3]
+        for k, m in enumerate(models):
+            sel = np.flatnonzero(radar == k)
+            if len(sel):
+                cov[sel] = _consider_height(m, enu[sel], cov[sel], height_var[sel])
     rng, az, h = _polar_and_height(models, radar, enu, data.frame)
     return SmoothedTracks(track_id=tid, radar=radar, aircraft_id=data.aircraft_id[order], time_s=t,
                           enu=enu, cov=cov, range_m=rng, azimuth_rad=az, altitude_m=h, vel=vel,

@@ -7,13 +7,19 @@ and the cross-radar association of the window on demand.
 confirms is only known later, so consumers hold the plots and learn the confirmed tracks
 from ``aircraft_map()``.
 
-``aircraft_map()`` runs the cross-radar association (``crossradar.associate_tracks``) over
-the plots of the window *without* flushing the pending chunk (a flush would process a
-chunk before every radar has reported into it and break batch independence), and labels
-each aircraft by the smallest track id among its tracks. That label is stable while the
-window slides (an aircraft keeps its label as long as its oldest track is in the window,
-and a track joining an aircraft later takes the aircraft's label), unlike the dense
-numbering of ``associate_tracks``.
+``aircraft_map(window_s)`` runs the cross-radar association (``crossradar.associate_tracks``)
+over the plots of the last ``window_s`` seconds *without* flushing the pending chunk (a
+flush would process a chunk before every radar has reported into it and break batch
+independence). A live map is needed every few seconds of wall clock, and associating the
+whole window every time costs O(window) (0.2 s for an hour of the default scenario), so the
+association node passes a recent window and ``StickyLabels`` keeps the labels consistent
+with the earlier maps: a track keeps its aircraft label while the window's grouping agrees
+with it, groups that meet are merged under the older label (also for tracks that have left
+the recent window), and a group that splits off gets a label of its own. A label is a track
+id of the aircraft (its smallest when the aircraft is first seen): stable while the window
+slides, unlike the dense numbering of ``associate_tracks``. With ``window_s`` covering
+everything and one call, the labels are exactly the smallest track id per aircraft of the
+offline chain.
 """
 from __future__ import annotations
 
@@ -29,6 +35,7 @@ class StreamingChain(TrackingChain):
     def __init__(self, sites, config=None, frame=None):
         super().__init__(sites, config, frame)
         self._outbox = []
+        self.labels = StickyLabels()
 
     def _take(self, out):
         super()._take(out)
@@ -45,13 +52,22 @@ class StreamingChain(TrackingChain):
         return (PlotTable.concat([p[0] for p in pieces]), np.concatenate([p[1] for p in pieces]),
                 np.concatenate([p[2] for p in pieces]))
 
-    def window_data(self) -> TrackedData:
-        """The processed plots of the window as TrackedData (unconfirmed -> -1), no flush."""
+    def window_data(self, since: float = -np.inf) -> TrackedData:
+        """The processed plots of the window as TrackedData with their cross-radar aircraft
+        ids (unconfirmed tracks -> -1), no flush. With ``since``: only the tracks that have
+        a plot at or after it, each with all its plots (its whole overlap with the others
+        is the evidence, as in the offline chain)."""
         from radar_bias.core.crossradar import associate_tracks
-        if self._pieces:
-            plots = PlotTable.concat([p[0] for p in self._pieces])
-            tid = np.concatenate([p[1] for p in self._pieces])
-            enu = np.concatenate([p[2] for p in self._pieces])
+        pieces = self._pieces
+        if pieces:
+            plots = PlotTable.concat([p[0] for p in pieces])
+            tid = np.concatenate([p[1] for p in pieces])
+            enu = np.concatenate([p[2] for p in pieces])
+            if np.isfinite(since):
+                recent = np.unique(np.concatenate([p[1] for p in pieces if p[0].time_s[-1] >= since]
+                                                  or [np.zeros(0, np.int64)]))
+                m = np.isin(tid, recent)
+                plots, tid, enu = plots.select(m), tid[m], enu[m]
         else:
             plots, tid, enu = PlotTable.empty(), np.zeros(0, np.int64), np.zeros((0, 3))
         tid = np.where(np.isin(tid, self.tracker.confirmed_ids()), tid, -1)
@@ -60,12 +76,96 @@ class StreamingChain(TrackingChain):
         data.aircraft_id = associate_tracks(data, self.config)
         return data
 
-    def aircraft_map(self):
-        """(track_id, aircraft_label) of every confirmed track in the window; the label is
-        the smallest track id of the aircraft."""
-        data = self.window_data()
+    def aircraft_map(self, window_s: float = np.inf):
+        """(track_id, aircraft_label) of every confirmed track of the chain's window, the
+        grouping decided on the plots of the last ``window_s`` seconds (module docstring)."""
+        data = self.window_data(self._newest - window_s)
         keep = data.track_id >= 0
-        return aircraft_labels(data.track_id[keep], data.aircraft_id[keep])
+        tracks, first = np.unique(data.track_id[keep], return_index=True)
+        self.labels.update(tracks, data.aircraft_id[keep][first], fresh=lambda: int(self.tracker.ids.take(1)[0]))
+        self.labels.keep_only(self.tracker.confirmed_ids())
+        return self.labels.tracks.copy(), self.labels.labels.copy()
+
+
+class StickyLabels:
+    """Aircraft label per track, kept consistent across successive cross-radar groupings
+    of recent windows (module docstring). ``tracks`` sorted, ``labels`` parallel."""
+
+    def __init__(self):
+        self.tracks = np.zeros(0, np.int64)
+        self.labels = np.zeros(0, np.int64)
+
+    def lookup(self, track_id) -> np.ndarray:
+        track_id = np.asarray(track_id, np.int64)
+        if len(self.tracks) == 0:
+            return np.full(len(track_id), -1, np.int64)
+        j = np.clip(np.searchsorted(self.tracks, track_id), 0, len(self.tracks) - 1)
+        return np.where(self.tracks[j] == track_id, self.labels[j], -1)
+
+    def update(self, tracks, group, fresh) -> None:
+        """New grouping ``group`` (any ids) of the distinct ``tracks``; ``fresh()`` returns
+        an id never used as a label (for a group that splits off an older one whose
+        smallest track id is taken)."""
+        tracks = np.asarray(tracks, np.int64)
+        if len(tracks) == 0:
+            return
+        _, gi = np.unique(np.asarray(group, np.int64), return_inverse=True)
+        gi = gi.ravel()
+        n_groups = int(gi.max()) + 1
+        prev = self.lookup(tracks)
+        # 1. a group holding tracks of several older labels merges them (everywhere) into
+        #    the smallest; repeated until no group spans two labels (merges can chain)
+        while True:
+            has = prev >= 0
+            low = np.full(n_groups, np.iinfo(np.int64).max)
+            np.minimum.at(low, gi[has], prev[has])
+            moved = has & (prev != low[gi])
+            if not moved.any():
+                break
+            src, dst = prev[moved], low[gi[moved]]
+            order = np.argsort(src)
+            src, dst = src[order], dst[order]
+            first = np.r_[True, src[1:] != src[:-1]]
+            # several targets for one label: the smallest (next round unifies the rest)
+            src_u = src[first]
+            dst_u = np.minimum.reduceat(dst, np.flatnonzero(first))
+            j = np.clip(np.searchsorted(src_u, self.labels), 0, len(src_u) - 1)
+            hit = src_u[j] == self.labels
+            self.labels = np.where(hit, dst_u[j], self.labels)
+            j = np.clip(np.searchsorted(src_u, prev), 0, len(src_u) - 1)
+            prev = np.where((prev >= 0) & (src_u[j] == prev), dst_u[j], prev)
+        # 2. per group: its older label (at most one now), or none
+        has = prev >= 0
+        old = np.full(n_groups, -1, np.int64)
+        old[gi[has]] = prev[has]
+        support = np.bincount(gi[has], minlength=n_groups)
+        min_member = np.full(n_groups, np.iinfo(np.int64).max)
+        np.minimum.at(min_member, gi, tracks)
+        label = old.copy()
+        # a label claimed by several groups (a split): the group with the most of its
+        # tracks keeps it (then the one with the smallest track), the others start anew
+        claimed = np.flatnonzero(old >= 0)
+        order = claimed[np.lexsort((min_member[claimed], -support[claimed], old[claimed]))]
+        if len(order):
+            dup = np.r_[False, old[order][1:] == old[order][:-1]]
+            label[order[dup]] = -1
+        in_use = set(self.labels[~np.isin(self.tracks, tracks)].tolist()) | set(label[label >= 0].tolist())
+        for g in np.flatnonzero(label < 0):          # per new aircraft (not per plot)
+            cand = int(min_member[g])
+            if cand in in_use:
+                cand = fresh()
+            label[g] = cand
+            in_use.add(cand)
+        # 3. write: the window's tracks take their group's label; the others keep theirs
+        all_tracks = np.union1d(self.tracks, tracks)
+        all_labels = np.full(len(all_tracks), -1, np.int64)
+        all_labels[np.searchsorted(all_tracks, self.tracks)] = self.labels
+        all_labels[np.searchsorted(all_tracks, tracks)] = label[gi]
+        self.tracks, self.labels = all_tracks, all_labels
+
+    def keep_only(self, tracks) -> None:
+        keep = np.isin(self.tracks, tracks)
+        self.tracks, self.labels = self.tracks[keep], self.labels[keep]
 
 
 def aircraft_labels(track_id, aircraft_id):

@@ -387,10 +387,12 @@ def update(x, p, nu, h, r_cov, s_inv=None):
     return xu, pu, d2
 
 
-def update_iterated(x, p, z, r_cov, measure, iterations: int = 4, tol_m: float = 0.05):
+def update_iterated(x, p, z, r_cov, measure, iterations: int = 4, tol_m: float = 0.05, radar=None):
     """Batched iterated EKF update (see the module docstring). ``measure(pos)`` returns
-    (z_pred (n, 3), H (n, 3, 6)) at positions (n, 3). Returns (x_post, P_post, nis), the
-    NIS of the innovation at the prior (the one an EKF would gate on).
+    (z_pred (n, 3), H (n, 3, 6)) at positions (n, 3); with ``radar`` (n,) given it is
+    called as ``measure(pos, radar)`` (``MultiRadarModel.predict_measurement``: rows of
+    several radars). Returns (x_post, P_post, nis), the NIS of the innovation at the prior
+    (the one an EKF would gate on).
 
     Each iteration is ``update`` linearised at the iterate x_i: the innovation it is given
     is z - h(x_i) - H_i (x^- - x_i), so the first iteration is the plain EKF update. The
@@ -398,7 +400,7 @@ def update_iterated(x, p, z, r_cov, measure, iterations: int = 4, tol_m: float =
     d^2 > ``tol_m`` r iterate (near the antenna, or after a large correction), and a row
     stops once its step is below ``tol_m``.
     """
-    zp, h = measure(x[:, :3])
+    zp, h = measure(x[:, :3]) if radar is None else measure(x[:, :3], radar)
     nu0 = innovation(z, zp)
     xi, pu, nis = update(x, p, nu0, h, r_cov)
     d2 = np.sum((xi[:, :3] - x[:, :3]) ** 2, axis=1)
@@ -406,7 +408,7 @@ def update_iterated(x, p, z, r_cov, measure, iterations: int = 4, tol_m: float =
     for _ in range(iterations - 1):
         if len(active) == 0:
             break
-        zp, h = measure(xi[active, :3])
+        zp, h = measure(xi[active, :3]) if radar is None else measure(xi[active, :3], radar[active])
         nu = innovation(z[active], zp) - (h[:, :, :3] @ (x[active, :3] - xi[active, :3])[:, :, None])[:, :, 0]
         xn, pn, _ = update(x[active], p[active], nu, h, r_cov[active])
         step = np.max(np.abs(xn[:, :3] - xi[active, :3]), axis=1)

@@ -7,8 +7,11 @@ core ``StreamingChain`` (core/stream.py). Publishes
 
 * ``/tracks/plots`` (TrackPlots): every processed plot with its per-radar track id and
   filtered position, as soon as its chunk is complete;
-* ``/tracks/aircraft`` (TrackAircraft, latched): every ``cross_radar_period_s`` the
-  cross-radar association of the window (confirmed track -> aircraft label).
+* ``/tracks/aircraft`` (TrackAircraft, latched): the cross-radar map (confirmed track ->
+  aircraft label), after every ``cross_radar_data_period_s`` of data time and at least every
+  ``cross_radar_period_s`` of wall clock while plots come in. Each map re-associates the
+  tracks with a plot in the last ``cross_radar_window_s`` (core.stream.StickyLabels keeps
+  the labels of the earlier maps), so its cost does not grow with the hour-long window.
 
 A PlotBatch callback only checks and queues the batch (``core.intake.PlotIntake``: unequal
 lengths, unknown radar, duplicates, time going backwards); the queue goes through the chain
@@ -42,8 +45,8 @@ from radar_bias.nodes.params import (TRACKING_DOC, TRACKING_READ_ONLY, Parameter
 from radar_bias.nodes.runtime import EndOfStream, spin_node
 from radar_bias_msgs.msg import PlotBatch, RadarSiteArray, TrackAircraft, TrackPlots
 
-NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "silence_scans",
-               "diagnostics_period_s", "reorder_hold_s")
+NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "cross_radar_data_period_s",
+               "cross_radar_window_s", "silence_scans", "diagnostics_period_s", "reorder_hold_s")
 
 
 def batch_columns(view: PlotBatchView) -> dict:
@@ -82,8 +85,8 @@ def sites_from_strings(items) -> list[RadarSite]:
 def check_node_params(v: dict) -> None:
     if not v["max_batch_plots"] >= 1:
         raise ValueError("max_batch_plots must be >= 1")
-    for k in ("max_delay_s", "cross_radar_period_s", "silence_scans", "diagnostics_period_s",
-              "reorder_hold_s"):
+    for k in ("max_delay_s", "cross_radar_period_s", "cross_radar_data_period_s", "cross_radar_window_s",
+              "silence_scans", "diagnostics_period_s", "reorder_hold_s"):
         if not (np.isfinite(v[k]) and v[k] > 0):
             raise ValueError(f"{k} must be finite and > 0")
 
@@ -100,8 +103,15 @@ class Association(Node):
         p["max_delay_s"] = declare(self, "max_delay_s", 0.2, "longest a queued plot waits [s, wall]",
                                    value_range=(1e-3, 60.0))
         p["cross_radar_period_s"] = declare(self, "cross_radar_period_s", 5.0,
-                                            "period of the cross-radar association [s, wall]",
+                                            "longest wall-clock time between cross-radar maps "
+                                            "while plots come in [s, wall]",
                                             value_range=(0.01, 3600.0))
+        p["cross_radar_data_period_s"] = declare(self, "cross_radar_data_period_s", 300.0,
+                                                 "a cross-radar map after this much data time [s]",
+                                                 value_range=(1.0, 86400.0))
+        p["cross_radar_window_s"] = declare(self, "cross_radar_window_s", 600.0,
+                                            "tracks with a plot this recent are re-associated "
+                                            "by each map [s, data time]", value_range=(10.0, 1e6))
         p["silence_scans"] = declare(self, "silence_scans", 3.0,
                                      "a radar is silent after this many scan periods without a batch",
                                      value_range=(1.0, 1000.0))
@@ -124,6 +134,7 @@ class Association(Node):
         self.plots_in = 0
         self.published = {qos.TRACK_PLOTS_TOPIC: 0, qos.TRACK_AIRCRAFT_TOPIC: 0}
         self.process_seconds = 0.0
+        self.cross_seconds = 0.0
         self.diag = Diagnostics(self, p["diagnostics_period_s"], self._status,
                                 rate_keys=("batches", "plots", "tracked_plots"))
         self.tracks_pub = self.create_publisher(TrackPlots, qos.TRACK_PLOTS_TOPIC, qos.STREAM)
@@ -138,7 +149,9 @@ class Association(Node):
         if p["sites"]:
             self._start(sites_from_strings(p["sites"]), "parameter sites")
         self.flush_timer = self.create_timer(p["max_delay_s"], self.on_flush_timer)
-        self.cross_timer = self.create_timer(p["cross_radar_period_s"], self.publish_aircraft)
+        self.map_wall = time.monotonic()
+        self.map_data = -np.inf              # newest plot time of the last map
+        self.cross_timer = self.create_timer(p["cross_radar_period_s"], self.on_cross_timer)
 
     # -- parameters
     def _check(self, v):
@@ -160,7 +173,7 @@ class Association(Node):
             self.flush_timer = self.create_timer(v["max_delay_s"], self.on_flush_timer)
         if "cross_radar_period_s" in changed:
             self.cross_timer.cancel()
-            self.cross_timer = self.create_timer(v["cross_radar_period_s"], self.publish_aircraft)
+            self.cross_timer = self.create_timer(v["cross_radar_period_s"], self.on_cross_timer)
         if "diagnostics_period_s" in changed:
             self.diag.set_period(v["diagnostics_period_s"])
         if self.intake is not None:
@@ -283,11 +296,16 @@ class Association(Node):
         if flush:
             self.chain.flush()
         plots, tid, enu = self.chain.take_new()
+        self._publish_plots(plots, tid, enu)
+        self.process_seconds += time.perf_counter() - t0
+        if not flush and self.chain._newest - self.map_data >= self.p["cross_radar_data_period_s"]:
+            self.publish_aircraft()
+
+    def _publish_plots(self, plots, tid, enu):
         step = 1000
         for a in range(0, len(plots), step):    # bounded messages (~90 kB; large samples stall in DDS)
             sl = slice(a, a + step)
             self.publish_tracks(plots.select(sl), tid[sl], enu[sl])
-        self.process_seconds += time.perf_counter() - t0
 
     def publish_tracks(self, plots, tid, enu):
         msg = TrackPlots()
@@ -303,11 +321,20 @@ class Association(Node):
         self.published[qos.TRACK_PLOTS_TOPIC] += 1
         self.diag.count("tracked_plots", len(plots))
 
-    def publish_aircraft(self):
+    def on_cross_timer(self):
+        """A map at least every cross_radar_period_s of wall clock while data advance."""
+        if self.chain is not None and self.chain._newest > self.map_data and \
+                time.monotonic() - self.map_wall >= 0.5 * self.p["cross_radar_period_s"]:
+            self.publish_aircraft()
+
+    def publish_aircraft(self, final=False):
         if self.chain is None:
             return
         t0 = time.perf_counter()
-        tracks, labels = self.chain.aircraft_map()
+        self.map_wall, self.map_data = time.monotonic(), self.chain._newest
+        # the final map re-associates the whole window: the offline chain's grouping
+        window = np.inf if final else self.p["cross_radar_window_s"]
+        tracks, labels = self.chain.aircraft_map(window)
         msg = TrackAircraft()
         # stamp: the newest plot (data time) the map covers
         convert.stamp_from_s(msg.header.stamp, max(self.chain._newest, 0.0))
@@ -317,7 +344,7 @@ class Association(Node):
         msg.aircraft_id = convert._to_array(labels, "q")
         self.aircraft_pub.publish(msg)
         self.published[qos.TRACK_AIRCRAFT_TOPIC] += 1
-        self.cross_seconds = time.perf_counter() - t0
+        self.cross_seconds += time.perf_counter() - t0
 
     # -- end of stream
     def _check_end(self):
@@ -326,9 +353,10 @@ class Association(Node):
         topics = {qos.plots_topic(r) for r in self.radar_ids}
         if self.end.ready("replay", self.received, topics):
             self.process(flush=True)
-            self.publish_aircraft()
+            self.publish_aircraft(final=True)
             self.end.send(dict(self.published), cpu_s=time.process_time(),
-                          stream_cpu_s=time.process_time() - (self.cpu_at_first or 0.0), chain_s=self.process_seconds)
+                          stream_cpu_s=time.process_time() - (self.cpu_at_first or 0.0), chain_s=self.process_seconds,
+                          cross_radar_s=self.cross_seconds)
             self.diag.publish()       # final counters, before the recorder stops
 
     def rejected_counts(self) -> dict:
