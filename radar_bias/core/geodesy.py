@@ -232,7 +232,12 @@ class SiteGeometry:
             slope = np.sum(dp_del * normal, axis=-1)
             with np.errstate(invalid="ignore", divide="ignore"):
                 step = (hh - h) / slope
-            el = np.clip(el - np.where(np.isfinite(step), step, 0.0), -np.pi / 2, np.pi / 2)
+            step = np.where(np.isfinite(step), step, 0.0)
+            el = np.clip(el - step, -np.pi / 2, np.pi / 2)
+            # Newton converges quadratically from the spherical start: two steps reach
+            # 1e-12 rad (um at 400 km) almost everywhere, so stop once every step is that small
+            if not np.any(np.abs(step) > 1e-12):
+                break
         # verify: points that did not reach the height are unsolvable
         _, _, hh = ecef_to_geodetic(self.polar_to_ecef(r, az, el))
         bad |= np.abs(hh - h) > 1e-3
