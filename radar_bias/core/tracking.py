@@ -367,8 +367,13 @@ def innovation_stats(p, h, r_cov, nu):
 def update(x, p, nu, h, r_cov, s_inv=None):
     """Batched EKF update. Returns (x_post, P_post, nis).
 
-    K = P H' S^-1 ;  x+ = x + K nu ;  P+ = (I - K H) P (I - K H)' + K R K'  (Joseph form).
-    H acts on the position only; ``s_inv`` may be passed when S^-1 is already known.
+    K = P H' S^-1 ;  x+ = x + K nu ;  P+ = P - K (P H')'  (then symmetrised).
+
+    H acts on the position only; ``s_inv`` may be passed when S^-1 is already known. With
+    the optimal gain the Joseph form (I - K H) P (I - K H)' + K R K' equals P - K S K' =
+    P - K (P H')' exactly; the short form is one (6x3)(3x6) product per row instead of five
+    6x6 ones, and the explicit symmetrisation keeps it as well conditioned here (the tests
+    compare with filterpy's Joseph-form EKF).
     """
     hp = h[:, :, :3]
     pht = p[:, :, :3] @ np.swapaxes(hp, 1, 2)                  # P H'  (n, 6, 3)
@@ -376,10 +381,7 @@ def update(x, p, nu, h, r_cov, s_inv=None):
         s_inv, _ = inv3(hp @ pht[:, :3, :] + r_cov)
     k = pht @ s_inv
     xu = x + (k @ nu[:, :, None])[:, :, 0]
-    ikh = np.broadcast_to(np.eye(STATE_DIM), p.shape).copy()
-    ikh[:, :, :3] -= k @ hp
-    kt = np.swapaxes(k, 1, 2)
-    pu = ikh @ p @ np.swapaxes(ikh, 1, 2) + k @ r_cov @ kt
+    pu = p - k @ np.swapaxes(pht, 1, 2)
     # exact symmetry: the block-form prediction reads only the upper blocks, so rounding
     # asymmetry would otherwise accumulate over hundreds of scans
     pu = 0.5 * (pu + np.swapaxes(pu, 1, 2))
