@@ -36,6 +36,7 @@ from radar_bias.core.model import PlotTable
 
 BATCH_COLUMNS = ("time_s", "range_m", "azimuth_rad", "altitude_m", "target_address", "track_number")
 INTAKE_REASONS = ("unequal_lengths", "unknown_radar", "duplicate_batch", "time_backwards")
+_all, _ge = np.logical_and.reduce, np.greater_equal     # ndarray.all() adds a Python wrapper
 
 
 class PlotIntake:
@@ -63,17 +64,20 @@ class PlotIntake:
         self.last_rejected = {reason: int(n)}
         return None
 
-    def accept(self, radar_id: str, columns: dict, now: float | None = None):
+    def accept(self, radar_id: str, columns: dict, now: float | None = None, n: int | None = None):
         """Check one batch. Returns the good plots as a dict of BATCH_COLUMNS arrays (possibly
         empty), or None if the whole batch is rejected; ``last_rejected`` holds this
         batch's rejections by reason and ``last_top`` the newest finite time of the good
-        plots (-inf if none). A few scalar numpy calls per batch, nothing per plot."""
+        plots (-inf if none). ``n``: the common length of the columns when the caller has
+        already checked that they agree (core.cdr ``PlotBatchView.n``), which skips that
+        check. A few scalar numpy calls per batch, nothing per plot."""
         self.last_rejected = {}
         self.last_top = -np.inf
-        lengths = {len(columns[c]) for c in BATCH_COLUMNS}
-        if len(lengths) != 1:
-            return self._reject("unequal_lengths", max(lengths))
-        n = lengths.pop()
+        if n is None:
+            lengths = {len(columns[c]) for c in BATCH_COLUMNS}
+            if len(lengths) != 1:
+                return self._reject("unequal_lengths", max(lengths))
+            n = lengths.pop()
         i = self.index.get(radar_id)
         if i is None:
             return self._reject("unknown_radar", n)
@@ -89,13 +93,14 @@ class PlotIntake:
         h = hashlib.blake2b(t if t.flags.c_contiguous else t.tobytes(), digest_size=16)
         h.update(r if r.flags.c_contiguous else r.tobytes())
         digest = h.digest()
-        if digest in self.history[i]:
+        history = self.history[i]
+        if digest in history:
             return self._reject("duplicate_batch", n)
-        self.history[i].append(digest)
+        history.append(digest)
         if n > 1:
-            in_order = bool((t[1:] >= t[:-1]).all())     # False if any NaN
+            in_order = _all(_ge(t[1:], t[:-1]))        # False if any NaN
         else:
-            in_order = bool(t[0] == t[0])
+            in_order = t[0] == t[0]
         if in_order:
             return self._accept_in_order(i, radar_id, cols, t)
         if n > 1:
@@ -131,26 +136,32 @@ class PlotIntake:
     def _accept_in_order(self, i, radar_id, cols, t):
         """The common case of ``accept``: times sorted, none NaN, so the first and last plots
         are the oldest and newest and the backwards plots (if any) are a prefix."""
-        limit = self.newest[i] - self.backwards_tolerance_s
-        if t[0] < limit:
+        newest = self.newest[i]
+        first = t[0]
+        limit = newest - self.backwards_tolerance_s
+        if first < limit:
             nb = int(np.searchsorted(t, limit, side="left"))      # plots with t < limit
             self.counts["time_backwards"] += nb
             self.last_rejected = {"time_backwards": nb}
             cols = {c: v[nb:] for c, v in cols.items()}
             t = cols["time_s"]
-        self.last_top = -np.inf
-        if len(t):
-            self._note_gap(i, radar_id, t[0])
-            top = t[-1]
-            self.last_top = top
-            if top > self.newest[i]:
-                self.newest[i] = top
+            if not len(t):
+                return cols
+            first = t[0]
+        # _note_gap inlined (this path runs for nearly every batch); -inf < x < inf: isfinite
+        if -np.inf < newest < np.inf and first - newest > self.silence_scans * self.sites[i].scan_period_s:
+            self.gaps.append((radar_id, float(newest), float(first)))
+        top = t[-1]
+        self.last_top = top
+        if top > newest:
+            self.newest[i] = top
         self.plots[i] += len(t)
         return cols
 
     def _note_gap(self, i, radar_id, first):
-        scan = self.sites[i].scan_period_s
-        if np.isfinite(self.newest[i]) and first - self.newest[i] > self.silence_scans * scan:
+        newest = self.newest[i]
+        # -inf < newest < inf: np.isfinite without a ufunc call on a scalar
+        if -np.inf < newest < np.inf and first - newest > self.silence_scans * self.sites[i].scan_period_s:
             # the radar was silent (in its own data time) and is back
             self.gaps.append((radar_id, float(self.newest[i]), float(first)))
 

@@ -52,22 +52,15 @@ NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "cross_
 def batch_columns(view: PlotBatchView) -> dict:
     """The six columns of a PlotBatch view, in two numpy views instead of six.
 
-    In CDR, consecutive float64 sequences of the same length n > 0 lie 8 n + 8 bytes apart
-    (n values, then the next uint32 count padded to 8) and the two uint32 sequences 4 n + 4
-    apart, so each group is one strided (rows, n) array; anything else (unequal lengths,
-    empty batch) goes through ``view.columns()``."""
-    o, lengths = view.offsets, view.lengths
-    n = lengths["time_s"]
-    step_f, step_u = 8 * n + 8, 4 * n + 4
-    if n and all(v == n for v in lengths.values()) and \
-            o["range_m"] - o["time_s"] == step_f and o["azimuth_rad"] - o["range_m"] == step_f and \
-            o["altitude_m"] - o["azimuth_rad"] == step_f and \
-            o["track_number"] - o["target_address"] == step_u:
-        f = np.ndarray((4, n), np.float64, view.raw, o["time_s"], (step_f, 8))
-        u = np.ndarray((2, n), np.uint32, view.raw, o["target_address"], (step_u, 4))
-        return {"time_s": f[0], "range_m": f[1], "azimuth_rad": f[2], "altitude_m": f[3],
-                "target_address": u[0], "track_number": u[1]}
-    return view.columns()
+    When the six arrays share one length (``view.n``), CDR puts the four float64 ones
+    8 n + 8 bytes apart and the two uint32 ones 4 n + 4 apart, so each group is one strided
+    (rows, n) view (``view.floats()``, ``view.uints()``; core.cdr) and its rows are the
+    columns; unequal lengths go through ``view.columns()`` (the lengths as sent)."""
+    if view.n is None:
+        return view.columns()
+    f, u = view.floats(), view.uints()
+    return {"time_s": f[0], "range_m": f[1], "azimuth_rad": f[2], "altitude_m": f[3],
+            "target_address": u[0], "track_number": u[1]}
 
 
 def sites_from_strings(items) -> list[RadarSite]:
@@ -209,11 +202,15 @@ class Association(Node):
 
     # -- plots
     def on_plots(self, raw, topic):
-        """One serialized PlotBatch (core.cdr views, no message object)."""
+        """One serialized PlotBatch (core.cdr views, no message object). A batch holds ~5
+        plots, so the Python calls are the cost: the counters are bumped in place and
+        ``PlotIntake.accept`` is told the common length the parse already checked."""
         if self.cpu_at_first is None:           # CPU of the stream, start-up excluded
             self.cpu_at_first = time.process_time()
-        self.received[topic] = self.received.get(topic, 0) + 1
-        self.diag.count("batches")
+        received = self.received
+        received[topic] = received.get(topic, 0) + 1
+        counters = self.diag.counters           # Diagnostics.count without the call
+        counters["batches"] = counters.get("batches", 0) + 1
         try:
             view = PlotBatchView(raw)
         except ValueError as exc:
@@ -222,29 +219,31 @@ class Association(Node):
             return
         cols = batch_columns(view)
         rid = topic.split("/")[2]
-        self.diag.count("plots", len(cols["time_s"]))
+        counters["plots"] = counters.get("plots", 0) + len(cols["time_s"])
+        intake = self.intake
         if view.radar_id != rid:
             n = max(len(c) for c in cols.values())
-            self.intake.counts["unknown_radar"] += n
+            intake.counts["unknown_radar"] += n
             self.get_logger().error(f"{topic}: batch carries radar_id {view.radar_id!r}; rejected")
             return
-        n_gaps = len(self.intake.gaps)
+        n_gaps = len(intake.gaps)
         now = time.monotonic()
-        cols = self.intake.accept(rid, cols, now=now)
-        if len(self.intake.gaps) > n_gaps:
-            _, before, after = self.intake.gaps[-1]
+        cols = intake.accept(rid, cols, now=now, n=view.n)
+        if len(intake.gaps) > n_gaps:
+            _, before, after = intake.gaps[-1]
             self.diag.count("silence_events")
             self.get_logger().warning(
                 f"radar {rid} silent for {after - before:.1f} s of data time "
-                f"({(after - before) / self.intake.sites[self.intake.index[rid]].scan_period_s:.1f} scans), "
+                f"({(after - before) / intake.sites[intake.index[rid]].scan_period_s:.1f} scans), "
                 "now back")
-        if self.intake.last_rejected:
-            self.get_logger().error(f"{topic}: rejected {self.intake.last_rejected}")
+        if intake.last_rejected:
+            self.get_logger().error(f"{topic}: rejected {intake.last_rejected}")
         if cols is not None and len(cols["time_s"]):
-            self.buffer.push(self.intake.index[rid], cols, now, top=self.intake.last_top)
+            buffer = self.buffer
+            buffer.push(intake.index[rid], cols, now, top=intake.last_top)
             if self.pending_since is None:
                 self.pending_since = now
-            if self.buffer.pending - self.held_after_pop >= self.p["max_batch_plots"]:
+            if buffer.pending - self.held_after_pop >= self.p["max_batch_plots"]:
                 self.process()
 
     def on_progress(self, msg):

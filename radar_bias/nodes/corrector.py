@@ -12,7 +12,8 @@ corrected bytes are the incoming bytes with three columns rewritten). A radar wi
 (``model.validate_plots``: NaN, negative or absurd range, azimuth outside [0, 2 pi), ...)
 are left out of the corrected batch and counted by reason; a batch with arrays of unequal
 length or a radar id that disagrees with its topic is dropped whole and counted. The work
-per batch is a handful of numpy operations (O(1) Python per message).
+per batch is a handful of numpy operations (O(1) Python per message; ``on_plots`` says
+which ones and why).
 """
 from __future__ import annotations
 
@@ -48,7 +49,7 @@ class Corrector(Node):
         self.guard = ParameterGuard(self, self._check, self._apply)
         self.biases = {}
         self.method = ""
-        self.pubs, self.subs = {}, {}
+        self.pubs, self.subs, self.out_topics = {}, {}, {}
         self.received, self.published = {}, {}
         self.rejected = dict.fromkeys(REJECT_REASONS + ("unequal_lengths", "radar_id_mismatch", "malformed"), 0)
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
@@ -85,6 +86,7 @@ class Corrector(Node):
                 PlotBatch, topic, lambda m, r=rid, t=topic: self.on_plots(m, r, t), qos.STREAM, raw=True)
             self.received[topic] = 0
             self.published[qos.corrected_topic(rid)] = 0
+            self.out_topics[rid] = qos.corrected_topic(rid)
 
     def on_estimates(self, msg):
         new = {b.radar_id: b for b in convert.estimates_from_msg(msg) if b.valid}
@@ -93,44 +95,52 @@ class Corrector(Node):
         self.diag.count("estimate_updates")
 
     def on_plots(self, raw, rid, topic):
-        """One serialized PlotBatch in, one out (core.cdr: no message objects on the fast path)."""
+        """One serialized PlotBatch in, one out (core.cdr: no message objects on the fast path).
+
+        A batch holds ~5 plots, so the cost is the number of Python and numpy calls, not the
+        data: the four float64 arrays are read as one strided (4, n) view, the checks are
+        two row-wise min/max reductions (``_all_valid``) with the per-reason counting of
+        ``validate_plots`` only when they fail, and the corrected rows are written straight
+        into one copy of the incoming bytes."""
         if self.cpu_at_first is None:           # CPU of the stream, start-up excluded
             self.cpu_at_first = time.process_time()
         self.received[topic] += 1
-        self.diag.count("batches")
+        counters = self.diag.counters           # Diagnostics.count without the call
+        counters["batches"] = counters.get("batches", 0) + 1
         try:
             view = PlotBatchView(raw)
         except ValueError as exc:
             self.rejected["malformed"] += 1
             self.get_logger().error(f"{topic}: {exc}; batch dropped")
             return
-        if not view.equal_lengths():
+        n = view.n
+        if n is None:
             self.rejected["unequal_lengths"] += max(view.lengths.values())
             self.get_logger().error(f"{topic}: arrays of unequal length; batch dropped")
             return
         if view.radar_id != rid:
-            self.rejected["radar_id_mismatch"] += view.lengths["time_s"]
+            self.rejected["radar_id_mismatch"] += n
             self.get_logger().error(f"{topic}: radar_id {view.radar_id!r}; batch dropped")
             return
-        cols = view.columns()
-        self.diag.count("plots", view.lengths["time_s"])
-        t, r, az, h = cols["time_s"], cols["range_m"], cols["azimuth_rad"], cols["altitude_m"]
-        # fast path: one combined test (NaN fails every comparison); counts only when it fails
-        ok = bool(np.all((np.abs(t) < np.inf) & (r >= 0) & (r <= self.p["max_range_m"])
-                         & (az >= 0) & (az < TWO_PI) & ~((h < -1000.0) | (h > 30000.0) | np.isinf(h))))
+        counters["plots"] = counters.get("plots", 0) + n
+        f = view.floats()                       # rows: time_s, range_m, azimuth_rad, altitude_m
         b = self.biases.get(rid)
         if b is None:
-            self.diag.count("uncorrected_plots", len(t))
-        if ok:
+            counters["uncorrected_plots"] = counters.get("uncorrected_plots", 0) + n
+        if n == 0 or _all_valid(f, self.p["max_range_m"]):
             out = raw
             if b is not None:
-                r, az, t = b.correct(r, az, t)
-                out = view.with_columns(range_m=r, azimuth_rad=az, time_s=t)
+                copy, rows = view.float_copy()
+                rows[1], rows[2], rows[0] = b.correct(f[1], f[2], f[0])
+                out = bytes(copy)
         else:
+            t, r, az, h = f
             good, counts = validate_plots(t, r, az, h, self.p["max_range_m"])
             for k, c in counts.items():
                 self.rejected[k] += c
-            cols = {k: v[good] for k, v in cols.items()}
+            u = view.uints()
+            cols = {"time_s": t[good], "range_m": r[good], "azimuth_rad": az[good],
+                    "altitude_m": h[good], "target_address": u[0][good], "track_number": u[1][good]}
             if b is not None:
                 cols["range_m"], cols["azimuth_rad"], cols["time_s"] = b.correct(
                     cols["range_m"], cols["azimuth_rad"], cols["time_s"])
@@ -139,7 +149,7 @@ class Corrector(Node):
             msg.header.frame_id = view.frame_id
             out = serialize_message(msg)
         self.pubs[rid].publish(out)
-        self.published[qos.corrected_topic(rid)] += 1
+        self.published[self.out_topics[rid]] += 1
 
     def _check_end(self):
         if not self.end.sent and self.subs and self.end.ready("replay", self.received, set(self.received)):
@@ -157,6 +167,30 @@ class Corrector(Node):
         if total:
             return WARN, f"{total} plots rejected", extra
         return OK, f"correcting {len(self.biases)} of {len(self.subs)} radars", extra
+
+
+_min, _max = np.minimum.reduce, np.maximum.reduce
+_fmin, _fmax = np.fmin.reduce, np.fmax.reduce
+
+
+def _all_valid(f, max_range_m) -> bool:
+    """Whether every plot of the (4, n > 0) float rows passes ``model.validate_plots``, from
+    each row's min and max: finite time, 0 <= range <= max_range_m, 0 <= azimuth < 2 pi
+    (a NaN makes min and max NaN, which fails every comparison) and altitude NaN or within
+    [-1 km, 30 km] (NaN-ignoring fmin/fmax, only when the altitudes hold a NaN). Four
+    reductions instead of a dozen elementwise operations."""
+    t_lo, r_lo, a_lo, h_lo = _min(f, 1).tolist()
+    t_hi, r_hi, a_hi, h_hi = _max(f, 1).tolist()
+    if not (t_lo > -_INF and t_hi < _INF and r_lo >= 0.0 and r_hi <= max_range_m
+            and a_lo >= 0.0 and a_hi < TWO_PI):
+        return False
+    if h_lo >= -1000.0 and h_hi <= 30000.0:
+        return True
+    h = f[3]                                    # a NaN (no altitude) or out of bounds
+    return not (_fmin(h) < -1000.0 or _fmax(h) > 30000.0)
+
+
+_INF = float("inf")
 
 
 def main(args=None):
