@@ -10,7 +10,8 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.actions import (DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler,
+                            SetEnvironmentVariable)
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
@@ -26,7 +27,10 @@ def generate_launch_description():
         DeclareLaunchArgument("rate", default_value="1.0", description="replay rate, 0 = fastest"),
         DeclareLaunchArgument("params", default_value=os.path.join(share, "config", "pipeline.yaml")),
     ]
-    return LaunchDescription(args + [OpaqueFunction(function=_nodes)])
+    # 50 ms reliable-writer heartbeats (see config/fastdds.xml), unless the caller set a profile
+    profile = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", os.path.join(share, "config", "fastdds.xml"))
+    return LaunchDescription(args + [SetEnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE", profile),
+                                     OpaqueFunction(function=_nodes)])
 
 
 def _nodes(context):

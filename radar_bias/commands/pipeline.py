@@ -20,7 +20,9 @@ and exit code, and everything else is stopped; Ctrl-C stops every node. Node log
 
 Environment: each run uses its own ``ROS_DOMAIN_ID`` unless the caller set one, and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, so that runs on one machine do
-not hear each other or the network.
+not hear each other or the network; ``FASTRTPS_DEFAULT_PROFILES_FILE`` defaults to
+``config/fastdds.xml`` (reliable writers heartbeat every 50 ms, so that a sample a busy
+node missed is repaired at once and not after Fast DDS's default 3 s).
 
 Running nodes on different machines. The nodes talk over DDS only (topics, parameters
 and end markers), so any node can run on another host:
@@ -70,15 +72,20 @@ def add_parser(subparsers):
     return p
 
 
-def default_params() -> str | None:
-    here = Path(__file__).resolve().parents[2] / "config" / "pipeline.yaml"
+def package_config(name: str) -> str | None:
+    """A file of the package's config/: the source tree's, else an installed share/."""
+    here = Path(__file__).resolve().parents[2] / "config" / name
     if here.is_file():
         return str(here)
     for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        cand = Path(prefix) / "share" / "radar_bias" / "config" / "pipeline.yaml"
+        cand = Path(prefix) / "share" / "radar_bias" / "config" / name
         if prefix and cand.is_file():
             return str(cand)
     return None
+
+
+def default_params() -> str | None:
+    return package_config("pipeline.yaml")
 
 
 def pipeline_env(base=None) -> dict:
@@ -87,6 +94,11 @@ def pipeline_env(base=None) -> dict:
         # 1..101 are valid on every OS; keep clear of 0 (everyone's default)
         env["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 101))
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # 50 ms reliable-writer heartbeats (config/fastdds.xml): a sample a busy reader missed
+    # is repaired within 50 ms instead of Fast DDS's default 3 s
+    profile = package_config("fastdds.xml")
+    if profile:
+        env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", profile)
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

@@ -132,7 +132,7 @@ class Association(Node):
                                 rate_keys=("batches", "plots", "tracked_plots"))
         self.tracks_pub = self.create_publisher(TrackPlots, qos.TRACK_PLOTS_TOPIC, qos.STREAM)
         self.aircraft_pub = self.create_publisher(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, qos.LATCHED)
-        self.end = EndOfStream(self, "association")
+        self.end = EndOfStream(self, "association", on_marker=self._check_end)
         self.subs = {}
         self.silent = set()
         self.announced = {}
@@ -245,6 +245,8 @@ class Association(Node):
                 self.pending_since = now
             if buffer.pending - self.held_after_pop >= self.p["max_batch_plots"]:
                 self.process()
+        if "replay" in self.end.markers and not self.end.sent:   # the last batches: finish now
+            self._check_end()
 
     def on_progress(self, msg):
         import json

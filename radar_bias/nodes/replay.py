@@ -199,15 +199,18 @@ class Replay(Node):
                 self._progress()
                 self.state = "done"
                 self.seconds = time.monotonic() - self.t0_wall
-                from rclpy.duration import Duration
-                for p in self.pubs.values():   # reliable delivery of the tail before the marker
-                    p.wait_for_all_acked(Duration(seconds=5.0))
+                # the marker goes out at once: consumers wait for the counts it announces, so
+                # it may overtake the tail (waiting for acknowledgements here would cost up to
+                # a heartbeat period, ~3 s, before every consumer could finish)
                 self.end.send(dict(self.counts), seconds=self.seconds)
                 self.get_logger().info(f"replay done: {sum(self.counts.values())} messages in "
                                        f"{self.seconds:.2f} s")
                 self.t_done = time.monotonic()
             return
         if self.state == "done" and self.p["exit_when_done"] and time.monotonic() - self.t_done > 1.0:
+            from rclpy.duration import Duration
+            for p in self.pubs.values():   # reliable delivery of the tail before the process ends
+                p.wait_for_all_acked(Duration(seconds=5.0))
             self.done = True
 
     def _status(self):

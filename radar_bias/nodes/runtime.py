@@ -63,10 +63,11 @@ class EndOfStream:
     marker of ``stage`` has come and ``received`` (a {topic: count} dict) covers it.
     """
 
-    def __init__(self, node, stage: str):
+    def __init__(self, node, stage: str, on_marker=None):
         from std_msgs.msg import String
         from radar_bias.nodes import qos
         self.node, self.stage, self._string = node, stage, String
+        self.on_marker = on_marker       # called after each marker (finish without a timer's delay)
         self.markers: dict[str, dict] = {}
         self.pub = node.create_publisher(String, qos.END_TOPIC, qos.END_MARKERS)
         self.sub = node.create_subscription(String, qos.END_TOPIC, self._on_marker, qos.END_MARKERS)
@@ -79,6 +80,9 @@ class EndOfStream:
             self.markers[str(doc["stage"])] = dict(doc.get("counts", {}))
         except (ValueError, KeyError, TypeError):
             self.node.get_logger().error(f"malformed end marker: {msg.data[:200]!r}")
+            return
+        if self.on_marker is not None:
+            self.on_marker()
 
     def ready(self, stage: str, received: dict, topics=None) -> bool:
         counts = self.markers.get(stage)

@@ -71,7 +71,7 @@ class Tracker(Node):
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
                                 rate_keys=("plots_in", "rows_out"))
         self.pub = self.create_publisher(TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC, qos.STREAM)
-        self.end = EndOfStream(self, "tracker")
+        self.end = EndOfStream(self, "tracker", on_marker=self._check_end)
         self.sites = None
         self.waiting = []          # TrackPlots that came before /radar/sites
         self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
