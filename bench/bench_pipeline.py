@@ -235,6 +235,7 @@ def throughput(bag, work, topics, corrected, radar_ids, msgs, n_plots, transport
                             for s in ("association", "tracker", "corrector")
                             if s in thr["markers"] and thr["markers"][s][1].get("stream_cpu_s")},
         "association_chain_s": thr["markers"].get("association", [0, {}])[1].get("chain_s"),
+        "association_cross_radar_s": thr["markers"].get("association", [0, {}])[1].get("cross_radar_s"),
         "tracker_smooth_s": thr["markers"].get("tracker", [0, {}])[1].get("smooth_s"),
     }
 

@@ -324,10 +324,7 @@ class MultiRadarTracker:
 
         pairs = []          # (track idx, plot idx, q_scale used, nu, Hp, S^-1, d^2) to update
         by_addr = np.flatnonzero(assigned >= 0)
-        if len(by_addr):
-            ti = assigned[by_addr]
-            nu, hp, ((s_inv, d2, _),) = self._gate(ti, by_addr, t, radar, z, r_cov, [self.q_scale[ti]])
-            pairs.append((ti, by_addr, self.q_scale[ti], nu, hp, s_inv, d2))
+        ti_a = assigned[by_addr]
 
         # 3. kinematic, for plots without address
         free_plots = np.flatnonzero(~has_addr)
@@ -336,15 +333,26 @@ class MultiRadarTracker:
             present = np.zeros(len(self.sites), bool)
             present[radar[free_plots]] = True
             cand = present[self.radar]
-            cand[assigned[by_addr]] = False
+            cand[ti_a] = False
             cand_tracks = np.flatnonzero(cand)
+        ti_k = pj_k = np.zeros(0, np.int64)
         if len(cand_tracks):
-            ti, pj = self._candidates(cand_tracks, free_plots, t, radar, z, pos)
-            if len(ti):
-                qs = self.q_scale[ti]
-                qw = np.maximum(qs, cfg.gate_q_scale)
-                nu, hp, ((si_n, d2_n, ld_n), (si_w, d2_w, ld_w)) = self._gate(ti, pj, t, radar, z, r_cov,
-                                                                                 [qs, qw])
+            ti_k, pj_k = self._candidates(cand_tracks, free_plots, t, radar, z, pos)
+        # one gate evaluation for the address pairs (normal q) and the kinematic candidates
+        # (normal and manoeuvre q): the cost per call dominates at ~100 pairs a chunk
+        na = len(by_addr)
+        if na + len(ti_k):
+            ti = np.concatenate([ti_a, ti_k])
+            pj = np.concatenate([by_addr, pj_k])
+            qs = self.q_scale[ti]
+            qw = np.concatenate([qs[:na], np.maximum(qs[na:], cfg.gate_q_scale)])
+            nu, hp, ((si_n, d2_n, ld_n), (si_w, d2_w, ld_w)) = self._gate(ti, pj, t, radar, z, r_cov, [qs, qw])
+            if na:
+                pairs.append((ti_a, by_addr, qs[:na], nu[:na], hp[:na], si_n[:na], d2_n[:na]))
+            if len(ti_k):
+                k = slice(na, None)
+                ti, pj, qs, qw, nu, hp = ti[k], pj[k], qs[k], qw[k], nu[k], hp[k]
+                si_n, d2_n, ld_n, si_w, d2_w, ld_w = si_n[k], d2_n[k], ld_n[k], si_w[k], d2_w[k], ld_w[k]
                 # manoeuvre gate: a plot outside the normal gate but inside the gate of the
                 # prediction with q x gate_q_scale is taken with that wider prediction
                 wide = d2_n >= cfg.gate_chi2
