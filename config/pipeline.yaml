@@ -7,7 +7,7 @@ association:
     max_batch_plots: 2000         # queued plots that trigger one chain step
     max_delay_s: 0.2              # longest a queued plot waits [s, wall clock]
     cross_radar_period_s: 5.0     # a cross-radar map at least this often while plots come in [s, wall clock]
-    cross_radar_data_period_s: 300.0  # ... and after this much data time [s]
+    cross_radar_data_period_s: 600.0  # ... and after this much data time [s]
     cross_radar_window_s: 600.0   # tracks with a plot this recent are re-associated by each map [s, data time]
     silence_scans: 3.0            # a radar is reported silent after this many scans
     reorder_hold_s: 30.0          # a radar whose batches stop arriving holds the others this long [s, wall]
@@ -32,6 +32,7 @@ tracker:
     end_s: 60.0                   # a track silent this long is final
     period_s: 1.0                 # look for new rows this often [s, wall clock]
     min_step_s: 10.0              # ... and smooth once the data advanced this much [s, data time]
+    step_data_s: 120.0            # smooth at once, between ticks, after this much data [s, data time]
     model: adaptive
     q_horizontal: 1.0
     q_vertical: 0.5

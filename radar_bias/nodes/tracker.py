@@ -2,7 +2,8 @@
 
 Subscribes ``/tracks/plots`` (TrackPlots) and ``/tracks/aircraft`` (TrackAircraft,
 latched), keeps them in a ``core.window.SmoothingWindow`` and every ``period_s`` (wall
-clock) smooths the confirmed tracks over their last ``window_s`` seconds and publishes the
+clock), or as soon as the data have advanced ``step_data_s`` (a fast replay), smooths the
+confirmed tracks over their last ``window_s`` seconds and publishes the
 rows that became final (older than ``lag_s`` before their track's newest plot, or the whole
 track once it has been silent for ``end_s``) on ``/tracks/smoothed`` (TrackSmoothed). The
 filter's noise settings are the tracking chain's (same parameter names as the association
@@ -54,6 +55,9 @@ class Tracker(Node):
             "min_step_s": declare(self, "min_step_s", 10.0, "smooth only once the data has advanced "
                                   "this much since the last step [s, data time]",
                                   value_range=(0.0, 3600.0)),
+            "step_data_s": declare(self, "step_data_s", 120.0, "smooth at once (not waiting for the "
+                                   "timer) when the data has advanced this much [s, data time]",
+                                   value_range=(1.0, 86400.0)),
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
                                             value_range=(0.05, 3600.0)),
             "max_rows_per_message": declare(self, "max_rows_per_message", 500,
@@ -90,7 +94,7 @@ class Tracker(Node):
             raise ValueError("need 0 <= lag_s < window_s")
         if v["max_rows_per_message"] < 1:
             raise ValueError("max_rows_per_message must be >= 1")
-        for k in ("period_s", "end_s", "diagnostics_period_s"):
+        for k in ("period_s", "end_s", "diagnostics_period_s", "step_data_s"):
             if not (np.isfinite(v[k]) and v[k] > 0):
                 raise ValueError(f"{k} must be finite and > 0")
 
@@ -151,6 +155,10 @@ class Tracker(Node):
                                       track_number=a["track_number"][good])
         self.window.add(plots, a["track_id"][good])
         self.diag.count("plots_in", len(plots))
+        # a fast replay moves minutes of data per timer tick: keep up with the data, so that
+        # little is left for the final step
+        if self.window.newest - self.last_step_data >= self.p["step_data_s"]:
+            self.step()
 
     def on_aircraft(self, msg):
         tracks = np.frombuffer(msg.track_id, np.int64) if len(msg.track_id) else np.zeros(0, np.int64)
