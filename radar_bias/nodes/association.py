@@ -99,7 +99,7 @@ class Association(Node):
                                             "longest wall-clock time between cross-radar maps "
                                             "while plots come in [s, wall]",
                                             value_range=(0.01, 3600.0))
-        p["cross_radar_data_period_s"] = declare(self, "cross_radar_data_period_s", 300.0,
+        p["cross_radar_data_period_s"] = declare(self, "cross_radar_data_period_s", 600.0,
                                                  "a cross-radar map after this much data time [s]",
                                                  value_range=(1.0, 86400.0))
         p["cross_radar_window_s"] = declare(self, "cross_radar_window_s", 600.0,
