@@ -257,3 +257,54 @@ def test_replay_publishes_raw_bytes_and_clock_and_record_writes_them(ros, small_
         assert clock == sorted(clock) and set(clock) <= {ts for _, _, ts in src}
     finally:
         h.close()
+
+
+def test_tracker_keeps_up_with_the_data_between_timer_ticks(ros):
+    """Fed a fast stream (no timer tick in between), the tracker smooths whenever the data
+    have advanced step_data_s, so the final step has only the tail left; every confirmed
+    row is published exactly once."""
+    from _tracking_fixture import small_sim
+    from radar_bias.core.chain import track_plots
+    from radar_bias.core.stream import aircraft_labels
+    from radar_bias.nodes.tracker import Tracker
+    from radar_bias_msgs.msg import TrackAircraft, TrackPlots
+
+    sim = small_sim(3)
+    ref = track_plots(sim.sites, sim.plots.select(np.argsort(sim.plots.time_s, kind="stable")))
+    conf = ref.track_id >= 0
+    tracks, labels = aircraft_labels(ref.track_id[conf], ref.aircraft_id[conf])
+    tracker = Tracker(parameter_overrides=[Parameter("step_data_s", value=60.0),
+                                           Parameter("period_s", value=3600.0)])
+    rows = []
+    tracker.pub.publish = lambda m: rows.append((len(m.time_s), tracker.end.sent))
+    try:
+        tracker.on_sites(_sites_msg(sim.sites))
+        amap = TrackAircraft()
+        amap.header.frame_id = "aircraft_map/1"
+        amap.track_id = convert._to_array(tracks, "q")
+        amap.aircraft_id = convert._to_array(labels, "q")
+        tracker.on_aircraft(amap)
+        order = np.argsort(ref.plots.time_s, kind="stable")
+        for part in np.array_split(order, 40):               # ~40 messages, in time order
+            p = ref.plots.select(part)
+            msg = TrackPlots()
+            msg.radar_ids = [s.radar_id for s in sim.sites]
+            convert.set_frame(msg, ref.frame)
+            enu = ref.filtered_enu[part]
+            convert.fill_arrays(msg, convert.TRACK_PLOT_FIELDS, {
+                "radar_index": p.radar, "time_s": p.time_s, "range_m": p.range_m,
+                "azimuth_rad": p.azimuth_rad, "altitude_m": p.altitude_m,
+                "target_address": p.target_address, "track_number": p.track_number,
+                "track_id": ref.track_id[part], "east_m": enu[:, 0], "north_m": enu[:, 1],
+                "up_m": enu[:, 2]})
+            tracker.on_tracks(msg)
+        before_final = sum(n for n, _ in rows)
+        tracker.step(final=True)
+        total = sum(n for n, _ in rows)
+        assert total == int(conf.sum())
+        span = float(np.ptp(ref.plots.time_s))
+        assert span > 10 * 60.0
+        # only about lag + end + one step of data is left for the final step
+        assert total - before_final < 0.25 * total, (before_final, total)
+    finally:
+        tracker.destroy_node()
