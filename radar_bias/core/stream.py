@@ -8,11 +8,13 @@ confirms is only known later, so consumers hold the plots and learn the confirme
 from ``aircraft_map()``.
 
 ``aircraft_map(window_s)`` runs the cross-radar association (``crossradar.associate_tracks``)
-over the plots of the last ``window_s`` seconds *without* flushing the pending chunk (a
-flush would process a chunk before every radar has reported into it and break batch
-independence). A live map is needed every few seconds of wall clock, and associating the
-whole window every time costs O(window) (0.2 s for an hour of the default scenario), so the
-association node passes a recent window and ``StickyLabels`` keeps the labels consistent
+over the tracks that have a plot in the last ``window_s`` seconds, each with all its plots
+in the chain's window, *without* flushing the pending chunk (a flush would process a chunk
+before every radar has reported into it and break batch independence). A live map is
+needed every few seconds of wall clock, and associating the whole window every time costs
+O(window) (0.2 s for an hour of the default scenario), so the association node passes a
+recent window (tracks that ended before it keep the labels they were given while they were
+recent, with their whole history) and ``StickyLabels`` keeps the labels consistent
 with the earlier maps: a track keeps its aircraft label while the window's grouping agrees
 with it, groups that meet are merged under the older label (also for tracks that have left
 the recent window), and a group that splits off gets a label of its own. A label is a track
