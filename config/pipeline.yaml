@@ -32,7 +32,7 @@ tracker:
     end_s: 60.0                   # a track silent this long is final
     period_s: 1.0                 # look for new rows this often [s, wall clock]
     min_step_s: 10.0              # ... and smooth once the data advanced this much [s, data time]
-    step_data_s: 120.0            # smooth at once, between ticks, after this much data [s, data time]
+    step_data_s: 300.0            # smooth at once, between ticks, after this much data [s, data time]
     model: adaptive
     q_horizontal: 1.0
     q_vertical: 0.5

@@ -55,7 +55,7 @@ class Tracker(Node):
             "min_step_s": declare(self, "min_step_s", 10.0, "smooth only once the data has advanced "
                                   "this much since the last step [s, data time]",
                                   value_range=(0.0, 3600.0)),
-            "step_data_s": declare(self, "step_data_s", 120.0, "smooth at once (not waiting for the "
+            "step_data_s": declare(self, "step_data_s", 300.0, "smooth at once (not waiting for the "
                                    "timer) when the data has advanced this much [s, data time]",
                                    value_range=(1.0, 86400.0)),
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
