@@ -2,7 +2,8 @@
 
 1. transport baseline: the default scenario's plot batches (``/radar/sites`` + every
    ``/radar/<id>/plots``, no truth topics) replayed as fast as possible into a no-op
-   subscriber: plots/s from its first to its last received batch;
+   subscriber taking the raw bytes: plots/s from its first to its last received batch
+   (the same raw subscriber measures every stage, so it costs the pipeline little);
 2. throughput: the same stream through association -> tracker and corrector (separate
    processes), replayed as fast as possible; plots/s from the first corrected batch to the
    tracker's end-of-stream marker (sent after its final smoothing, which follows the
@@ -56,6 +57,7 @@ def sink_main(argv):
     from rclpy.node import Node
     from std_msgs.msg import String
 
+    from radar_bias.core.cdr import PlotBatchView
     from radar_bias.nodes import qos
     from radar_bias.nodes.runtime import spin_node
     from radar_bias_msgs.msg import PlotBatch
@@ -69,15 +71,17 @@ def sink_main(argv):
             self.markers = {}
             self.t0 = time.monotonic()
             for t in a.topics:
-                self.create_subscription(PlotBatch, t, lambda m, t=t: self.on_msg(m, t), qos.STREAM)
+                # raw bytes: the measuring subscriber should cost the machine as little as it can
+                self.create_subscription(PlotBatch, t, lambda m, t=t: self.on_msg(m, t), qos.STREAM, raw=True)
             self.create_subscription(String, qos.END_TOPIC, self.on_end, qos.END_MARKERS)
             self.create_timer(0.05, self.check)
 
-        def on_msg(self, msg, topic):
+        def on_msg(self, raw, topic):
             self.t[topic].append(time.time())
-            self.plots[topic] += len(msg.time_s)
+            view = PlotBatchView(raw)
+            self.plots[topic] += view.lengths["time_s"]
             if a.stamps:
-                self.stamp[topic].append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+                self.stamp[topic].append(view.sec + 1e-9 * view.nanosec)
 
         def on_end(self, msg):
             doc = json.loads(msg.data)
