@@ -71,3 +71,37 @@ def test_fast_height_matches_geodesy():
     np.testing.assert_allclose(h, h_ref, atol=1e-3)
     ref = np.column_stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)])
     np.testing.assert_allclose(normal, ref, atol=1e-9)
+
+
+def test_fused_forward_passes_equal_the_two_sequential_passes():
+    """The manoeuvre smoother runs its CV pass and its scheduled-q pass in one loop (the
+    second lagging by half_window + 1 rows); the result equals running them one after the
+    other, on tracks of two radars of different lengths, a turn included."""
+    from dataclasses import replace
+
+    from _tracking_fixture import small_sim
+    from radar_bias.core.chain import track_plots
+    from radar_bias.core.smoothing import _forward, _forward_manoeuvre
+    from radar_bias.core.tracking import MultiRadarModel
+
+    sim = small_sim(3)
+    ref = track_plots(sim.sites, sim.plots.select(np.argsort(sim.plots.time_s, kind="stable")))
+    cfg = TrackingConfig()
+    params = cfg.filter_params()
+    cv = replace(params, model="cv")
+    conf = np.flatnonzero(ref.track_id >= 0)
+    p = ref.plots
+    order = conf[np.lexsort((p.time_s[conf], ref.track_id[conf]))]
+    tid, radar, t = ref.track_id[order], p.radar[order].astype(np.int64), p.time_s[order]
+    multi = MultiRadarModel(sim.sites, ref.frame, params)
+    z, r_cov = multi.measurement(p.range_m[order], p.azimuth_rad[order], p.altitude_m[order], radar)
+    start = np.flatnonzero(np.r_[True, tid[1:] != tid[:-1]])
+    length = np.diff(np.r_[start, len(order)])
+    assert len(start) > 5 and length.min() < length.max() and len(np.unique(radar)) > 1
+    hw = cfg.smoother_half_window
+    *_, nis = _forward(multi, cv, t, z, r_cov, start, length, radar)
+    q_rows = manoeuvre_q_schedule(nis, start, length, hw, params.q_scale_max)
+    want = _forward(multi, cv, t, z, r_cov, start, length, radar, q_rows)[:4]
+    got = _forward_manoeuvre(multi, cv, t, z, r_cov, start, length, radar, hw, params.q_scale_max)
+    for w, g in zip(want, got):
+        np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-6)

@@ -202,13 +202,61 @@ def manoeuvre_q_schedule(nis, start, length, half_window, q_scale_max):
     return np.clip(mean, 1.0, q_scale_max) ** 2
 
 
+def _forward_manoeuvre(model, cv, t, z, r_cov, start, length, radar, half_window, q_scale_max):
+    """Both forward passes of the manoeuvre smoother in one loop: the CV pass (for the NIS)
+    at row k and the scheduled-q pass at row k - half_window - 1, whose factor
+    (``manoeuvre_q_schedule``: mean NIS over rows -+half_window, clipped to the track)
+    needs the NIS up to row k - 1 only. The two passes' rows go through one predict and one
+    iterated update per step, so the loop runs max(length) + half_window times instead of
+    twice max(length) (the cost per numpy call dominates at these widths). Equal to
+    ``_forward`` (CV) then ``_forward(q_rows=manoeuvre_q_schedule(...))`` to rounding.
+    Returns the scheduled pass's filtered (xf, pf) and predicted (xp, pp)."""
+    n = len(t)
+    xf1 = np.zeros((n, STATE_DIM))
+    pf1 = np.zeros((n, STATE_DIM, STATE_DIM))
+    nis = np.full(n, float(MEAS_DIM))
+    xf = np.zeros((n, STATE_DIM))
+    pf = np.zeros((n, STATE_DIM, STATE_DIM))
+    xp = np.zeros((n, STATE_DIM))
+    pp = np.zeros((n, STATE_DIM, STATE_DIM))
+    r0 = radar[start]
+    x0, p0 = model.initial_state(model.plot_positions(z[start], r0), r0, r_cov[start])
+    xf1[start], pf1[start] = x0, p0
+    xf[start], pf[start] = x0, p0
+    last = start + length - 1
+    offsets = np.arange(-half_window, half_window + 1)[None, :]
+    lag = half_window + 1
+    for k in range(1, int(length.max()) + lag):
+        a1 = np.flatnonzero(length > k)
+        cur1 = start[a1] + k
+        k2 = k - lag
+        a2 = np.flatnonzero(length > k2) if k2 >= 1 else np.zeros(0, np.int64)
+        cur2 = start[a2] + k2
+        # process-noise factor of the scheduled pass's rows from the NIS known so far
+        idx = cur2[:, None] + offsets
+        inside = (idx >= start[a2][:, None]) & (idx <= last[a2][:, None])
+        vals = np.where(inside, nis[np.clip(idx, 0, n - 1)], 0.0)
+        q2 = np.clip(vals.sum(axis=1) / inside.sum(axis=1) / MEAS_DIM, 1.0, q_scale_max) ** 2
+        rows = np.concatenate([cur1, cur2])
+        prev_x = np.concatenate([xf1[cur1 - 1], xf[cur2 - 1]])
+        prev_p = np.concatenate([pf1[cur1 - 1], pf[cur2 - 1]])
+        x_pred, p_pred = predict(prev_x, prev_p, t[rows] - t[rows - 1], cv,
+                                 np.concatenate([np.ones(len(cur1)), q2]))
+        xu, pu, nis_new = update_iterated(x_pred, p_pred, z[rows], r_cov[rows], model.predict_measurement,
+                                          EKF_ITERATIONS, EKF_TOL_M, radar[rows])
+        n1 = len(cur1)
+        xf1[cur1], pf1[cur1], nis[cur1] = xu[:n1], pu[:n1], nis_new[:n1]
+        xp[cur2], pp[cur2] = x_pred[n1:], p_pred[n1:]
+        xf[cur2], pf[cur2] = xu[n1:], pu[n1:]
+    return xf, pf, xp, pp
+
+
 def _smooth_batch(model, params, t, z, r_cov, start, length, radar, smoother="manoeuvre", half_window=2):
     """Fixed-interval smoothing of a batch of tracks (see ``smooth_tracks``)."""
     if smoother == "manoeuvre":
         cv = replace(params, model="cv")
-        *_, nis = _forward(model, cv, t, z, r_cov, start, length, radar)
-        q_rows = manoeuvre_q_schedule(nis, start, length, half_window, params.q_scale_max)
-        xf, pf, xp, pp, _ = _forward(model, cv, t, z, r_cov, start, length, radar, q_rows)
+        xf, pf, xp, pp = _forward_manoeuvre(model, cv, t, z, r_cov, start, length, radar, half_window,
+                                            params.q_scale_max)
     else:
         xf, pf, xp, pp, _ = _forward(model, params, t, z, r_cov, start, length, radar)
     return _rts(t, xf, pf, xp, pp, start, length)
