@@ -9,7 +9,11 @@ LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
 PLOTS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                    reliability=ReliabilityPolicy.RELIABLE,
                    durability=DurabilityPolicy.VOLATILE)
-DIAGNOSTICS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# /diagnostics: transient local, so a reader that matches late (a recorder, a monitoring
+# tool) still gets each node's latest statuses; plain volatile readers match it too
+DIAGNOSTICS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def plots_topic(radar_id: str) -> str:

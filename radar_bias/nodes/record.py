@@ -31,6 +31,10 @@ KNOWN = {"/radar/sites": f"{PKG}/RadarSiteArray", "/diagnostics": "diagnostic_ms
          "/tracks/smoothed": f"{PKG}/TrackSmoothed", "/clock": "rosgraph_msgs/msg/Clock",
          "/pipeline/end": "std_msgs/msg/String"}
 LATCHED = ("/radar/sites", "/bias/estimates", "/bias/truth", "/tracks/aircraft", "/pipeline/end")
+# read transient local as well (the publishers keep their last statuses for late readers),
+# recorded as an ordinary stream: a node whose discovery of the recorder came late in a short
+# run would otherwise be missing from the bag
+HISTORY_ON_MATCH = LATCHED + ("/diagnostics",)
 RECORD_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_ALL,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
@@ -106,7 +110,7 @@ class Record(Node):
                                                        offered_qos_profiles=offered)
         profile = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL) if latched else RECORD_QOS
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL) if topic in HISTORY_ON_MATCH else RECORD_QOS
         self.received[topic] = 0
         self.subs[topic] = self.create_subscription(
             message_class(msgtype), topic, lambda raw, t=topic: self.on_message(raw, t), profile, raw=True)
