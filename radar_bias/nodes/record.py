@@ -1,9 +1,11 @@
 """record: writes chosen topics to a rosbag2 directory with rosbags (serialized bytes as
-received: subscriptions with ``raw=True``, nothing is deserialized).
+received: subscriptions with ``raw=True``; ``/diagnostics`` is also read, for the status
+names).
 
 Parameters: ``output`` (directory, must not exist), ``topics`` (list), ``storage``
 (sqlite3 | mcap), ``end_stages`` (stop once these stages' end-of-stream markers have come
-and every message they announced on a recorded topic has been written, or
+and every message they announced on a recorded topic has been written, and, when
+``/diagnostics`` is recorded, a status of every stage that sent a marker is in the bag; or
 ``end_timeout_s`` after the last marker; empty = record until shut down).
 
 Message types: the contract's by topic name (``/radar/<id>/plots*`` PlotBatch,
@@ -90,6 +92,7 @@ class Record(Node):
         self.closed = False
         self.conns, self.subs = {}, {}
         self.received = {}
+        self.statuses = set()            # names of the diagnostic statuses recorded
         self.end = EndOfStream(self, "record")
         self.diag = Diagnostics(self, 1.0, self._status, rate_keys=("messages",))
         self.t_all_markers = None
@@ -121,6 +124,20 @@ class Record(Node):
         self.writer.write(self.conns[topic], self.get_clock().now().nanoseconds, bytes(raw))
         self.received[topic] += 1
         self.diag.count("messages")
+        if topic == "/diagnostics":         # ~1 message a second per node: cheap to read
+            from diagnostic_msgs.msg import DiagnosticArray
+            from rclpy.serialization import deserialize_message
+            try:
+                self.statuses.update(st.name for st in deserialize_message(bytes(raw), DiagnosticArray).status)
+            except Exception as exc:        # noqa: BLE001 - a bad message must not stop the recorder
+                self.get_logger().error(f"unreadable /diagnostics message: {exc}")
+
+    def _statuses_missing(self) -> list[str]:
+        """Stages that sent an end marker but whose status is not in the bag yet (their
+        writer may be discovered late; /diagnostics is transient local, so it comes)."""
+        if "/diagnostics" not in self.subs:
+            return []
+        return sorted(s for s in self.end.markers if s != "record" and f"radar_bias/{s}" not in self.statuses)
 
     def tick(self):
         for t in self.p["topics"]:
@@ -135,11 +152,14 @@ class Record(Node):
             if self.t_all_markers is None:
                 self.t_all_markers = time.monotonic()
             complete = all(self.end.ready(s, self.received, set(self.received)) for s in stages)
-            if complete or time.monotonic() - self.t_all_markers > self.p["end_timeout_s"]:
+            no_status = self._statuses_missing()
+            if (complete and not no_status) or time.monotonic() - self.t_all_markers > self.p["end_timeout_s"]:
                 if not complete:
                     missing = {s: self.end.missing(s, self.received, set(self.received)) for s in stages}
                     self.get_logger().warning(f"closing with messages missing: {missing}")
                     self.exit_code = 3
+                if no_status:
+                    self.get_logger().warning(f"closing without a /diagnostics status of {no_status}")
                 self.close()
                 self.done = True
 
