@@ -164,20 +164,20 @@ def test_windowed_maps_while_streaming_give_the_offline_grouping(sim):
 def test_sticky_labels_merge_split_and_keep():
     lab = StickyLabels()
     fresh = iter(range(1000, 2000)).__next__
-    lab.update([1, 2, 3], [0, 0, 1], fresh)            # {1, 2} {3}
+    lab.regroup([1, 2, 3], [0, 0, 1], fresh)            # {1, 2} {3}
     np.testing.assert_array_equal(lab.labels, [1, 1, 3])
-    lab.update([2, 3, 4], [5, 5, 6], fresh)            # 1 left the window; 2 and 3 meet
+    lab.regroup([2, 3, 4], [5, 5, 6], fresh)            # 1 left the window; 2 and 3 meet
     np.testing.assert_array_equal(lab.tracks, [1, 2, 3, 4])
     np.testing.assert_array_equal(lab.labels, [1, 1, 1, 4])   # merged under the older label, 1 too
-    lab.update([2, 3], [0, 1], fresh)                  # 3 splits off: 2 (the smaller) keeps 1
+    lab.regroup([2, 3], [0, 1], fresh)                  # 3 splits off: 2 (the smaller) keeps 1
     np.testing.assert_array_equal(lab.labels, [1, 1, 3, 4])     # 3 starts anew under its own id
-    lab.keep_only([2, 3])
+    lab.forget([2, 3])
     np.testing.assert_array_equal(lab.tracks, [2, 3])
     # a split-off group whose smallest id is still a label elsewhere gets a fresh one
     lab = StickyLabels()
-    lab.update([7, 8], [0, 0], fresh)
-    lab.update([7, 9, 10], [0, 0, 0], fresh)           # 8 out of the window, still with 7
-    lab.update([7, 9, 10], [0, 1, 1], fresh)           # {9, 10} holds most of label 7: keeps it
+    lab.regroup([7, 8], [0, 0], fresh)
+    lab.regroup([7, 9, 10], [0, 0, 0], fresh)           # 8 out of the window, still with 7
+    lab.regroup([7, 9, 10], [0, 1, 1], fresh)           # {9, 10} holds most of label 7: keeps it
     np.testing.assert_array_equal(lab.tracks, [7, 8, 9, 10])
     np.testing.assert_array_equal(lab.labels, [1000, 7, 7, 7])
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from radar_bias.core.chain import TrackedData, TrackingChain
 from radar_bias.core.model import PlotTable
+from radar_bias.core.window import AircraftMap
 
 
 class StreamingChain(TrackingChain):
@@ -84,27 +85,17 @@ class StreamingChain(TrackingChain):
         data = self.window_data(self._newest - window_s)
         keep = data.track_id >= 0
         tracks, first = np.unique(data.track_id[keep], return_index=True)
-        self.labels.update(tracks, data.aircraft_id[keep][first], fresh=lambda: int(self.tracker.ids.take(1)[0]))
-        self.labels.keep_only(self.tracker.confirmed_ids())
+        self.labels.regroup(tracks, data.aircraft_id[keep][first], fresh=lambda: int(self.tracker.ids.take(1)[0]))
+        self.labels.forget(self.tracker.confirmed_ids())
         return self.labels.tracks.copy(), self.labels.labels.copy()
 
 
-class StickyLabels:
-    """Aircraft label per track, kept consistent across successive cross-radar groupings
-    of recent windows (module docstring). ``tracks`` sorted, ``labels`` parallel."""
+class StickyLabels(AircraftMap):
+    """Aircraft label per track (``window.AircraftMap``: sorted ``tracks``, parallel
+    ``labels``, ``lookup``, ``forget``), kept consistent across successive cross-radar
+    groupings of recent windows by ``regroup`` (module docstring)."""
 
-    def __init__(self):
-        self.tracks = np.zeros(0, np.int64)
-        self.labels = np.zeros(0, np.int64)
-
-    def lookup(self, track_id) -> np.ndarray:
-        track_id = np.asarray(track_id, np.int64)
-        if len(self.tracks) == 0:
-            return np.full(len(track_id), -1, np.int64)
-        j = np.clip(np.searchsorted(self.tracks, track_id), 0, len(self.tracks) - 1)
-        return np.where(self.tracks[j] == track_id, self.labels[j], -1)
-
-    def update(self, tracks, group, fresh) -> None:
+    def regroup(self, tracks, group, fresh) -> None:
         """New grouping ``group`` (any ids) of the distinct ``tracks``; ``fresh()`` returns
         an id never used as a label (for a group that splits off an older one whose
         smallest track id is taken)."""
@@ -164,10 +155,6 @@ class StickyLabels:
         all_labels[np.searchsorted(all_tracks, self.tracks)] = self.labels
         all_labels[np.searchsorted(all_tracks, tracks)] = label[gi]
         self.tracks, self.labels = all_tracks, all_labels
-
-    def keep_only(self, tracks) -> None:
-        keep = np.isin(self.tracks, tracks)
-        self.tracks, self.labels = self.tracks[keep], self.labels[keep]
 
 
 def aircraft_labels(track_id, aircraft_id):
