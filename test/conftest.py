@@ -5,9 +5,33 @@ start (which inherit os.environ) all use them.
 """
 import os
 import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 if "RADAR_BIAS_TEST_DOMAIN" not in os.environ:
     # one domain per pytest run, so that parallel runs on this machine do not hear each other
     os.environ["RADAR_BIAS_TEST_DOMAIN"] = str(random.SystemRandom().randint(1, 100))
 os.environ["ROS_DOMAIN_ID"] = os.environ["RADAR_BIAS_TEST_DOMAIN"]
+
+
+@pytest.fixture(scope="session")
+def small_bag(tmp_path_factory):
+    """config/scenarios/small.yaml simulated once per run (tests only read it)."""
+    out = tmp_path_factory.mktemp("bags") / "small"
+    subprocess.run([sys.executable, "-m", "radar_bias.cli", "simulate", "config/scenarios/small.yaml",
+                    "--out", str(out)], cwd=Path(__file__).resolve().parents[1], check=True,
+                   capture_output=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def ros():
+    """rclpy initialised for the in-process node tests of a module."""
+    import rclpy
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()

@@ -54,6 +54,20 @@ def processes(*cmds, env=None):
             p.wait(timeout=10)
 
 
+def stop_session(proc, grace_s: float = 15.0) -> None:
+    """Stop a command started with start_new_session=True, if it still runs: SIGINT to
+    its process group (``radar-bias pipeline`` then stops its nodes), SIGKILL after
+    ``grace_s``."""
+    if proc.poll() is not None:
+        return
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
 def wait_for(predicate, timeout_s: float, interval_s: float = 0.05):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -6,7 +6,6 @@ the right counters and the node goes on; good batches come out byte-identical to
 alignment padding uncleared, so padding is not compared)."""
 from __future__ import annotations
 
-import os
 
 import numpy as np
 import pytest
@@ -15,7 +14,6 @@ from ros_helpers import require_ros
 
 require_ros()
 
-import rclpy  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
 from radar_bias.core.cdr import PlotBatchView  # noqa: E402
@@ -25,14 +23,6 @@ from radar_bias_msgs.msg import PlotBatch, RadarSite as RadarSiteMsg, RadarSiteA
 
 SITE = RadarSite("T1", 47.0, 2.5, 100.0, 40.0, float(np.radians(0.06)), 4.0, True)
 COLUMNS = ("time_s", "range_m", "azimuth_rad", "altitude_m", "target_address", "track_number")
-
-
-@pytest.fixture(scope="module")
-def ros():
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
 
 
 def _cols(n, seed, t0=100.0):

@@ -5,18 +5,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def small_bag(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ev") / "bag"
-    subprocess.run([sys.executable, "-m", "radar_bias.cli", "simulate",
-                    "config/scenarios/small.yaml", "--out", str(out)], cwd=ROOT, check=True,
-                   capture_output=True)
-    return out
 
 
 def test_evaluate_two_methods(small_bag, tmp_path):

@@ -4,11 +4,9 @@ the estimator's run-time method switch and its state file restored on restart.""
 from __future__ import annotations
 
 import json
-import os
 import time
 
 import numpy as np
-import pytest
 
 from ros_helpers import require_ros
 
@@ -24,14 +22,6 @@ from radar_bias_msgs.msg import (BiasEstimate, BiasEstimateArray, PlotBatch,  # 
                                  RadarSite as RadarSiteMsg, RadarSiteArray)
 
 SITE = RadarSite("T1", 47.0, 2.5, 100.0, 40.0, float(np.radians(0.06)), 4.0, True)
-
-
-@pytest.fixture(scope="module")
-def ros():
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
 
 
 class Harness:
@@ -212,15 +202,6 @@ def test_estimator_switches_method_and_restores_state(ros, tmp_path):
 
 
 
-@pytest.fixture(scope="module")
-def small_bag(tmp_path_factory):
-    import subprocess
-    import sys
-    from ros_helpers import ROOT
-    out = tmp_path_factory.mktemp("bag") / "small"
-    subprocess.run([sys.executable, "-m", "radar_bias.cli", "simulate", "config/scenarios/small.yaml",
-                    "--out", str(out)], cwd=ROOT, check=True, capture_output=True)
-    return out
 
 
 def test_replay_publishes_raw_bytes_and_clock_and_record_writes_them(ros, small_bag, tmp_path):

@@ -6,8 +6,6 @@ silent for two minutes and comes back) is counted by reason without losing good 
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ros_helpers import ROOT, require_ros
+from ros_helpers import ROOT, require_ros, stop_session
 
 require_ros()
 
@@ -37,22 +35,8 @@ def run_pipeline(bag, out, *extra, timeout=150):
     try:
         text, _ = proc.communicate(timeout=timeout)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+        stop_session(proc)
     return proc.returncode, text
-
-
-@pytest.fixture(scope="module")
-def small_bag(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bags") / "small"
-    subprocess.run([sys.executable, "-m", "radar_bias.cli", "simulate", "config/scenarios/small.yaml",
-                    "--out", str(out)], cwd=ROOT, check=True, capture_output=True)
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 import yaml
 
-from ros_helpers import ROOT, processes, require_ros, wait_for
+from ros_helpers import ROOT, processes, require_ros, stop_session, wait_for
 
 require_ros()
 
 from radar_bias.core.bagio import iter_raw, typestore  # noqa: E402
 
-RATE = 20.0          # 360 s of traffic in ~18 s
+RATE = 15.0          # 360 s of traffic in ~24 s: time for the parameter calls while it plays
 
 
 @pytest.fixture(scope="module")
@@ -67,24 +67,20 @@ def test_switch_method_at_run_time_and_restore_state_on_restart(short_bag, tmp_p
         # the estimator answers and has published a parametric estimate
         assert wait_for(lambda: _param("get", "estimator", "method").stdout.strip() == "parametric", 60)
         assert wait_for(lambda: state.exists(), 60), "no estimate saved while replaying"
+        # switch first, while most of the bag is still to come (each call is a process)
+        ok = _param("set", "estimator", "method", "maximum-likelihood")
+        assert ok.returncode == 0, ok.stderr
         # a bad value is rejected with the reason; the old one stays
         bad = _param("set", "estimator", "method", "kalman-magic")
         assert bad.returncode == 1 and "unknown method" in bad.stderr
+        assert _param("get", "estimator", "method").stdout.strip() == "maximum-likelihood"
         bad = _param("set", "estimator", "period_s", "-2")
         assert bad.returncode == 1 and "period_s" in bad.stderr
         assert _param("get", "estimator", "period_s").stdout.strip() == "1.0"
-        ok = _param("set", "estimator", "method", "maximum-likelihood")
-        assert ok.returncode == 0, ok.stderr
         text, _ = proc.communicate(timeout=150)
         assert proc.returncode == 0, text
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+        stop_session(proc)
     msgs = _estimates(out)
     methods = [m.method for m in msgs]
     assert "parametric" in methods and methods[-1] == "maximum-likelihood", methods

@@ -14,15 +14,6 @@ from radar_bias.core.bagio import read_bag
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def small_bag(tmp_path_factory):
-    out = tmp_path_factory.mktemp("tune") / "bag"
-    subprocess.run([sys.executable, "-m", "radar_bias.cli", "simulate",
-                    "config/scenarios/small.yaml", "--out", str(out)], cwd=ROOT, check=True,
-                   capture_output=True)
-    return out
-
-
 def test_parse_and_resolve():
     assert sweep.parse_param_spec("least_squares.estimate_gain=true,false") == \
         ("least_squares.estimate_gain", [True, False])
