@@ -45,7 +45,8 @@ def _nodes(context):
                     parameters=[params] + ([extra] if extra else []))
 
     record = node("record", {"output": LaunchConfiguration("out").perform(context), "topics": topics,
-                             "end_stages": ["estimator", "corrector"]})
+                             "end_stages": ["estimator", "corrector"],
+                             "status_stages": ["estimator", "tracker", "association", "corrector", "replay"]})
     replay = node("replay", {"bag": LaunchConfiguration("bag").perform(context),
                              "rate": float(LaunchConfiguration("rate").perform(context)),
                              "wait_subscribers": 2, "exit_when_done": False,

@@ -194,6 +194,7 @@ def run(args) -> int:
     topics = ["/bias/estimates", *corrected, "/diagnostics"]
     overrides = {
         "record": {"output": str(out), "topics": topics, "end_stages": ["estimator", "corrector"],
+                   "status_stages": [n for n in NODES_BEFORE_REPLAY + ("replay",) if n != "record"],
                    "storage": args.storage},
         "estimator": {},
         "tracker": {}, "association": {}, "corrector": {"radar_ids": radar_ids},

@@ -5,7 +5,8 @@ names).
 Parameters: ``output`` (directory, must not exist), ``topics`` (list), ``storage``
 (sqlite3 | mcap), ``end_stages`` (stop once these stages' end-of-stream markers have come
 and every message they announced on a recorded topic has been written, and, when
-``/diagnostics`` is recorded, a status of every stage that sent a marker is in the bag; or
+``/diagnostics`` is recorded, a status of every node of ``status_stages`` and of every stage
+that sent a marker is in the bag; or
 ``end_timeout_s`` after the last marker; empty = record until shut down).
 
 Message types: the contract's by topic name (``/radar/<id>/plots*`` PlotBatch,
@@ -75,6 +76,9 @@ class Record(Node):
             "storage": declare(self, "storage", "sqlite3", "sqlite3 | mcap", read_only=True),
             "end_stages": declare(self, "end_stages", [], "stop after these stages' end markers",
                                   read_only=True),
+            "status_stages": declare(self, "status_stages", [], "with /diagnostics recorded, stop "
+                                     "only once a status of each of these nodes is in the bag",
+                                     read_only=True),
             "end_timeout_s": declare(self, "end_timeout_s", 10.0, "stop this long after the last "
                                      "marker even if messages are missing [s]", value_range=(0.0, 3600.0)),
         }
@@ -133,11 +137,13 @@ class Record(Node):
                 self.get_logger().error(f"unreadable /diagnostics message: {exc}")
 
     def _statuses_missing(self) -> list[str]:
-        """Stages that sent an end marker but whose status is not in the bag yet (their
-        writer may be discovered late; /diagnostics is transient local, so it comes)."""
+        """Nodes named by ``status_stages`` or by an end marker whose status is not in the
+        bag yet (the recorder may discover a node late, even after the run; /diagnostics is
+        transient local, so the statuses come once it does)."""
         if "/diagnostics" not in self.subs:
             return []
-        return sorted(s for s in self.end.markers if s != "record" and f"radar_bias/{s}" not in self.statuses)
+        wanted = (set(self.p["status_stages"]) | set(self.end.markers)) - {"record"}
+        return sorted(s for s in wanted if f"radar_bias/{s}" not in self.statuses)
 
     def tick(self):
         for t in self.p["topics"]:
