@@ -1,6 +1,6 @@
 """Benchmark of every registered estimator against the CRLB, over seeds of scenarios.
 
-For each scenario and seed: simulate (radar_bias.core.simulation), run each method on the
+For each scenario and seed: simulate (radar_bias.sim.simulation), run each method on the
 plots labelled with the simulator's aircraft (the estimator alone, not the tracking chain),
 compute the CRLB at the true positions, and collect error/CRLB-sigma for every radar and
 estimated parameter. Reported per method and scenario: the RMS of error/CRLB over all
@@ -30,10 +30,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from radar_bias.core.bound import crlb                       # noqa: E402
-from radar_bias.core.model import BIAS_PARAMETERS             # noqa: E402
-from radar_bias.core.scenario import load_scenario            # noqa: E402
-from radar_bias.core.simulation import simulate               # noqa: E402
+from radar_bias.evaluation.bound import crlb                       # noqa: E402
+from radar_bias.model.types import BIAS_PARAMETERS             # noqa: E402
+from radar_bias.sim.scenario import load_scenario            # noqa: E402
+from radar_bias.sim.simulation import simulate               # noqa: E402
 from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator  # noqa: E402
 from radar_bias.estimators.base import centroid_frame        # noqa: E402
 

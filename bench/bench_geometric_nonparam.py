@@ -5,7 +5,7 @@
 
 Constant-bias scenarios (default.yaml, paris-adsb.yaml): per method and seed the error of
 every valid radar's range offset and azimuth offset divided by the CRLB sigma
-(radar_bias.core.bound.crlb when it exists, else the estimator's own sigma, flagged);
+(radar_bias.evaluation.bound.crlb when it exists, else the estimator's own sigma, flagged);
 reports the RMS of error/sigma per parameter over radars and seeds, with the parametric
 estimator's figures from the same runs as the baseline. Aircraft labels are the
 simulator's truth (association is scored elsewhere).
@@ -50,8 +50,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from radar_bias.core.scenario import load_scenario          # noqa: E402
-from radar_bias.core.simulation import simulate             # noqa: E402
+from radar_bias.sim.scenario import load_scenario          # noqa: E402
+from radar_bias.sim.simulation import simulate             # noqa: E402
 from radar_bias.estimators import EstimatorInput, make_estimator  # noqa: E402
 
 SCENARIOS = ROOT / "config" / "scenarios"
@@ -105,7 +105,7 @@ def true_field_at_nodes(scn, field, n_times=13, height_m=9000.0):
     east, north = field.node_positions()
     enu = np.stack([east.ravel(), north.ravel(), np.zeros(east.size)], axis=1)
     lat, lon, _ = scn.frame.enu_to_geodetic(enu)
-    from radar_bias.core.geodesy import geodetic_to_ecef
+    from radar_bias.model.geodesy import geodetic_to_ecef
     ecef = geodetic_to_ecef(lat, lon, np.full(lat.shape, height_m))
     times = np.linspace(scn.start_time_s, scn.end_time_s, n_times)
     out_r, out_a = [], []

@@ -57,9 +57,9 @@ def sink_main(argv):
     from rclpy.node import Node
     from std_msgs.msg import String
 
-    from radar_bias.core.cdr import PlotBatchView
-    from radar_bias.nodes import qos
-    from radar_bias.nodes.runtime import spin_node
+    from radar_bias.io.cdr import PlotBatchView
+    from radar_bias.ros import qos
+    from radar_bias.ros.runtime import spin_node
     from radar_bias_msgs.msg import PlotBatch
 
     class Sink(Node):
@@ -102,7 +102,7 @@ def sink_main(argv):
 
 # ------------------------------------------------------------------ orchestration
 def plot_counts(bag):
-    from radar_bias.core.bagio import iter_raw, typestore
+    from radar_bias.io.bag import iter_raw, typestore
     store = typestore()
     msgs, plots = {}, {}
     for topic, mt, _, raw in iter_raw(bag):
@@ -268,7 +268,7 @@ def latency(bag, work, topics, corrected, radar_ids, args):
 
 def agreement(bag, work, method):
     from radar_bias.commands.pipeline import final_estimates
-    from radar_bias.core.model import BIAS_PARAMETERS
+    from radar_bias.model.types import BIAS_PARAMETERS
     env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)
     t0 = time.monotonic()

@@ -22,11 +22,11 @@ import time
 
 import numpy as np
 
-import radar_bias.core.smoothing as smoothing
-from radar_bias.core.chain import TrackingChain, TrackingConfig
-from radar_bias.core.geodesy import ecef_to_geodetic, wrap_angle
-from radar_bias.core.scenario import load_scenario
-from radar_bias.core.simulation import simulate
+import radar_bias.tracking.smoothing as smoothing
+from radar_bias.tracking.chain import TrackingChain, TrackingConfig
+from radar_bias.model.geodesy import ecef_to_geodetic, wrap_angle
+from radar_bias.sim.scenario import load_scenario
+from radar_bias.sim.simulation import simulate
 
 
 def reference_enu(sim, frame, radar, true_ecef):
@@ -78,7 +78,7 @@ def chain_input(sim, cfg):
 
 
 def estimator_input(sim):
-    from radar_bias.core.chain import TrackedData
+    from radar_bias.tracking.chain import TrackedData
     from radar_bias.estimators.base import segment_tracks
     m = len(sim.sites)
     air = sim.plots.truth_id.astype(np.int64)

@@ -28,9 +28,9 @@ sys.path.insert(0, str(REPO))  # run from a checkout without installing
 def run_once(path, storage, seed=None, write=True, trace_memory=False):
     """One simulate (+ bag write) run. Timings are taken without tracemalloc (which
     slows Python-level allocation a lot); ``trace_memory`` adds the traced peak."""
-    from radar_bias.core.bagio import write_scenario_bag
-    from radar_bias.core.scenario import load_scenario
-    from radar_bias.core.simulation import simulate
+    from radar_bias.io.bag import write_scenario_bag
+    from radar_bias.sim.scenario import load_scenario
+    from radar_bias.sim.simulation import simulate
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_sim_"))
     try:

@@ -27,10 +27,10 @@ import time
 
 import numpy as np
 
-from radar_bias.core.chain import (TrackingChain, TrackingConfig, score_association, score_crossradar)
-from radar_bias.core.scenario import load_scenario
-from radar_bias.core.simulation import simulate
-from radar_bias.core.smoothing import smooth_track_filterpy, smooth_tracks, smoothing_error
+from radar_bias.tracking.chain import (TrackingChain, TrackingConfig, score_association, score_crossradar)
+from radar_bias.sim.scenario import load_scenario
+from radar_bias.sim.simulation import simulate
+from radar_bias.tracking.smoothing import smooth_track_filterpy, smooth_tracks, smoothing_error
 
 
 def run(sim, label, cfg):

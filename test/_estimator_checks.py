@@ -2,11 +2,11 @@
 import numpy as np
 from scipy.stats import chi2
 
-from radar_bias.core.bound import crlb
+from radar_bias.evaluation.bound import crlb
 
 
 def truth_matrix(true_biases, estimate_time):
-    """(m, 4) true biases with time offsets shifted to sum to zero (DESIGN.md section 1)."""
+    """(m, 4) true biases with time offsets shifted to sum to zero (docs/design.md section 1)."""
     t = np.array([b.vector() for b in true_biases])
     if estimate_time:
         t[:, 3] -= t[:, 3].mean()
@@ -15,7 +15,7 @@ def truth_matrix(true_biases, estimate_time):
 
 def z_scores(result, truth, bound):
     """(error / CRLB sigma) of every estimated parameter of every radar, radar-major."""
-    from radar_bias.core.model import BIAS_PARAMETERS
+    from radar_bias.model.types import BIAS_PARAMETERS
     idx = [BIAS_PARAMETERS.index(p) for p in bound.estimated_parameters]
     est = np.array([b.vector() for b in result.biases])
     return ((est - truth)[:, idx] / bound.sigma[:, idx])

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from rosbags.rosbag2 import Writer
 
-from radar_bias.core import bagio
-from radar_bias.core import evaluation as ev
+from radar_bias.io import bag as bagio
+from radar_bias.evaluation import evaluation as ev
 
 
 def write_fake_record(bag_path, out_path, method="least-squares", updates=3, est_params=None):

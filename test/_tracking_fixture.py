@@ -6,10 +6,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from radar_bias.core.geodesy import LocalFrame
-from radar_bias.core.model import PlotTable, RadarSite
-from radar_bias.core.scenario import load_scenario
-from radar_bias.core.simulation import simulate
+from radar_bias.model.geodesy import LocalFrame
+from radar_bias.model.types import PlotTable, RadarSite
+from radar_bias.sim.scenario import load_scenario
+from radar_bias.sim.simulation import simulate
 
 SMALL = "config/scenarios/small.yaml"
 

@@ -28,6 +28,21 @@ def small_bag(tmp_path_factory):
     return out
 
 
+REPO = Path(__file__).resolve().parents[1]
+# Real ASTERIX recordings are not part of the product (no licence to redistribute them):
+# they sit beside the repository on the development machines, and only this fixture reads them.
+ASTERIX_DIR = REPO.parent / "shared" / "data" / "asterix"
+
+
+@pytest.fixture(scope="session")
+def asterix_recordings():
+    """Folder of the real ASTERIX recordings (``../shared/data/asterix/``), or skip."""
+    if not ASTERIX_DIR.is_dir():
+        pytest.skip(f"real ASTERIX recordings not present ({ASTERIX_DIR} is absent: they are "
+                    "validation data beside the repository, not part of it)")
+    return ASTERIX_DIR
+
+
 @pytest.fixture(scope="module")
 def ros():
     """rclpy initialised for the in-process node tests of a module."""

@@ -1,7 +1,7 @@
 """A small self-contained radar/traffic generator for the estimator tests and bench.
 
-Not the product's simulator (radar_bias/core/simulator): a minimal stand-in with exactly
-the measurement model of DESIGN.md section 1, so that the estimators can be tested against
+Not the product's simulator (radar_bias/sim): a minimal stand-in with exactly
+the measurement model of docs/design.md section 1, so that the estimators can be tested against
 known truth on their own. Aircraft fly at constant speed and height above the ellipsoid,
 straight or in a constant-rate turn; each radar's beam rotates with its scan period and a
 plot is made when the beam crosses the aircraft.
@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from radar_bias.core.geodesy import LocalFrame, TWO_PI, geodetic_to_ecef
-from radar_bias.core.model import PlotTable, RadarBias, RadarSite
+from radar_bias.model.geodesy import LocalFrame, TWO_PI, geodetic_to_ecef
+from radar_bias.model.types import PlotTable, RadarBias, RadarSite
 from radar_bias.estimators.base import centroid_frame
 
 T0 = 1.7e9

@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from radar_bias.core import adsb
-from radar_bias.core.geodesy import ecef_to_geodetic
+from radar_bias.sim import adsb
+from radar_bias.model.geodesy import ecef_to_geodetic
 
-REAL = Path("/work/shared/data/adsb/paris-2021-10-07.json.gz")
+REAL = Path(__file__).resolve().parents[1] / "data" / "adsb" / "paris-2021-10-07.json.gz"
 T0_MS = 1_633_608_000_000
 
 
@@ -101,7 +101,6 @@ def test_other_encodings(tmp_path):
     assert len(t1) == 120
 
 
-@pytest.mark.skipif(not REAL.is_file(), reason="shared ADS-B sample not present")
 def test_real_file():
     report = {}
     traffic = adsb.load_adsb(REAL, max_gap_s=20.0, report=report)
@@ -124,10 +123,9 @@ def test_real_file():
     assert traffic.n_aircraft > 100
 
 
-@pytest.mark.skipif(not REAL.is_file(), reason="shared ADS-B sample not present")
 def test_paris_scenario_plots_lie_on_the_adsb_tracks():
-    from radar_bias.core.scenario import load_scenario
-    from radar_bias.core.simulation import simulate
+    from radar_bias.sim.scenario import load_scenario
+    from radar_bias.sim.simulation import simulate
     cfg = load_scenario(Path(__file__).resolve().parents[1] / "config" / "scenarios" / "paris-adsb.yaml")
     cfg.duration_s = 900.0
     scn = simulate(cfg, seed=1)

@@ -5,8 +5,8 @@ import pytest
 
 from _tracking_fixture import (chain_order, plots_from_paths, primary_site, small_sim, straight,
                                stripped, turning)
-from radar_bias.core.chain import TrackingChain, TrackingConfig, score_association, track_plots
-from radar_bias.core.model import PlotTable
+from radar_bias.tracking.chain import TrackingChain, TrackingConfig, score_association, track_plots
+from radar_bias.model.types import PlotTable
 
 
 @pytest.mark.parametrize("seed", [1, 2])

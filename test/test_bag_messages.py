@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader, Writer
 
-from radar_bias.core import bagio
+from radar_bias.io import bag as bagio
 from ros_helpers import require_ros, wait_for
 
 PKG = "radar_bias_msgs/msg/"
@@ -75,7 +75,7 @@ def test_bag_replays_through_rclpy_as_raw_bytes(tmp_path):
     require_ros()
     import rclpy
     from rclpy.node import Node
-    from radar_bias.nodes.convert import message_class as get_message
+    from radar_bias.ros.convert import message_class as get_message
 
     store = bagio.typestore()
     msgs = sample_messages(store)

@@ -9,10 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from radar_bias.core import bagio
-from radar_bias.core.geodesy import TWO_PI
-from radar_bias.core.scenario import load_scenario
-from radar_bias.core.simulation import simulate
+from radar_bias.io import bag as bagio
+from radar_bias.model.geodesy import TWO_PI
+from radar_bias.sim.scenario import load_scenario
+from radar_bias.sim.simulation import simulate
+from radar_bias.sim.scenario_bag import read_scenario_bag
 
 REPO = Path(__file__).resolve().parents[1]
 COLUMNS = ("radar", "time_s", "range_m", "azimuth_rad", "altitude_m", "target_address",
@@ -35,7 +36,7 @@ def bag(request, scenario, tmp_path_factory):
 
 def test_round_trip_arrays(bag, scenario):
     path, _ = bag
-    got = bagio.read_bag(path)
+    got = read_scenario_bag(path)
     assert [s.radar_id for s in got.sites] == [s.radar_id for s in scenario.sites]
     assert got.sites == scenario.sites
     for c in COLUMNS:
@@ -137,7 +138,7 @@ RCLPY_CHECK = r"""
 import json, sys
 from rclpy.serialization import deserialize_message
 from radar_bias_msgs.msg import PlotBatch, RadarSiteArray, BiasEstimateArray
-from radar_bias.core.bagio import iter_raw
+from radar_bias.io.bag import iter_raw
 types = {"radar_bias_msgs/msg/PlotBatch": PlotBatch,
          "radar_bias_msgs/msg/RadarSiteArray": RadarSiteArray,
          "radar_bias_msgs/msg/BiasEstimateArray": BiasEstimateArray}

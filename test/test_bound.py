@@ -1,11 +1,11 @@
-"""CRLB (core/bound.py): brute-force Monte Carlo, scaling, unobservable cases."""
+"""CRLB (evaluation/bound.py): brute-force Monte Carlo, scaling, unobservable cases."""
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from radar_bias.core.bound import crlb
-from radar_bias.core.model import BIAS_PARAMETERS, RadarBias, RadarSite
+from radar_bias.evaluation.bound import crlb
+from radar_bias.model.types import BIAS_PARAMETERS, RadarBias, RadarSite
 from radar_bias.estimators import EstimatorInput, make_estimator
 from synthetic_traffic import default_biases, default_sites, make_scenario
 

@@ -1,4 +1,4 @@
-"""The per-message fast paths on serialized PlotBatch bytes (core.cdr fixed layout,
+"""The per-message fast paths on serialized PlotBatch bytes (io.cdr fixed layout,
 corrector min/max validity test and in-place rewrite, association.on_plots) give what
 the message objects give: corrupt, truncated and unequal-length batches are rejected with
 the right counters and the node goes on; good batches come out byte-identical to
@@ -16,9 +16,10 @@ require_ros()
 
 from rclpy.serialization import serialize_message  # noqa: E402
 
-from radar_bias.core.cdr import PlotBatchView  # noqa: E402
-from radar_bias.core.model import RadarBias, RadarSite  # noqa: E402
-from radar_bias.nodes import convert, qos  # noqa: E402
+from radar_bias.io.cdr import PlotBatchView  # noqa: E402
+from radar_bias.model.types import RadarBias, RadarSite  # noqa: E402
+from radar_bias.ros import qos  # noqa: E402
+from radar_bias.ros import convert
 from radar_bias_msgs.msg import PlotBatch, RadarSite as RadarSiteMsg, RadarSiteArray  # noqa: E402
 
 SITE = RadarSite("T1", 47.0, 2.5, 100.0, 40.0, float(np.radians(0.06)), 4.0, True)

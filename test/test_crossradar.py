@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from _tracking_fixture import small_sim, stripped
-from radar_bias.core.chain import score_crossradar, track_plots
+from radar_bias.tracking.chain import score_crossradar, track_plots
 
 
 @pytest.mark.parametrize("seed", [1, 2])

@@ -3,7 +3,7 @@ import numpy as np
 import pymap3d as pm
 import pytest
 
-from radar_bias.core import geodesy as g
+from radar_bias.model import geodesy as g
 
 SITES = [(48.72, 2.38, 120.0), (-33.9, 151.2, 5.0), (64.1, -21.9, 40.0), (0.5, 179.9, 0.0)]
 

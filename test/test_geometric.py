@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from radar_bias.core.scenario import load_scenario
-from radar_bias.core.simulation import simulate
+from radar_bias.sim.scenario import load_scenario
+from radar_bias.sim.simulation import simulate
 from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator
 from radar_bias.estimators.geometric import make_figure, nearest_segments, solve_2x2_min_norm
 
@@ -172,7 +172,7 @@ def test_noise_free_turning_traffic_is_unbiased():
     Without the curvature correction the chords alone put PAR_SW's range offset 1.3 sigma
     off."""
     from dataclasses import replace
-    from radar_bias.core.bound import crlb
+    from radar_bias.evaluation.bound import crlb
     scn = simulate(load_scenario(SCENARIOS / "paris-adsb.yaml"), seed=0)
     p = scn.plots
     rng, az = p.range_m.copy(), p.azimuth_rad.copy()

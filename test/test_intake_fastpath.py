@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from radar_bias.core.intake import BATCH_COLUMNS, PlotIntake, ReorderBuffer
-from radar_bias.core.model import RadarSite
+from radar_bias.tracking.intake import BATCH_COLUMNS, PlotIntake, ReorderBuffer
+from radar_bias.model.types import RadarSite
 
 SITES = [RadarSite("A", 47.0, 2.0, 100.0, 40.0, 1e-3, 4.0, True),
          RadarSite("B", 47.5, 2.5, 100.0, 40.0, 1e-3, 5.0, True)]
@@ -65,8 +65,8 @@ def test_batch_columns_equal_the_view_columns():
     require_ros()
     from rclpy.serialization import serialize_message
 
-    from radar_bias.core.cdr import PlotBatchView
-    from radar_bias.nodes import convert
+    from radar_bias.io.cdr import PlotBatchView
+    from radar_bias.ros import convert
     from radar_bias.nodes.association import batch_columns
     from radar_bias_msgs.msg import PlotBatch
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from radar_bias.core.model import PlotTable
-from radar_bias.core.scenario import load_scenario
-from radar_bias.core.simulation import simulate
+from radar_bias.model.types import PlotTable
+from radar_bias.sim.scenario import load_scenario
+from radar_bias.sim.simulation import simulate
 from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator
 from radar_bias.estimators.least_squares import aircraft_heights, lagrange3
 

@@ -3,11 +3,11 @@ and the trig-free height used by the filter."""
 import numpy as np
 
 from _tracking_fixture import plots_from_paths, turning
-from radar_bias.core.chain import TrackedData, TrackingConfig
-from radar_bias.core.geodesy import LocalFrame, ecef_to_geodetic
-from radar_bias.core.model import RadarSite
-from radar_bias.core.smoothing import manoeuvre_q_schedule, smooth_tracks
-from radar_bias.core.tracking import height_and_normal
+from radar_bias.tracking.chain import TrackedData, TrackingConfig
+from radar_bias.model.geodesy import LocalFrame, ecef_to_geodetic
+from radar_bias.model.types import RadarSite
+from radar_bias.tracking.smoothing import manoeuvre_q_schedule, smooth_tracks
+from radar_bias.tracking.ekf import height_and_normal
 
 
 def _turn_track(seed):
@@ -80,9 +80,9 @@ def test_fused_forward_passes_equal_the_two_sequential_passes():
     from dataclasses import replace
 
     from _tracking_fixture import small_sim
-    from radar_bias.core.chain import track_plots
-    from radar_bias.core.smoothing import _forward, _forward_manoeuvre
-    from radar_bias.core.tracking import MultiRadarModel
+    from radar_bias.tracking.chain import track_plots
+    from radar_bias.tracking.smoothing import _forward, _forward_manoeuvre
+    from radar_bias.tracking.ekf import MultiRadarModel
 
     sim = small_sim(3)
     ref = track_plots(sim.sites, sim.plots.select(np.argsort(sim.plots.time_s, kind="stable")))

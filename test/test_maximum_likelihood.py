@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from radar_bias.core.scenario import load_scenario
-from radar_bias.core.simulation import simulate
+from radar_bias.sim.scenario import load_scenario
+from radar_bias.sim.simulation import simulate
 from radar_bias.estimators import EstimatorInput, make_estimator
 from _estimator_checks import rms_bound, truth_bound, truth_matrix, z_scores
 from synthetic_traffic import default_biases, default_sites, make_scenario

@@ -16,8 +16,9 @@ import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from radar_bias.core.model import RadarBias, RadarSite  # noqa: E402
-from radar_bias.nodes import convert, qos  # noqa: E402
+from radar_bias.model.types import RadarBias, RadarSite  # noqa: E402
+from radar_bias.ros import qos  # noqa: E402
+from radar_bias.ros import convert
 from radar_bias_msgs.msg import (BiasEstimate, BiasEstimateArray, PlotBatch,  # noqa: E402
                                  RadarSite as RadarSiteMsg, RadarSiteArray)
 
@@ -208,7 +209,7 @@ def test_replay_publishes_raw_bytes_and_clock_and_record_writes_them(ros, small_
     """replay (rate 0, /clock on) -> record (raw bytes) in one process: the recorded bag holds
     the source bag's messages byte for byte, and /clock carries the bag times."""
     from rosgraph_msgs.msg import Clock
-    from radar_bias.core.bagio import iter_raw
+    from radar_bias.io.bag import iter_raw
     from radar_bias.nodes.record import Record
     from radar_bias.nodes.replay import Replay
     topics = ["/radar/sites", "/radar/A/plots"]
@@ -245,8 +246,8 @@ def test_tracker_keeps_up_with_the_data_between_timer_ticks(ros):
     have advanced step_data_s, so the final step has only the tail left; every confirmed
     row is published exactly once."""
     from _tracking_fixture import small_sim
-    from radar_bias.core.chain import track_plots
-    from radar_bias.core.stream import aircraft_labels
+    from radar_bias.tracking.chain import track_plots
+    from radar_bias.tracking.stream import aircraft_labels
     from radar_bias.nodes.tracker import Tracker
     from radar_bias_msgs.msg import TrackAircraft, TrackPlots
 

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from radar_bias.core.fieldio import BiasField, load_field, save_field
-from radar_bias.core.geodesy import LocalFrame
-from radar_bias.core.scenario import BiasFieldConfig, load_scenario
-from radar_bias.core.simulation import simulate
+from radar_bias.model.bias_field import BiasField, load_field, save_field
+from radar_bias.model.geodesy import LocalFrame
+from radar_bias.sim.scenario import BiasFieldConfig, load_scenario
+from radar_bias.sim.simulation import simulate
 from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator
 
 from test_least_squares import SCENARIOS

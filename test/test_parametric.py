@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from radar_bias.core.model import RadarBias, RadarSite
-from radar_bias.core.scenario import load_scenario
-from radar_bias.core.simulation import simulate
+from radar_bias.model.types import RadarBias, RadarSite
+from radar_bias.sim.scenario import load_scenario
+from radar_bias.sim.simulation import simulate
 from radar_bias.estimators import EstimatorInput, make_estimator
 from radar_bias.estimators.base import centroid_frame
 from radar_bias.estimators.parametric import hooke_jeeves

@@ -17,8 +17,8 @@ from ros_helpers import ROOT, require_ros, stop_session
 
 require_ros()
 
-from radar_bias.core.bagio import iter_raw, read_bag, typestore  # noqa: E402
-from radar_bias.core.model import BIAS_PARAMETERS  # noqa: E402
+from radar_bias.io.bag import iter_raw, read_bag, typestore  # noqa: E402
+from radar_bias.model.types import BIAS_PARAMETERS  # noqa: E402
 
 SILENT_RADAR = "B"
 SILENCE = (300.0, 420.0)        # seconds after the first plot: 15 of B's 8 s scans

@@ -1,6 +1,6 @@
 """Core of the live pipeline without DDS: message-level intake checks, the streaming chain,
-windowed smoothing, the estimator window and the stable estimate state (core/intake.py,
-core/stream.py, core/window.py, core/state.py)."""
+windowed smoothing, the estimator window and the stable estimate state (tracking/intake.py,
+tracking/stream.py, tracking/window.py, estimators/window.py, io/estimate_state.py)."""
 from __future__ import annotations
 
 import json
@@ -8,13 +8,14 @@ import json
 import numpy as np
 import pytest
 
-from radar_bias.core.chain import TrackingConfig, track_plots
-from radar_bias.core.intake import PlotIntake
-from radar_bias.core.model import PlotTable, RadarBias
-from radar_bias.core.smoothing import smooth_tracks
-from radar_bias.core.state import EstimateState, describe_change
-from radar_bias.core.stream import StickyLabels, StreamingChain, aircraft_labels
-from radar_bias.core.window import EstimateWindow, SmoothingWindow, cov_to_upper, upper_to_cov
+from radar_bias.tracking.chain import TrackingConfig, track_plots
+from radar_bias.tracking.intake import PlotIntake
+from radar_bias.model.types import PlotTable, RadarBias
+from radar_bias.tracking.smoothing import smooth_tracks
+from radar_bias.io.estimate_state import EstimateState, describe_change
+from radar_bias.tracking.stream import StickyLabels, StreamingChain, aircraft_labels
+from radar_bias.estimators.window import EstimateWindow
+from radar_bias.tracking.window import SmoothingWindow, cov_to_upper, upper_to_cov
 
 from _tracking_fixture import small_sim
 
@@ -62,7 +63,7 @@ def test_intake_rejects_by_reason_and_keeps_good_plots(sim):
 
 
 def test_reorder_buffer_releases_up_to_the_slowest_live_radar():
-    from radar_bias.core.intake import ReorderBuffer
+    from radar_bias.tracking.intake import ReorderBuffer
     buf = ReorderBuffer(2, hold_s=5.0)
     buf.push(0, _columns(4, t0=100.0, seed=0), now=0.0)
     buf.push(0, _columns(4, t0=110.0, seed=1), now=0.0)
@@ -283,8 +284,8 @@ def test_estimate_state_keeps_last_valid_and_round_trips(tmp_path):
 def test_cdr_view_reads_and_rewrites_plot_batches(n, radar_id):
     """Views into serialized PlotBatch bytes equal the fields (odd string lengths and empty
     arrays exercise the CDR alignment); a rewritten column deserializes as written."""
-    from radar_bias.core.bagio import PLOT_BATCH, deserialize, plot_batch_msg, serialize
-    from radar_bias.core.cdr import PlotBatchView
+    from radar_bias.io.bag import PLOT_BATCH, deserialize, plot_batch_msg, serialize
+    from radar_bias.io.cdr import PlotBatchView
     cols = _columns(n, seed=n)
     cols["track_number"] = np.arange(n, dtype=np.uint32)
     raw = serialize(plot_batch_msg(radar_id, **cols), PLOT_BATCH)

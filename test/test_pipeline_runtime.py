@@ -19,7 +19,7 @@ from ros_helpers import ROOT, processes, require_ros, stop_session, wait_for
 
 require_ros()
 
-from radar_bias.core.bagio import iter_raw, typestore  # noqa: E402
+from radar_bias.io.bag import iter_raw, typestore  # noqa: E402
 
 RATE = 15.0          # 360 s of traffic in ~24 s: time for the parameter calls while it plays
 
@@ -94,7 +94,7 @@ def test_switch_method_at_run_time_and_restore_state_on_restart(short_bag, tmp_p
     exe = [sys.executable, "-m", "radar_bias.nodes.estimator", "--ros-args", "-p",
            f"state_file:={state}"]
     import rclpy
-    from radar_bias.nodes import qos
+    from radar_bias.ros import qos
     from radar_bias_msgs.msg import BiasEstimateArray
     got = []
     rclpy.init()

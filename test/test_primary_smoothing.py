@@ -7,11 +7,11 @@ import numpy as np
 from scipy.stats import chi2, truncnorm
 
 from _tracking_fixture import plots_from_paths, primary_site, straight
-from radar_bias.core.chain import TrackedData, TrackingConfig
-from radar_bias.core.geodesy import wrap_angle
-from radar_bias.core.model import PlotTable, RadarSite
-from radar_bias.core.smoothing import MAX_CLIMB_MPS, borrowed_altitude, pinned_height, smooth_tracks
-from radar_bias.core.tracking import (FilterParams, RadarMeasurementModel, height_arc_direction,
+from radar_bias.tracking.chain import TrackedData, TrackingConfig
+from radar_bias.model.geodesy import wrap_angle
+from radar_bias.model.types import PlotTable, RadarSite
+from radar_bias.tracking.smoothing import MAX_CLIMB_MPS, borrowed_altitude, pinned_height, smooth_tracks
+from radar_bias.tracking.ekf import (FilterParams, RadarMeasurementModel, height_arc_direction,
                                       innovation, truncated_height_prior, update, update_iterated)
 
 CONE_OF_SILENCE_RAD = np.radians(45.0)     # a radar sees nothing above this elevation

@@ -4,11 +4,12 @@ import json
 import numpy as np
 import pytest
 
-from radar_bias.core import evaluation as ev
-from radar_bias.core import report
-from radar_bias.core.bagio import read_bag, write_scenario_bag
-from radar_bias.core.scenario import load_scenario
-from radar_bias.core.simulation import simulate
+from radar_bias.evaluation import evaluation as ev
+from radar_bias.evaluation import report
+from radar_bias.io.bag import write_scenario_bag
+from radar_bias.sim.scenario_bag import read_scenario_bag as read_bag
+from radar_bias.sim.scenario import load_scenario
+from radar_bias.sim.simulation import simulate
 
 from _fake_record import write_fake_record
 

@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from radar_bias.core.geodesy import TWO_PI, ecef_to_geodetic, wrap_angle
-from radar_bias.core.scenario import BiasDriftConfig, BiasFieldConfig, load_scenario, scenario_from_dict
-from radar_bias.core.simulation import simulate
+from radar_bias.model.geodesy import TWO_PI, ecef_to_geodetic, wrap_angle
+from radar_bias.sim.scenario import BiasDriftConfig, BiasFieldConfig, load_scenario, scenario_from_dict
+from radar_bias.sim.simulation import simulate
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
 K = 4.0  # tolerance in standard errors

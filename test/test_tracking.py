@@ -4,11 +4,11 @@ import numpy as np
 from filterpy.common import Q_continuous_white_noise
 
 from _tracking_fixture import chain_order, small_sim, stripped
-from radar_bias.core.chain import TrackingConfig, track_plots
-from radar_bias.core.geodesy import LocalFrame
-from radar_bias.core.smoothing import (borrowed_altitude, resample_common_grid, smooth_track_filterpy,
+from radar_bias.tracking.chain import TrackingConfig, track_plots
+from radar_bias.model.geodesy import LocalFrame
+from radar_bias.tracking.smoothing import (borrowed_altitude, resample_common_grid, smooth_track_filterpy,
                                        smooth_tracks, smoothing_error)
-from radar_bias.core.tracking import FilterParams, RadarMeasurementModel, cv_process_noise, cv_transition
+from radar_bias.tracking.ekf import FilterParams, RadarMeasurementModel, cv_process_noise, cv_transition
 
 
 def test_process_noise_matches_filterpy_white_noise_model():

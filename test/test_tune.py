@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from radar_bias.core import evaluation as ev
-from radar_bias.core import sweep
-from radar_bias.core.bagio import read_bag
+from radar_bias.evaluation import evaluation as ev
+from radar_bias.evaluation import sweep
+from radar_bias.io.bag import read_bag
 
 ROOT = Path(__file__).resolve().parents[1]
 

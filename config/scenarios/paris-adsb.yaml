@@ -1,5 +1,5 @@
 # Real traffic: three hours of cleaned ADS-B trajectories around Paris (OpenSky Network,
-# 2021-10-07 12:00-15:00 UTC; see ../shared/data/adsb/README.md) seen by three simulated
+# 2021-10-07 12:00-15:00 UTC; see data/adsb/README.md) seen by three simulated
 # radars around Paris, one of them primary, with known constant biases.
 name: paris-adsb
 start_time_s: null          # start of the recording
@@ -9,7 +9,7 @@ sectors_per_scan: 8
 seed: 11
 traffic:
   adsb:
-    path: ../../../shared/data/adsb/paris-2021-10-07.json.gz   # relative to this file
+    path: ../../data/adsb/paris-2021-10-07.json.gz   # relative to this file
     max_gap_s: 20
     min_segment_s: 60
     step_s: 1.0

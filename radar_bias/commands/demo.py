@@ -12,7 +12,7 @@ The product's main job in one command:
 3. print per radar the true bias, the final estimate, the error, the CRLB sigma and
    error/CRLB (without truth: estimate, its sigma and the CRLB), and the misalignment between
    radars before and after correction;
-4. write ``OUT/report.md`` with the figures (core/report.py): raw vs corrected tracks of
+4. write ``OUT/report.md`` with the figures (evaluation/report.py): raw vs corrected tracks of
    one aircraft seen by several radars, estimates converging over the replay with CRLB
    bands, the misalignment per radar pair, and for a scenario with a varying bias field
    (field.yaml) the nonparametric field estimated offline on the same bag next to the
@@ -85,9 +85,10 @@ def bag_span(path) -> tuple[float, float]:
 
 
 def run(args) -> int:
-    from radar_bias.core import evaluation as ev
-    from radar_bias.core import report
-    from radar_bias.core.bagio import read_bag, write_scenario_bag
+    from radar_bias.evaluation import evaluation as ev
+    from radar_bias.evaluation import report
+    from radar_bias.io.bag import write_scenario_bag
+    from radar_bias.sim.scenario_bag import read_scenario_bag as read_bag
 
     t_start = time.perf_counter()
     if not pipeline_available():
@@ -110,8 +111,8 @@ def run(args) -> int:
         bag_path = Path(args.bag)
         print(f"demo: bag {bag_path}", flush=True)
     else:
-        from radar_bias.core.scenario import load_scenario
-        from radar_bias.core.simulation import simulate
+        from radar_bias.sim.scenario import load_scenario
+        from radar_bias.sim.simulation import simulate
         scenario_path = args.scenario or str(DEFAULT_SCENARIO)
         bag_path = out / "scenario_bag"
         print(f"demo: simulating {scenario_path} ...", flush=True)

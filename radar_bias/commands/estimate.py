@@ -1,6 +1,6 @@
 """``radar-bias estimate BAG --method M [--params FILE] [--json OUT]``
 
-Reads a bag (``read_bag``), runs association and smoothing (``core.chain.track_plots``),
+Reads a bag (``read_bag``), runs association and smoothing (``tracking.chain.track_plots``),
 runs the chosen estimator on the associated plots, computes the CRLB for the traffic seen
 (at the estimated biases), prints a table and optionally writes JSON:
 
@@ -16,7 +16,7 @@ estimator, every other node's to the tracking chain), or a flat mapping (trackin
 names go to the chain, the rest to the estimator). Nested mappings become dotted names
 (``parametric: {grid_step_s: 5}`` -> ``parametric.grid_step_s``).
 
-The work is done by ``radar_bias.core.evaluation`` (shared with evaluate, tune and demo).
+The work is done by ``radar_bias.evaluation.evaluation`` (shared with evaluate, tune and demo).
 """
 from __future__ import annotations
 
@@ -38,14 +38,14 @@ def add_parser(subparsers):
 
 def load_params(path, tracking_names) -> tuple[dict, dict]:
     """(estimator params, tracking params) from a YAML file (see module docstring)."""
-    from radar_bias.core.evaluation import load_params as _load
+    from radar_bias.evaluation.evaluation import load_params as _load
     return _load(path, tracking_names)
 
 
 def run(args) -> int:
-    from radar_bias.core.bagio import read_bag
+    from radar_bias.sim.scenario_bag import read_scenario_bag as read_bag
     try:
-        from radar_bias.core.evaluation import (estimate_json, format_estimate_table,
+        from radar_bias.evaluation.evaluation import (estimate_json, format_estimate_table,
                                                 run_offline, tracking_parameter_names)
     except ImportError as exc:   # the tracking chain is a separate component
         print(f"estimate: tracking chain unavailable ({exc})", file=sys.stderr)

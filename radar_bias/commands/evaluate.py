@@ -4,7 +4,7 @@ Compares estimators on a bag with truth. Each method runs in its own process (so
 method's memory cannot leak into the next's figures): the tracking chain, then the
 estimator and the CRLB at its estimate. Printed per method: valid radars, RMS error and
 RMS error/CRLB per estimated parameter (over the valid radars), the correction error (m,
-see core/evaluation.py), the systematic misalignment between radars after correction,
+see evaluation/evaluation.py), the systematic misalignment between radars after correction,
 estimator seconds, the estimator's peak traced memory (tracemalloc, numpy included) and the
 process's peak RSS. The raw misalignment is printed once. Without truth the accuracy
 columns are empty and the misalignment is the comparison.
@@ -47,8 +47,8 @@ def measure(bag_path, method, params_path) -> dict:
     import resource
     import tracemalloc
 
-    from radar_bias.core import evaluation as ev
-    from radar_bias.core.bagio import read_bag
+    from radar_bias.evaluation import evaluation as ev
+    from radar_bias.sim.scenario_bag import read_scenario_bag as read_bag
 
     est_params, trk_params = ev.load_params(params_path)
     estimator = ev.make_method(method, est_params)

@@ -104,7 +104,7 @@ def pipeline_env(base=None) -> dict:
 
 
 def bag_radar_ids(bag: str) -> list[str]:
-    from radar_bias.core.bagio import SITES_TOPIC, deserialize, iter_raw
+    from radar_bias.io.bag import SITES_TOPIC, deserialize, iter_raw
     for _, msgtype, _, raw in iter_raw(bag, [SITES_TOPIC]):
         return [s.radar_id for s in deserialize(raw, msgtype).sites]
     raise ValueError(f"{bag}: no /radar/sites message")
@@ -315,7 +315,7 @@ def _tail(path: Path, lines: int = 15):
 
 def final_estimates(bag) -> tuple[str, list]:
     """(method, [RadarBias]) of the last /bias/estimates message of a recorded bag."""
-    from radar_bias.core.bagio import deserialize, iter_raw, msg_to_biases
+    from radar_bias.io.bag import deserialize, iter_raw, msg_to_biases
     last = None
     for _, msgtype, _, raw in iter_raw(bag, ["/bias/estimates"]):
         last = deserialize(raw, msgtype)

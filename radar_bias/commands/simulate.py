@@ -20,9 +20,9 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    from radar_bias.core.bagio import write_scenario_bag
-    from radar_bias.core.scenario import load_scenario
-    from radar_bias.core.simulation import simulate
+    from radar_bias.io.bag import write_scenario_bag
+    from radar_bias.sim.scenario import load_scenario
+    from radar_bias.sim.simulation import simulate
 
     out = Path(args.out)
     if out.exists():

@@ -2,7 +2,7 @@
 [--out best.yaml] [--json OUT]``
 
 Sweeps node parameters offline over a bag (the same tracking chain and estimator code the
-nodes run; ``radar_bias.core.sweep``), every combination of the given values, and reports
+nodes run; ``radar_bias.evaluation.sweep``), every combination of the given values, and reports
 the one that minimises the correction error (bag with truth) or the systematic
 misalignment between radars after correction (real data, no truth). NAME is a node
 parameter name: a tracking-chain name of the ``association`` node (``gate_chi2``) or an
@@ -38,9 +38,9 @@ def add_parser(subparsers):
 def run(args) -> int:
     import yaml
 
-    from radar_bias.core import evaluation as ev
-    from radar_bias.core import sweep
-    from radar_bias.core.bagio import read_bag
+    from radar_bias.evaluation import evaluation as ev
+    from radar_bias.evaluation import sweep
+    from radar_bias.sim.scenario_bag import read_scenario_bag as read_bag
 
     base_path = args.params or (str(DEFAULT_BASE) if DEFAULT_BASE.exists() else None)
     base_doc = {}

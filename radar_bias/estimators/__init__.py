@@ -4,6 +4,8 @@
 maximum-likelihood) to its Estimator class; ``make_estimator(name, params)`` builds one
 from ROS-parameter-like names. Importing this package imports every estimator module that
 exists, each registering itself with ``@register_estimator``.
+
+May import: radar_bias.model, radar_bias.tracking.
 """
 import importlib
 

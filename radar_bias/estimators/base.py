@@ -1,7 +1,7 @@
 """Shared machinery of every bias estimator: inputs, results, registry, geometry, residuals,
 the trajectory model, and the information-matrix -> covariance/validity logic.
 
-Measurement model of radar i (DESIGN.md section 1), for a plot reported at time tau:
+Measurement model of radar i (docs/design.md section 1), for a plot reported at time tau:
 
     z_r  = (1 + g_i) * r_i(x(tau - dt_i)) + dr_i + w_r
     z_az = az_i(x(tau - dt_i)) + da_i + w_az
@@ -33,9 +33,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from radar_bias.core.geodesy import (LocalFrame, ecef_to_geodetic, geodetic_to_ecef,
+from radar_bias.model.geodesy import (LocalFrame, ecef_to_geodetic, geodetic_to_ecef,
                                      polar_jacobian, wrap_angle, TWO_PI)
-from radar_bias.core.model import BIAS_PARAMETERS, PlotTable, RadarBias, RadarSite
+from radar_bias.model.types import BIAS_PARAMETERS, PlotTable, RadarBias, RadarSite
 
 RANGE_OFFSET, RANGE_GAIN, AZIMUTH_OFFSET, TIME_OFFSET = range(4)
 
@@ -97,7 +97,7 @@ class EstimatorConfig:
     than the bias it estimates does not determine it.
     """
 
-    # Real radars have all four terms (DESIGN.md section 1), and leaving an actual gain or
+    # Real radars have all four terms (docs/design.md section 1), and leaving an actual gain or
     # time offset out of the model biases the offsets by tens of metres: estimate them by
     # default; switch off only for data known to lack them.
     estimate_gain: bool = True

@@ -60,7 +60,7 @@ from itertools import combinations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from radar_bias.core.model import BIAS_PARAMETERS, PlotTable, RadarBias
+from radar_bias.model.types import BIAS_PARAMETERS, PlotTable, RadarBias
 from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer,
                                         biases_from_information, plots_to_enu,

@@ -36,7 +36,7 @@ from itertools import combinations
 
 import numpy as np
 
-from radar_bias.core.model import BIAS_PARAMETERS, PlotTable
+from radar_bias.model.types import BIAS_PARAMETERS, PlotTable
 from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer, bias_matrix,
                                         biases_from_information, plot_jacobians, plots_to_enu,

@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
-from radar_bias.core.model import BIAS_PARAMETERS
+from radar_bias.model.types import BIAS_PARAMETERS
 from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer, TrackBiasProblem,
                                         TrajectoryModelConfig, biases_from_information,

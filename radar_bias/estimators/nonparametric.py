@@ -55,7 +55,7 @@ Lipschitz constant consistent with the data.
    dense symmetric system solved with scipy.linalg.solve after scaling; re-linearised at
    the solution and solved again (``iterations``).
 
-Output: ``info["field"]`` a ``BiasField`` (radar_bias.core.fieldio) on a regular grid of
+Output: ``info["field"]`` a ``BiasField`` (radar_bias.model.bias_field) on a regular grid of
 ``grid_spacing_m`` over the groups, written to ``field_path`` when set, with ``support`` the
 bilinear-kernel count of groups behind each node; ``info["field_sigma"]`` the standard
 deviation of each node value from the system's own information matrix; per radar, as the
@@ -74,9 +74,9 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from radar_bias.core.fieldio import BiasField, save_field
-from radar_bias.core.geodesy import wrap_angle
-from radar_bias.core.model import BIAS_PARAMETERS, PlotTable, RadarBias
+from radar_bias.model.bias_field import BiasField, save_field
+from radar_bias.model.geodesy import wrap_angle
+from radar_bias.model.types import BIAS_PARAMETERS, PlotTable, RadarBias
 from radar_bias.estimators.base import (AZIMUTH_OFFSET, RANGE_GAIN, RANGE_OFFSET, TIME_OFFSET,
                                         EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer, plot_jacobians,
@@ -131,8 +131,8 @@ class NonparametricConfig(EstimatorConfig):
 def smooth_by_aircraft(data: EstimatorInput, max_gap_s: float):
     """Smoothed tracks when the input has none: one track per radar, aircraft and
     gap-free stretch, smoothed by the tracking chain's RTS smoother."""
-    from radar_bias.core.chain import TrackedData, TrackingConfig
-    from radar_bias.core.smoothing import smooth_tracks
+    from radar_bias.tracking.chain import TrackedData, TrackingConfig
+    from radar_bias.tracking.smoothing import smooth_tracks
     m = len(data.sites)
     air = data.aircraft_id
     key = np.where(air >= 0, air * m + data.plots.radar, -1)
@@ -236,7 +236,7 @@ def supported_grid_rows(smoothed, g, max_gap_s_per_radar) -> np.ndarray:
 def select_grid_rows(g, keep, min_radars: int = 2):
     """GridSamples restricted to ``keep``, then to groups still seen by >= ``min_radars``
     distinct radars; groups relabelled 0..G-1."""
-    from radar_bias.core.smoothing import GridSamples
+    from radar_bias.tracking.smoothing import GridSamples
     keep = np.asarray(keep, dtype=bool).copy()
     if keep.any():
         grp, rad = g.group[keep], np.asarray(g.radar)[keep]
@@ -417,7 +417,7 @@ class NonparametricEstimator(Estimator):
     def _groups(self, data: EstimatorInput, geo: SiteFrames):
         """Grid rows of groups seen by >= 2 radars, with heights, their sigmas and
         velocities. Rows that stand for no raw plot (``supported_grid_rows``) are dropped."""
-        from radar_bias.core.smoothing import resample_common_grid
+        from radar_bias.tracking.smoothing import resample_common_grid
         cfg = self.config
         smoothed = data.smoothed
         if smoothed is None or not len(smoothed):

@@ -37,7 +37,7 @@ from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConf
                                         TrajectoryModelConfig, biases_from_information,
                                         overlap_mask, register_estimator, segment_tracks,
                                         TIME_OFFSET)
-from radar_bias.core.model import BIAS_PARAMETERS
+from radar_bias.model.types import BIAS_PARAMETERS
 
 SOLVERS = ("gauss-newton", "hooke-jeeves")
 

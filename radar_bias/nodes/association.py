@@ -3,22 +3,22 @@
 Learns the radars from ``/radar/sites`` (latched) or from the ``sites`` parameter (one
 string per radar: ``id,lat_deg,lon_deg,height_m,range_sigma_m,azimuth_sigma_rad,
 scan_period_s,reports_altitude``), subscribes to every ``/radar/<id>/plots`` and runs the
-core ``StreamingChain`` (core/stream.py). Publishes
+core ``StreamingChain`` (tracking/stream.py). Publishes
 
 * ``/tracks/plots`` (TrackPlots): every processed plot with its per-radar track id and
   filtered position, as soon as its chunk is complete;
 * ``/tracks/aircraft`` (TrackAircraft, latched): the cross-radar map (confirmed track ->
   aircraft label), after every ``cross_radar_data_period_s`` of data time and at least every
   ``cross_radar_period_s`` of wall clock while plots come in. Each map re-associates the
-  tracks with a plot in the last ``cross_radar_window_s`` (core.stream.StickyLabels keeps
+  tracks with a plot in the last ``cross_radar_window_s`` (tracking.stream.StickyLabels keeps
   the labels of the earlier maps), so its cost does not grow with the hour-long window.
 
-A PlotBatch callback only checks and queues the batch (``core.intake.PlotIntake``: unequal
+A PlotBatch callback only checks and queues the batch (``tracking.intake.PlotIntake``: unequal
 lengths, unknown radar, duplicates, time going backwards); the queue goes through the chain
 in one call once it holds ``max_batch_plots`` plots or is ``max_delay_s`` old, so the
 executor is never blocked for long and the numpy work is done on batches, not on 5-plot
 sectors (the chain's result does not depend on how plots are batched). The queue is a
-``core.intake.ReorderBuffer``: the per-radar topics are separate streams that DDS may
+``tracking.intake.ReorderBuffer``: the per-radar topics are separate streams that DDS may
 deliver out of step (a fast replay does), so plots are released to the chain only up to
 the newest time every live radar has reached; a radar whose batches stop arriving holds the
 others at most ``reorder_hold_s`` (wall clock), and one the replay's progress markers
@@ -34,15 +34,16 @@ from dataclasses import fields
 import numpy as np
 from rclpy.node import Node
 
-from radar_bias.core.cdr import PlotBatchView
-from radar_bias.core.chain import TrackingConfig
-from radar_bias.core.intake import PlotIntake, ReorderBuffer
-from radar_bias.core.model import RadarSite
-from radar_bias.nodes import convert, qos
-from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
-from radar_bias.nodes.params import (TRACKING_DOC, TRACKING_READ_ONLY, ParameterGuard, declare,
+from radar_bias.io.cdr import PlotBatchView
+from radar_bias.tracking.chain import TrackingConfig
+from radar_bias.tracking.intake import PlotIntake, ReorderBuffer
+from radar_bias.model.types import RadarSite
+from radar_bias.ros import convert
+from radar_bias.ros import qos
+from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
+from radar_bias.ros.params import (TRACKING_DOC, TRACKING_READ_ONLY, ParameterGuard, declare,
                                      declare_config)
-from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias.ros.runtime import EndOfStream, spin_node
 from radar_bias_msgs.msg import PlotBatch, RadarSiteArray, TrackAircraft, TrackPlots
 
 NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "cross_radar_data_period_s",
@@ -54,7 +55,7 @@ def batch_columns(view: PlotBatchView) -> dict:
 
     When the six arrays share one length (``view.n``), CDR puts the four float64 ones
     8 n + 8 bytes apart and the two uint32 ones 4 n + 4 apart, so each group is one strided
-    (rows, n) view (``view.floats()``, ``view.uints()``; core.cdr) and its rows are the
+    (rows, n) view (``view.floats()``, ``view.uints()``; io.cdr) and its rows are the
     columns; unequal lengths go through ``view.columns()`` (the lengths as sent)."""
     if view.n is None:
         return view.columns()
@@ -154,7 +155,7 @@ class Association(Node):
     def _apply(self, v, changed):
         self.config = TrackingConfig(**{f.name: v[f.name] for f in fields(TrackingConfig)}).validate()
         if self.chain is not None:
-            from radar_bias.core.tracking import MultiRadarModel
+            from radar_bias.tracking.ekf import MultiRadarModel
             t = self.chain.tracker
             self.chain.config = t.config = self.config
             t.params = self.config.filter_params()
@@ -189,7 +190,7 @@ class Association(Node):
             self.get_logger().error("/radar/sites changed; keeping the radars of the running chain")
 
     def _start(self, sites, source):
-        from radar_bias.core.stream import StreamingChain
+        from radar_bias.tracking.stream import StreamingChain
         self.chain = StreamingChain(sites, self.config)
         self.intake = PlotIntake(sites, silence_scans=self.p["silence_scans"])
         self.buffer = ReorderBuffer(len(sites), self.p["reorder_hold_s"])
@@ -202,7 +203,7 @@ class Association(Node):
 
     # -- plots
     def on_plots(self, raw, topic):
-        """One serialized PlotBatch (core.cdr views, no message object). A batch holds ~5
+        """One serialized PlotBatch (io.cdr views, no message object). A batch holds ~5
         plots, so the Python calls are the cost: the counters are bumped in place and
         ``PlotIntake.accept`` is told the common length the parse already checked."""
         if self.cpu_at_first is None:           # CPU of the stream, start-up excluded

@@ -6,7 +6,7 @@ Subscribes ``/bias/estimates`` (latched) and every ``/radar/<id>/plots`` (radars
 
     r = (z_r - dr) / (1 + g),   az = (z_az - da) mod 2 pi,   t = t_reported - dt
 
-(``RadarBias.correct``), working on the serialized batch (``core.cdr.PlotBatchView``: the
+(``RadarBias.correct``), working on the serialized batch (``io.cdr.PlotBatchView``: the
 corrected bytes are the incoming bytes with three columns rewritten). A radar without a valid estimate yet is passed through unchanged
 (counted as ``uncorrected_plots``). Plots failing the per-plot input checks
 (``model.validate_plots``: NaN, negative or absurd range, azimuth outside [0, 2 pi), ...)
@@ -24,13 +24,14 @@ from rclpy.node import Node
 
 from rclpy.serialization import serialize_message
 
-from radar_bias.core.cdr import PlotBatchView
-from radar_bias.core.geodesy import TWO_PI
-from radar_bias.core.model import REJECT_REASONS, validate_plots
-from radar_bias.nodes import convert, qos
-from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
-from radar_bias.nodes.params import ParameterGuard, declare
-from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias.io.cdr import PlotBatchView
+from radar_bias.model.geodesy import TWO_PI
+from radar_bias.model.types import REJECT_REASONS, validate_plots
+from radar_bias.ros import convert
+from radar_bias.ros import qos
+from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
+from radar_bias.ros.params import ParameterGuard, declare
+from radar_bias.ros.runtime import EndOfStream, spin_node
 from radar_bias_msgs.msg import BiasEstimateArray, PlotBatch, RadarSiteArray
 
 
@@ -95,7 +96,7 @@ class Corrector(Node):
         self.diag.count("estimate_updates")
 
     def on_plots(self, raw, rid, topic):
-        """One serialized PlotBatch in, one out (core.cdr: no message objects on the fast path).
+        """One serialized PlotBatch in, one out (io.cdr: no message objects on the fast path).
 
         A batch holds ~5 plots, so the cost is the number of Python and numpy calls, not the
         data: the four float64 arrays are read as one strided (4, n) view, the checks are

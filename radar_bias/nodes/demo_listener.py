@@ -7,8 +7,9 @@ import numpy as np
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor
 
-from radar_bias.nodes import convert, qos
-from radar_bias.nodes.runtime import spin_node
+from radar_bias.ros import convert
+from radar_bias.ros import qos
+from radar_bias.ros.runtime import spin_node
 from radar_bias_msgs.msg import PlotBatch, RadarSiteArray
 
 

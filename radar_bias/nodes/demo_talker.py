@@ -7,9 +7,10 @@ import numpy as np
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor, IntegerRange, FloatingPointRange
 
-from radar_bias.core.model import RadarSite
-from radar_bias.nodes import convert, qos
-from radar_bias.nodes.runtime import spin_node
+from radar_bias.model.types import RadarSite
+from radar_bias.ros import convert
+from radar_bias.ros import qos
+from radar_bias.ros.runtime import spin_node
 from radar_bias_msgs.msg import PlotBatch, RadarSite as RadarSiteMsg, RadarSiteArray
 
 DEMO_SITE = RadarSite("demo", 48.72, 2.38, 120.0, 50.0, np.radians(0.06), 4.0, True)

@@ -1,14 +1,14 @@
 """estimator: bias estimation on a timer over a sliding window of smoothed tracks.
 
 Subscribes ``/tracks/smoothed`` (TrackSmoothed) and ``/tracks/aircraft`` (latched), keeps
-the last ``window_s`` seconds in a ``core.window.EstimateWindow`` and every ``period_s``
+the last ``window_s`` seconds in a ``estimators.window.EstimateWindow`` and every ``period_s``
 (wall clock) runs the method named by ``method`` (parametric | geometric | nonparametric |
 least-squares | maximum-likelihood; each method's own settings are parameters
 ``<method with _>.<field>``, e.g. ``least_squares.iterations``). The estimation runs in a
 worker thread so that the node keeps taking messages and answering parameter requests.
 
 Publishes ``/bias/estimates`` (BiasEstimateArray, transient local) after every run. The
-published estimates are stable (``core.state.EstimateState``): a radar's estimate is
+published estimates are stable (``io.estimate_state.EstimateState``): a radar's estimate is
 replaced only by a new *valid* one, and every change is logged. The valid estimates are
 saved to ``state_file`` after each run and restored (and published at once) on start.
 
@@ -25,14 +25,15 @@ import traceback
 import numpy as np
 from rclpy.node import Node
 
-from radar_bias.core.geodesy import LocalFrame
-from radar_bias.core.state import EstimateState, describe_change
-from radar_bias.core.window import EstimateWindow
+from radar_bias.model.geodesy import LocalFrame
+from radar_bias.io.estimate_state import EstimateState, describe_change
+from radar_bias.estimators.window import EstimateWindow
 from radar_bias.estimators import ESTIMATORS, METHODS, make_estimator
-from radar_bias.nodes import convert, qos
-from radar_bias.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
-from radar_bias.nodes.params import ParameterGuard, declare, declare_config, prefixed
-from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias.ros import convert
+from radar_bias.ros import qos
+from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from radar_bias.ros.params import ParameterGuard, declare, declare_config, prefixed
+from radar_bias.ros.runtime import EndOfStream, spin_node
 from radar_bias.nodes.tracker import map_sequence
 from radar_bias_msgs.msg import (BiasEstimate, BiasEstimateArray, RadarSiteArray, TrackAircraft,
                                  TrackSmoothed)

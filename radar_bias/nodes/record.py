@@ -23,10 +23,10 @@ from pathlib import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
-from radar_bias.nodes.params import ParameterGuard, declare
-from radar_bias.nodes.convert import message_class
-from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
+from radar_bias.ros.params import ParameterGuard, declare
+from radar_bias.ros.convert import message_class
+from radar_bias.ros.runtime import EndOfStream, spin_node
 
 PKG = "radar_bias_msgs/msg"
 KNOWN = {"/radar/sites": f"{PKG}/RadarSiteArray", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
@@ -57,7 +57,7 @@ def topic_type(topic: str) -> str | None:
 def record_typestore():
     """Jazzy types + every radar_bias_msgs .msg (contract and internal)."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-    from radar_bias.core.bagio import msg_dir
+    from radar_bias.io.bag import msg_dir
     store = get_typestore(Stores.ROS2_JAZZY)
     types = {}
     for f in sorted(Path(msg_dir()).glob("*.msg")):

@@ -24,12 +24,12 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from radar_bias.core.bagio import iter_raw
-from radar_bias.nodes import qos
-from radar_bias.nodes.convert import message_class
-from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
-from radar_bias.nodes.params import ParameterGuard, declare
-from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias.io.bag import iter_raw
+from radar_bias.ros import qos
+from radar_bias.ros.convert import message_class
+from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
+from radar_bias.ros.params import ParameterGuard, declare
+from radar_bias.ros.runtime import EndOfStream, spin_node
 
 LATCHED_TOPICS = ("/radar/sites", "/bias/truth", "/bias/estimates")
 PUBLISH_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_ALL,
@@ -132,7 +132,7 @@ class Replay(Node):
     def _progress(self):
         """Progress marker on /pipeline/progress: messages sent so far per plot topic. A
         consumer that has fewer on a topic knows that stream is late *in delivery* (not
-        silent) and waits for it (core.intake.ReorderBuffer)."""
+        silent) and waits for it (tracking.intake.ReorderBuffer)."""
         import json
         counts = {t: n for t, n in self.counts.items() if t.endswith("/plots")}
         self.progress_pub.publish(self._string(data=json.dumps({"counts": counts})))

@@ -1,7 +1,7 @@
 """tracker: Kalman filtering and windowed RTS smoothing of the association's tracks.
 
 Subscribes ``/tracks/plots`` (TrackPlots) and ``/tracks/aircraft`` (TrackAircraft,
-latched), keeps them in a ``core.window.SmoothingWindow`` and every ``period_s`` (wall
+latched), keeps them in a ``tracking.window.SmoothingWindow`` and every ``period_s`` (wall
 clock), or as soon as the data have advanced ``step_data_s`` (a fast replay), smooths the
 confirmed tracks over their last ``window_s`` seconds and publishes the
 rows that became final (older than ``lag_s`` before their track's newest plot, or the whole
@@ -17,15 +17,16 @@ from dataclasses import fields
 import numpy as np
 from rclpy.node import Node
 
-from radar_bias.core.chain import TrackingConfig
-from radar_bias.core.geodesy import LocalFrame
-from radar_bias.core.model import PlotTable
-from radar_bias.core.tracking import FilterParams
-from radar_bias.core.window import SmoothingWindow
-from radar_bias.nodes import convert, qos
-from radar_bias.nodes.diagnostics import OK, WARN, Diagnostics
-from radar_bias.nodes.params import TRACKING_DOC, ParameterGuard, declare, declare_config
-from radar_bias.nodes.runtime import EndOfStream, spin_node
+from radar_bias.tracking.chain import TrackingConfig
+from radar_bias.model.geodesy import LocalFrame
+from radar_bias.model.types import PlotTable
+from radar_bias.tracking.ekf import FilterParams
+from radar_bias.tracking.window import SmoothingWindow
+from radar_bias.ros import convert
+from radar_bias.ros import qos
+from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
+from radar_bias.ros.params import TRACKING_DOC, ParameterGuard, declare, declare_config
+from radar_bias.ros.runtime import EndOfStream, spin_node
 from radar_bias_msgs.msg import RadarSiteArray, TrackAircraft, TrackPlots, TrackSmoothed
 
 FILTER_NAMES = tuple(f.name for f in fields(FilterParams))

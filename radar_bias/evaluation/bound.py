@@ -1,0 +1,122 @@
+"""Cramér–Rao lower bound of the radar bias parameters for the traffic actually seen.
+
+Model (the one the parametric and maximum-likelihood estimators use,
+``radar_bias.estimators.base.TrackBiasProblem``):
+
+* each aircraft's track, split at gaps longer than ``max_gap_s``, is a 3-D curve
+  x(t) = sum_k B_k(t) c_k on a fixed time grid of step ``grid_step_s`` (B-spline of degree
+  ``spline_degree``: 1 = polyline with vertices c_k, 3 = cubic B-spline), with a weak
+  Gaussian prior on the node accelerations (sigma ``accel_sigma_mps2``) — the trajectories
+  are the nuisance parameters;
+* plot of radar i at reported time tau: z_r = (1 + g_i) r_i(x(tau - dt_i)) + dr_i + w_r,
+  z_az = az_i(x(tau - dt_i)) + da_i + w_az, and, when reported, z_h = h(x) + w_h, with
+  independent Gaussian w of the sites' sigmas (``altitude_sigma_m`` for the height).
+
+The Fisher information of all parameters is J^T J (J: Jacobian of the whitened
+residuals, evaluated at the true positions when given, else at the tracks fitted to the
+plots with the given biases). The bias block with the tracks eliminated is the Schur
+complement S = J_b^T J_b - J_b^T J_c (J_c^T J_c)^-1 J_c^T J_b, and the bound is its
+inverse, under the constraint that the time offsets of radars linked by common aircraft sum
+to zero (a common time offset is unobservable). Radars with no information (no overlap with
+another radar) or in an exactly unobservable direction get sigma 0; ``observable`` is the
+estimators' criterion (``EstimatorConfig.max_sigma_*``: every sigma within the EUROCONTROL
+bound of its bias), so a radar that sees aircraft alone (information from track curvature
+only, sigma of kilometres) is unobservable but keeps its finite sigma.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from radar_bias.model.geodesy import LocalFrame
+from radar_bias.model.types import BIAS_PARAMETERS, PlotTable, RadarBias, RadarSite
+
+
+@dataclass
+class BoundResult:
+    radar_ids: list
+    estimated_parameters: list      # names, subset of BIAS_PARAMETERS
+    covariance: np.ndarray          # (n_radars, 4, 4), zeros where not estimated/observable
+    sigma: np.ndarray               # (n_radars, 4) sqrt of the diagonal
+    observable: np.ndarray          # (n_radars,) bool
+    condition_number: float         # of the (diagonally scaled, constrained) information
+    information: np.ndarray         # S over (radar, estimated parameter), radar-major
+    plots_used: np.ndarray          # (n_radars,)
+
+    def sigma_of(self, radar_id: str) -> dict:
+        i = self.radar_ids.index(radar_id)
+        return {p: float(self.sigma[i, BIAS_PARAMETERS.index(p)]) for p in self.estimated_parameters}
+
+    def to_dict(self) -> dict:
+        return {"estimated_parameters": list(self.estimated_parameters),
+                "condition_number": float(self.condition_number) if np.isfinite(self.condition_number) else None,
+                "radars": [{"radar_id": rid, "observable": bool(self.observable[i]),
+                            "plots_used": int(self.plots_used[i]),
+                            "sigma": {p: float(self.sigma[i, BIAS_PARAMETERS.index(p)])
+                                      for p in self.estimated_parameters},
+                            "covariance": [float(c) for c in self.covariance[i].ravel()]}
+                           for i, rid in enumerate(self.radar_ids)]}
+
+
+def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: float = 10.0,
+         spline_degree: int = 3, estimate_gain: bool = True, estimate_time: bool = True,
+         altitude_sigma_m: float = 8.0, max_gap_s: float = 60.0, accel_sigma_mps2: float = 50.0,
+         frame: LocalFrame | None = None, positions: np.ndarray | None = None,
+         biases: list[RadarBias] | None = None) -> BoundResult:
+    """CRLB of the bias parameters (see the module docstring for the model).
+
+    ``positions`` (n, 3): true positions of the plots in ``frame`` (ENU), e.g. from the
+    simulator; NaN rows are ignored. Without them the tracks are fitted to the plots after
+    removing ``biases`` (true or estimated; zeros when None). ``biases`` also sets the point
+    at which gain and time-offset derivatives are evaluated.
+    """
+    from radar_bias.estimators.base import (EstimatorConfig, SiteFrames, TrackBiasProblem,
+                                            TrajectoryModelConfig, bias_matrix,
+                                            biases_from_information, centroid_frame,
+                                            segment_tracks)
+    frame = frame or centroid_frame(sites)
+    model = TrajectoryModelConfig(grid_step_s=grid_step_s, spline_degree=spline_degree,
+                                  max_gap_s=max_gap_s, accel_sigma_mps2=accel_sigma_mps2,
+                                  altitude_sigma_m=altitude_sigma_m)
+    cfg = EstimatorConfig(estimate_gain=estimate_gain, estimate_time=estimate_time,
+                          max_sigma_range_offset_m=1e300, max_sigma_range_gain=1e300,
+                          max_sigma_azimuth_offset_rad=1e300, max_sigma_time_offset_s=1e300)
+    est = cfg.estimated_parameters
+    m, n_e = len(sites), len(est)
+    aircraft_id = np.asarray(aircraft_id, dtype=np.int64)
+    if positions is not None:
+        aircraft_id = np.where(np.all(np.isfinite(positions), axis=1), aircraft_id, -1)
+    segment = segment_tracks(aircraft_id, plots.time_s, max_gap_s)
+    b_all = bias_matrix(sites, biases)
+    s_full = np.zeros((m * n_e, m * n_e))
+    used = np.zeros(m, dtype=np.int64)
+    if np.any(segment >= 0):
+        geo = SiteFrames(sites, frame)
+        prob = TrackBiasProblem(geo, plots, segment, est, model, fixed_biases=b_all)
+        if positions is not None:
+            pos = np.asarray(positions, float)[segment >= 0]
+            t_true = prob.plots.time_s - b_all[prob.plots.radar, 3]
+            ctrl = prob.traj.fit(prob.segment, t_true, pos, accel_sigma=accel_sigma_mps2)
+            x = np.concatenate([ctrl.ravel(), prob.bias_vector(b_all)])
+        else:
+            x = prob.solve_trajectory(prob.initial_state(b_all), iterations=3)
+        f, jt, jb = prob.evaluate(x)
+        s, *_ = prob.reduced_normal(x, f, jt, jb)
+        gidx = (prob.radar_slots[:, None] * n_e + np.arange(n_e)).ravel()
+        s_full[np.ix_(gidx, gidx)] = s
+        used[prob.radar_slots] = np.bincount(prob.slot, minlength=prob.radar_slots.size)
+    out, cinfo = biases_from_information(sites, np.arange(m), est, s_full,
+                                         estimate=np.zeros(m * n_e), config=cfg, plots_used=used)
+    # observable = determined by the estimators' criterion (sigma within the EUROCONTROL
+    # bounds, EstimatorConfig); the sigmas themselves are reported regardless
+    determined, _ = biases_from_information(
+        sites, np.arange(m), est, s_full, estimate=np.zeros(m * n_e),
+        config=EstimatorConfig(estimate_gain=estimate_gain, estimate_time=estimate_time))
+    cov = np.array([b.covariance for b in out])
+    sigma = np.sqrt(np.maximum(np.einsum("mii->mi", cov), 0.0))
+    return BoundResult(radar_ids=[s.radar_id for s in sites],
+                       estimated_parameters=[BIAS_PARAMETERS[i] for i in est],
+                       covariance=cov, sigma=sigma, observable=np.array([b.valid for b in determined]),
+                       condition_number=cinfo["condition_number"], information=s_full,
+                       plots_used=used)

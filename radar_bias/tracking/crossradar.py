@@ -1,0 +1,231 @@
+"""Cross-radar association: confirmed tracks of different radars -> aircraft.
+
+Works before the biases are known. Two tracks of different radars are candidates for
+the same aircraft when
+
+* both carry a Mode S address: iff the addresses are equal (no kinematics needed);
+* otherwise, on a common time grid (step ``pair_sample_s``) over their overlap, their
+  filtered positions agree within a bias-tolerant gate on at least ``pair_min_fraction``
+  of the samples.
+
+The comparison is made in the polar coordinates of a reference radar, the one whose
+track has no reported altitude if there is one (its height is unknown, so only its
+slant range and azimuth are data), else the first track's radar. Both positions are
+expressed there as (r, az) and
+
+    d = sqrt((r_a - r_b)^2 + (r_ref (az_a - az_b))^2)
+
+must satisfy d <= G with the gate the sum over both radars k of the worst-case bias
+displacement plus noise:
+
+    G = sum_k [dr_max + g_max r_k + da_max r_k + dt_max v] + 4 sqrt(sum_k sigma_k^2)
+    sigma_k^2 = sigma_r,k^2 + (r_k sigma_az,k)^2
+
+(triangle inequality: each radar's bias moves its track by at most its term). Where both
+tracks report altitude, |h_a - h_b| <= max_altitude_difference_m is also required (altitude
+carries no radar bias). Where neither does, the gate is widened by the effect of the
+unknown height on ground range.
+
+Candidate pairs come from a KD-tree over (e, n, grid index x 1e9) of the samples, so only
+samples at the same grid time and within the largest gate are compared. The score of a
+pair is cost = mean (d / G)^2 over in-gate samples + (1 - in-gate fraction). Tracks are
+merged greedily in order of increasing cost (union-find); a merge is refused when it
+would put two tracks of one radar that overlap in time (by more than the deletion delay,
+(max_missed_scans + 1) scans) into one aircraft.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from radar_bias.model.geodesy import enu_to_polar, wrap_angle
+
+
+def _track_summary(data, track_ids, inv):
+    """Per track: radar, first/last time, address (most frequent non-zero), altitude flag."""
+    n = len(track_ids)
+    p = data.plots
+    radar = np.zeros(n, np.int64)
+    radar[inv] = p.radar
+    t_first = np.full(n, np.inf)
+    t_last = np.full(n, -np.inf)
+    np.minimum.at(t_first, inv, p.time_s)
+    np.maximum.at(t_last, inv, p.time_s)
+    alt_frac = np.bincount(inv, weights=np.isfinite(p.altitude_m), minlength=n) / np.bincount(inv, minlength=n)
+    address = np.zeros(n, np.uint32)
+    has = p.target_address != 0
+    if has.any():
+        pairs, cnt = np.unique(np.stack([inv[has], p.target_address[has].astype(np.int64)]), axis=1,
+                               return_counts=True)
+        order = np.lexsort((cnt, pairs[0]))          # last of each track = most frequent
+        last = np.r_[np.flatnonzero(np.diff(pairs[0][order])), len(order) - 1]
+        address[pairs[0][order][last]] = pairs[1][order][last]
+    return radar, t_first, t_last, address, alt_frac >= 0.5
+
+
+def _samples(data, inv, n_tracks, step):
+    """Filtered positions and reported altitude of every track interpolated on the grid
+    k * step inside its own time span (no extrapolation). Loop over tracks."""
+    p = data.plots
+    order = np.lexsort((p.time_s, inv))
+    bounds = np.flatnonzero(np.diff(inv[order])) + 1
+    s_track, s_k, s_pos, s_alt, s_speed = [], [], [], [], []
+    for idx in np.split(order, bounds):
+        if len(idx) == 0:
+            continue
+        tr = inv[idx[0]]
+        t = p.time_s[idx]
+        k = np.arange(np.ceil(t[0] / step), np.floor(t[-1] / step) + 1)
+        if len(k) == 0:
+            continue
+        tg = k * step
+        enu = data.filtered_enu[idx]
+        pos = np.stack([np.interp(tg, t, enu[:, c]) for c in range(3)], axis=-1)
+        alt = p.altitude_m[idx]
+        fin = np.isfinite(alt)
+        a = np.interp(tg, t[fin], alt[fin]) if fin.sum() >= 1 else np.full(len(tg), np.nan)
+        dur = max(t[-1] - t[0], 1e-9)
+        speed = np.hypot(*(enu[-1, :2] - enu[0, :2])) / dur if len(t) > 1 else 0.0
+        s_track.append(np.full(len(k), tr))
+        s_k.append(k.astype(np.int64))
+        s_pos.append(pos)
+        s_alt.append(a)
+        s_speed.append(np.full(len(k), speed))
+    if not s_track:
+        return (np.zeros(0, np.int64),) * 2 + (np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+    return (np.concatenate(s_track), np.concatenate(s_k), np.concatenate(s_pos),
+            np.concatenate(s_alt), np.concatenate(s_speed))
+
+
+def associate_tracks(data, config) -> np.ndarray:
+    """Aircraft id per plot of ``data`` (-1 where track_id is -1). See module docstring."""
+    from radar_bias.tracking.ekf import RadarMeasurementModel
+
+    aircraft = np.full(len(data.plots), -1, np.int64)
+    conf = np.flatnonzero(data.track_id >= 0)
+    if len(conf) == 0:
+        return aircraft
+    sub = data.confirmed()
+    track_ids, inv = np.unique(sub.track_id, return_inverse=True)
+    n = len(track_ids)
+    radar, t_first, t_last, address, has_alt = _track_summary(sub, track_ids, inv)
+    step = config.pair_sample_s
+    s_track, s_k, s_pos, s_alt, s_speed = _samples(sub, inv, n, step)
+    params = config.filter_params()
+    models = [RadarMeasurementModel(s, data.frame, params) for s in data.sites]
+    site_enu = np.array([data.frame.ecef_to_enu(m.geometry.origin_ecef) for m in models])
+    rsig = np.array([s.range_sigma_m for s in data.sites])
+    asig = np.array([s.azimuth_sigma_rad for s in data.sites])
+
+    cost_of = {}
+    if len(s_track) > 1:
+        max_r = np.max(np.linalg.norm(s_pos[:, None, :2] - site_enu[None, :, :2], axis=-1)) if len(s_pos) else 0.0
+        v_max = config.max_speed_mps
+        per_radar_max = (config.max_range_offset_m + (config.max_range_gain + config.max_azimuth_offset_rad) * max_r
+                         + config.max_time_offset_s * v_max + 4.0 * np.sqrt(np.max(rsig ** 2 + (max_r * asig) ** 2)))
+        # unknown height of tracks without altitude shifts their ground position
+        pregate = 2.0 * per_radar_max + 0.5 * config.assumed_altitude_sigma_m
+        pts = np.column_stack([s_pos[:, :2], s_k * 1.0e9 / 1.0])
+        pairs = cKDTree(pts).query_pairs(r=pregate, output_type="ndarray")
+        if len(pairs):
+            a, b = pairs[:, 0], pairs[:, 1]
+            keep = radar[s_track[a]] != radar[s_track[b]]
+            a, b = a[keep], b[keep]
+            d, gate, alt_ok = _discrepancy(a, b, s_track, s_pos, s_alt, s_speed, radar, has_alt,
+                                           models, site_enu, rsig, asig, config)
+            in_gate = (d <= gate) & alt_ok
+            ta, tb = s_track[a], s_track[b]
+            lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
+            key = lo * n + hi
+            uk, ki = np.unique(key, return_inverse=True)
+            n_in = np.bincount(ki, weights=in_gate, minlength=len(uk))
+            c_sum = np.bincount(ki, weights=np.where(in_gate, (d / gate) ** 2, 0.0), minlength=len(uk))
+            lo_u, hi_u = uk // n, uk % n
+            k0 = np.ceil(np.maximum(t_first[lo_u], t_first[hi_u]) / step)
+            k1 = np.floor(np.minimum(t_last[lo_u], t_last[hi_u]) / step)
+            n_overlap = np.maximum(k1 - k0 + 1, 1)
+            frac = n_in / n_overlap
+            ok = (n_in >= np.minimum(config.pair_min_samples, n_overlap)) & (frac >= config.pair_min_fraction)
+            both_addr = (address[lo_u] != 0) & (address[hi_u] != 0)
+            ok &= ~both_addr                      # decided by address below
+            cost = c_sum / np.maximum(n_in, 1) + (1.0 - frac)
+            for l, h, c in zip(lo_u[ok], hi_u[ok], cost[ok]):
+                cost_of[(int(l), int(h))] = float(c)
+    # address pairs: same address on different radars -> same aircraft
+    with_addr = np.flatnonzero(address != 0)
+    if len(with_addr):
+        order = with_addr[np.argsort(address[with_addr], kind="stable")]
+        bounds = np.flatnonzero(np.diff(address[order])) + 1
+        for grp in np.split(order, bounds):
+            for ii, i in enumerate(grp):
+                for j in grp[ii + 1:]:
+                    if radar[i] != radar[j]:
+                        cost_of[(int(min(i, j)), int(max(i, j)))] = -1.0
+    # a broken track and its successor may overlap while the old one awaits deletion
+    tol = np.array([site.scan_period_s for site in data.sites])[radar] * (config.max_missed_scans + 1.0)
+    label = _greedy_merge(cost_of, radar, t_first, t_last, n, tol)
+    _, ac = np.unique(label, return_inverse=True)
+    aircraft[conf] = ac[inv]
+    return aircraft
+
+
+def _discrepancy(a, b, s_track, s_pos, s_alt, s_speed, radar, has_alt, models, site_enu, rsig, asig, config):
+    """d, G and the altitude test for sample pairs (a, b); see the module docstring."""
+    ta, tb = s_track[a], s_track[b]
+    ra, rb = radar[ta], radar[tb]
+    # reference radar: the one without altitude if exactly one lacks it, else a's
+    swap = has_alt[ta] & ~has_alt[tb]
+    ref = np.where(swap, rb, ra)
+    d = np.zeros(len(a))
+    for k, m in enumerate(models):
+        sel = np.flatnonzero(ref == k)
+        if len(sel) == 0:
+            continue
+        r1, az1, _ = enu_to_polar(m.to_site(s_pos[a[sel]]))
+        r2, az2, _ = enu_to_polar(m.to_site(s_pos[b[sel]]))
+        d[sel] = np.hypot(r1 - r2, 0.5 * (r1 + r2) * wrap_angle(az1 - az2))
+    mid = 0.5 * (s_pos[a] + s_pos[b])
+    rng_a = np.linalg.norm(mid - site_enu[ra], axis=-1)
+    rng_b = np.linalg.norm(mid - site_enu[rb], axis=-1)
+    speed = np.maximum(s_speed[a], s_speed[b])
+    per = lambda rng: (config.max_range_offset_m + (config.max_range_gain + config.max_azimuth_offset_rad) * rng
+                       + config.max_time_offset_s * speed)
+    noise = np.sqrt(rsig[ra] ** 2 + (rng_a * asig[ra]) ** 2 + rsig[rb] ** 2 + (rng_b * asig[rb]) ** 2)
+    gate = per(rng_a) + per(rng_b) + 4.0 * noise
+    neither = ~has_alt[ta] & ~has_alt[tb]
+    # both heights unknown: ground range error ~ (h / ground range) * height error
+    gate = gate + np.where(neither, config.assumed_altitude_sigma_m * np.clip(
+        config.assumed_altitude_m / np.maximum(rng_a, 1.0), 0.0, 1.0), 0.0)
+    both = has_alt[ta] & has_alt[tb]
+    dh = np.abs(s_alt[a] - s_alt[b])
+    alt_ok = ~both | ~np.isfinite(dh) | (dh <= config.max_altitude_difference_m)
+    return d, gate, alt_ok
+
+
+def _greedy_merge(cost_of, radar, t_first, t_last, n, overlap_tol):
+    """Union-find merge of track pairs in increasing cost, refusing merges that would put
+    two tracks of one radar overlapping in time by more than ``overlap_tol`` (per track)
+    into one aircraft."""
+    parent = np.arange(n)
+    members = {i: [i] for i in range(n)}
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for (i, j), _ in sorted(cost_of.items(), key=lambda kv: kv[1]):
+        ri, rj = find(i), find(j)
+        if ri == rj:
+            continue
+        mi, mj = np.array(members[ri]), np.array(members[rj])
+        same = radar[mi][:, None] == radar[mj][None, :]
+        overlap = (np.minimum(t_last[mi][:, None], t_last[mj][None, :])
+                   - np.maximum(t_first[mi][:, None], t_first[mj][None, :])
+                   > np.minimum(overlap_tol[mi][:, None], overlap_tol[mj][None, :]))
+        if np.any(same & overlap):
+            continue
+        parent[rj] = ri
+        members[ri].extend(members.pop(rj))
+    return np.array([find(i) for i in range(n)])

@@ -1,0 +1,197 @@
+"""Windowed smoothing of streamed tracks (tracker node), the smoothed-row layout the tracker
+publishes, and the track -> aircraft label map. Pure numpy, no rclpy.
+
+``SmoothingWindow`` (fixed-lag use of the fixed-interval smoother). It holds the labelled
+plots of the association (per-radar track ids) of the last ``window_s`` seconds and the
+latest cross-radar map (confirmed track -> aircraft label). ``step()`` smooths, with the
+chain's RTS smoother (``smoothing.smooth_tracks``), every confirmed track that has plots
+not yet published, over the track's plots in [t_end - window_s, t_end] (t_end = the
+track's newest plot), and returns as final the rows older than t_end - ``lag_s``; once a
+track has had no plot for ``end_s`` (or on ``step(final=True)``) all its rows are final.
+A row published at lag L has been smoothed with L seconds of later plots; with L of a
+few scans that is, to within the noise, the full fixed-interval smoother (the RTS gain
+decays over the filter's correlation time), and every row is published exactly once.
+
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from radar_bias.model.types import PlotTable
+
+SMOOTHED_COLUMNS = ("time_s", "range_m", "azimuth_rad", "altitude_m", "target_address",
+                    "track_number", "track_id", "aircraft_id", "east_m", "north_m", "up_m",
+                    "east_mps", "north_mps", "up_mps", "position_covariance",
+                    "smoothed_range_m", "smoothed_azimuth_rad", "smoothed_altitude_m")
+_COV_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def cov_to_upper(cov: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) symmetric -> (n * 6,) upper triangles, row by row (ee en eu nn nu uu)."""
+    return np.stack([cov[:, i, j] for i, j in _COV_UPPER], axis=1).ravel()
+
+
+def upper_to_cov(flat: np.ndarray) -> np.ndarray:
+    u = np.asarray(flat, dtype=float).reshape(-1, 6)
+    cov = np.zeros((len(u), 3, 3))
+    for k, (i, j) in enumerate(_COV_UPPER):
+        cov[:, i, j] = cov[:, j, i] = u[:, k]
+    return cov
+
+
+class AircraftMap:
+    """Latest known aircraft label of every track (sorted arrays; labels are kept for
+    tracks that left the sender's window)."""
+
+    def __init__(self):
+        self.tracks = np.zeros(0, np.int64)
+        self.labels = np.zeros(0, np.int64)
+
+    def update(self, tracks, labels):
+        tracks = np.asarray(tracks, np.int64)
+        labels = np.asarray(labels, np.int64)
+        old = ~np.isin(self.tracks, tracks)
+        t = np.concatenate([self.tracks[old], tracks])
+        lab = np.concatenate([self.labels[old], labels])
+        order = np.argsort(t, kind="stable")
+        self.tracks, self.labels = t[order], lab[order]
+
+    def forget(self, keep_tracks):
+        keep = np.isin(self.tracks, keep_tracks)
+        self.tracks, self.labels = self.tracks[keep], self.labels[keep]
+
+    def lookup(self, track_id) -> np.ndarray:
+        """Label per entry, -1 where the track is unknown (never confirmed)."""
+        track_id = np.asarray(track_id, np.int64)
+        if len(self.tracks) == 0:
+            return np.full(len(track_id), -1, np.int64)
+        j = np.clip(np.searchsorted(self.tracks, track_id), 0, len(self.tracks) - 1)
+        return np.where(self.tracks[j] == track_id, self.labels[j], -1)
+
+    def __len__(self):
+        return len(self.tracks)
+
+
+def empty_smoothed_rows() -> dict:
+    out = {c: np.zeros(0) for c in SMOOTHED_COLUMNS}
+    for c in ("target_address", "track_number"):
+        out[c] = np.zeros(0, np.uint32)
+    for c in ("track_id", "aircraft_id"):
+        out[c] = np.zeros(0, np.int64)
+    out["radar"] = np.zeros(0, np.int16)
+    return out
+
+
+class SmoothingWindow:
+    """Windowed smoothing of streamed track plots (module docstring)."""
+
+    def __init__(self, sites, frame, config, window_s: float = 300.0, lag_s: float = 60.0,
+                 end_s: float = 60.0, max_wait_s: float = 7200.0):
+        self.sites, self.frame, self.config = list(sites), frame, config
+        self.max_wait_s = float(max_wait_s)
+        self.set_timing(window_s, lag_s, end_s)
+        self.aircraft = AircraftMap()
+        self.map_time = -np.inf            # newest plot time covered by the map
+        self._pieces = []                  # (PlotTable, track_id) not yet consolidated
+        self.plots = PlotTable.empty()
+        self.track_id = np.zeros(0, np.int64)
+        self.published = np.zeros(0, bool)
+        self.newest = -np.inf
+        self.rows_published = 0
+
+    def set_timing(self, window_s, lag_s, end_s):
+        if not (np.isfinite(window_s) and window_s > 0 and 0 <= lag_s < window_s and end_s > 0):
+            raise ValueError("need window_s > 0, 0 <= lag_s < window_s and end_s > 0 "
+                             f"(got window_s={window_s}, lag_s={lag_s}, end_s={end_s})")
+        self.window_s, self.lag_s, self.end_s = float(window_s), float(lag_s), float(end_s)
+
+    def add(self, plots: PlotTable, track_id) -> None:
+        if len(plots):
+            self._pieces.append((plots, np.asarray(track_id, np.int64)))
+            fin = plots.time_s[np.isfinite(plots.time_s)]
+            if len(fin):
+                self.newest = max(self.newest, float(fin.max()))
+
+    def _consolidate(self):
+        if self._pieces:
+            self.plots = PlotTable.concat([self.plots] + [p[0] for p in self._pieces])
+            self.track_id = np.concatenate([self.track_id] + [p[1] for p in self._pieces])
+            self.published = np.concatenate([self.published] + [np.zeros(len(p[0]), bool) for p in self._pieces])
+            self._pieces = []
+
+    def held_rows(self) -> int:
+        return len(self.plots) + sum(len(p[0]) for p in self._pieces)
+
+    def step(self, final: bool = False):
+        """Smooth and return the newly final rows: dict of SMOOTHED_COLUMNS + ``radar``."""
+        from radar_bias.tracking.chain import TrackedData
+        from radar_bias.tracking.smoothing import smooth_tracks
+
+        self._consolidate()
+        out = empty_smoothed_rows()
+        label = self.aircraft.lookup(self.track_id)
+        conf = label >= 0
+        if conf.any():
+            rows_c = np.flatnonzero(conf)
+            tracks, inv = np.unique(self.track_id[rows_c], return_inverse=True)
+            t = self.plots.time_s[rows_c]
+            t_end = np.full(len(tracks), -np.inf)
+            np.maximum.at(t_end, inv, t)
+            ended = final | (self.newest - t_end > self.end_s)
+            until = np.where(ended, np.inf, t_end - self.lag_s)
+            ready = ~self.published[rows_c] & (t <= until[inv])
+            if ready.any():
+                first_ready = np.full(len(tracks), np.inf)
+                np.minimum.at(first_ready, inv[ready], t[ready])
+                start = np.minimum(t_end - self.window_s, first_ready)
+                needs = np.isfinite(first_ready)
+                use = needs[inv] & (t >= start[inv])
+                rows = rows_c[use]
+                data = TrackedData(self.sites, self.plots.select(rows), self.track_id[rows],
+                                   label[rows], self.frame)
+                sm = smooth_tracks(data, self.config)
+                src = rows[sm.plot_index]             # window row of each smoothed row
+                fresh = ready[np.searchsorted(rows_c, src)]
+                keep = np.flatnonzero(fresh)
+                src = src[keep]
+                p = self.plots
+                out = {"radar": p.radar[src], "time_s": p.time_s[src], "range_m": p.range_m[src],
+                       "azimuth_rad": p.azimuth_rad[src], "altitude_m": p.altitude_m[src],
+                       "target_address": p.target_address[src], "track_number": p.track_number[src],
+                       "track_id": self.track_id[src], "aircraft_id": label[src],
+                       "east_m": sm.enu[keep, 0], "north_m": sm.enu[keep, 1], "up_m": sm.enu[keep, 2],
+                       "east_mps": sm.vel[keep, 0], "north_mps": sm.vel[keep, 1], "up_mps": sm.vel[keep, 2],
+                       "position_covariance": cov_to_upper(sm.cov[keep]),
+                       "smoothed_range_m": sm.range_m[keep], "smoothed_azimuth_rad": sm.azimuth_rad[keep],
+                       "smoothed_altitude_m": sm.altitude_m[keep]}
+                self.published[src] = True
+                self.rows_published += len(src)
+        self._prune(final)
+        return out
+
+    def set_aircraft(self, tracks, labels, map_time_s: float = np.inf) -> None:
+        """New cross-radar map; ``map_time_s`` = newest plot time the sender had processed
+        (rows of tracks still unknown to a map that recent never confirmed)."""
+        # the sender's window covers ours: its newest map is the whole truth
+        self.aircraft = AircraftMap()
+        self.aircraft.update(tracks, labels)
+        self.map_time = max(self.map_time, float(map_time_s))
+
+    def _prune(self, final):
+        unconfirmed = self.aircraft.lookup(self.track_id) < 0
+        if final:
+            done = self.published | unconfirmed
+        else:
+            t = self.plots.time_s
+            # published rows are context only inside the window
+            done = self.published & (t < self.newest - self.window_s - self.lag_s - self.end_s)
+            # a track confirms within a few scans: unknown to a map that covers a window
+            # past its plot, it never will
+            done |= unconfirmed & (t < self.map_time - self.window_s)
+            # memory bound should the maps stop coming (rows wait for a map, however late)
+            done |= t < self.newest - self.max_wait_s
+            done |= ~np.isfinite(t)
+        if done.any():
+            keep = ~done
+            self.plots, self.track_id, self.published = (self.plots.select(keep), self.track_id[keep],
+                                                          self.published[keep])
