@@ -11,8 +11,16 @@ azimuth offsets of geometric and least-squares) and per radar and parameter
 Hooke-Jeeves solver against its Gauss-Newton default on the same data (the same aircraft
 subset for both), and peak memory (tracemalloc) of each method.
 
-    python bench/bench_estimators.py [--seeds 20] [--scenarios default,paris-adsb]
-        [--methods all] [--hj-aircraft 20] [--out FILE]
+    python bench/bench_estimators.py [--seeds 20] [--scenarios all | default,paris-adsb,...]
+        [--methods all] [--duration-s S] [--hj-aircraft 20] [--out FILE]
+
+Scenarios (config/scenarios/<name>.yaml; ``--scenarios`` takes a comma list of them, or
+``all``, the default): default, paris-adsb (the original two), paris-primary (two primary
+radars among five over the real Paris traffic), alps (mountain radars, airport traffic,
+two primary, pressure altitude), paris-pressure (pressure altitude on a warm high-pressure
+day), network12 (twelve radars, two primary, ~1.1 M plots per hour: slow, about a minute
+of simulation per seed). ``--duration-s`` cuts every scenario to its first S seconds
+(quick looks; the figures of the README use the full scenarios).
 
 Prints one JSON document (also written to --out).
 """
@@ -38,6 +46,7 @@ from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator  # 
 from radar_bias.estimators.base import centroid_frame        # noqa: E402
 
 FULL = {"estimate_gain": True, "estimate_time": True}
+SCENARIOS = ("default", "paris-adsb", "paris-primary", "alps", "paris-pressure", "network12")
 
 
 def params_for(method):
@@ -139,7 +148,9 @@ def summarise(a):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--scenarios", default="default,paris-adsb")
+    ap.add_argument("--scenarios", default="all", help=f"comma list of {', '.join(SCENARIOS)} (or any "
+                    "file name of config/scenarios/), or 'all'")
+    ap.add_argument("--duration-s", type=float, default=None, help="cut each scenario to this duration")
     ap.add_argument("--methods", default="all")
     ap.add_argument("--hj-aircraft", type=int, default=20, help="0 = all aircraft")
     ap.add_argument("--no-hj", action="store_true")
@@ -147,8 +158,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     methods = sorted(ESTIMATORS) if args.methods == "all" else args.methods.split(",")
     report = {"methods": methods, "scenarios": {}}
-    for si, name in enumerate(args.scenarios.split(",")):
+    names = list(SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
+    for si, name in enumerate(names):
         cfg = load_scenario(ROOT / "config" / "scenarios" / f"{name}.yaml")
+        if args.duration_s is not None:
+            cfg.duration_s = float(args.duration_s)
         acc = {m: {"z": [], "z_param": [], "z_radar": [], "seconds": [], "peak_mib": None, "max_range_err_m": 0.0,
                    "max_azimuth_err_deg": 0.0, "valid": []} for m in methods}
         for seed in range(args.seeds):

@@ -225,8 +225,8 @@ def test_config_rejects_unknown_keys_and_converts_degrees(small_config):
         scenario_from_dict(bad)
 
 
-@pytest.mark.parametrize("name", ["default", "field", "paris-adsb", "small"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in SCENARIOS.glob("*.yaml")))
 def test_shipped_scenarios_load(name):
     cfg = load_scenario(SCENARIOS / f"{name}.yaml")
     assert len(cfg.radars) >= 3
-    assert any(not r.reports_altitude for r in cfg.radars)
+    assert any(not r.reports_altitude for r in cfg.radars) or cfg.altitude.reported == "pressure"

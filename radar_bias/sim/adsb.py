@@ -21,8 +21,14 @@ Cleaning (``clean_adsb``), in this order, counted by reason:
    ``max_gap_s`` apart (never bridged); pieces shorter than ``min_segment_s`` or with
    fewer than 3 reports are dropped.
 
-Altitude is converted from feet to metres and treated as height above the WGS-84
-ellipsoid (docs/design.md section 1 and the data README).
+Altitude is converted from feet to metres. It is a barometric (pressure) altitude; with
+``atmosphere`` None it is taken as the height above the WGS-84 ellipsoid as it stands (a
+plausible geometric trajectory, the historical behaviour), else as the pressure altitude
+on that day and converted to the height above the ellipsoid by
+``Atmosphere.height_m`` (ISA hypsometric relation with QNH, temperature deviation and geoid
+undulation; radar_bias.model.atmosphere). Radars that report pressure altitude on the same
+day then report the recorded altitude again (re-quantised): the physically consistent
+reading of the recording (docs/design.md section 3 and the data README).
 """
 from __future__ import annotations
 
@@ -192,8 +198,9 @@ def clean_adsb(rec: AdsbRecords, max_gap_s: float = 20.0, min_segment_s: float =
     return rec, segment.astype(np.int64), counts
 
 
-def records_to_traffic(rec: AdsbRecords, segment: np.ndarray) -> TrafficSamples:
-    """Cleaned records -> TrafficSamples (aircraft index = rank of icao24)."""
+def records_to_traffic(rec: AdsbRecords, segment: np.ndarray, atmosphere=None) -> TrafficSamples:
+    """Cleaned records -> TrafficSamples (aircraft index = rank of icao24); ``atmosphere``
+    (an ``Atmosphere``): the recorded altitude is pressure altitude on that day."""
     icaos, aircraft = np.unique(rec.icao24, return_inverse=True)
     address = np.array([int(a, 16) & 0xFFFFFF if all(c in "0123456789abcdef" for c in a) else 0
                         for a in icaos], dtype=np.uint32)
@@ -202,21 +209,24 @@ def records_to_traffic(rec: AdsbRecords, segment: np.ndarray) -> TrafficSamples:
         names = rec.callsign[aircraft == i]
         names = names[names != ""]
         callsign.append(str(names[0]) if len(names) else "")
+    altitude_m = rec.altitude_ft * FEET
+    height_m = altitude_m if atmosphere is None else atmosphere.height_m(altitude_m)
     return TrafficSamples.from_geodetic(aircraft, segment, rec.time_s, np.radians(rec.latitude_deg),
-                                        np.radians(rec.longitude_deg), rec.altitude_ft * FEET,
-                                        address, callsign)
+                                        np.radians(rec.longitude_deg), height_m, address, callsign)
 
 
 def load_adsb(path, max_gap_s: float = 20.0, min_segment_s: float = 60.0,
-              max_altitude_jump_m: float = 300.0, report: dict | None = None) -> TrafficSamples:
-    """Read and clean an ADS-B JSON file; ``report`` (a dict) receives the removal counts."""
+              max_altitude_jump_m: float = 300.0, report: dict | None = None,
+              atmosphere=None) -> TrafficSamples:
+    """Read and clean an ADS-B JSON file; ``report`` (a dict) receives the removal counts;
+    ``atmosphere``: see ``records_to_traffic``."""
     rec = read_adsb_json(path)
     n_in = len(rec)
     rec, segment, counts = clean_adsb(rec, max_gap_s=max_gap_s, min_segment_s=min_segment_s,
                                       max_altitude_jump_m=max_altitude_jump_m)
     if report is not None:
         report.update(counts, records_in=n_in, records_kept=len(rec))
-    return records_to_traffic(rec, segment)
+    return records_to_traffic(rec, segment, atmosphere)
 
 
 def resample(traffic: TrafficSamples, step_s: float) -> TrafficSamples:

@@ -19,8 +19,13 @@ Reported values (docs/design.md section 1), with w ~ N(0, sigma^2):
 
     z_r  = (1 + g) r + dr + d_r(r, az, t) + w_r
     z_az = az + da + d_az(r, az, t) + w_az            (mod 2 pi)
-    z_h  = round((h + w_h) / q) q                      secondary only, else NaN
+    z_h  = round((A(h) + w_h) / q) q                   secondary only, else NaN
     t_reported = t + dt
+
+where A(h) is the reported kind of altitude of the true height above the ellipsoid h:
+h itself (``altitude.reported: geometric``) or the Mode C/S pressure altitude of h on the
+scenario's day (``altitude.reported: pressure``, ``radar_bias.model.atmosphere``), and q
+the radar's quantisation step (25 ft Mode S, 100 ft Mode C).
 
 where (dr, g, da, dt) are the constant biases and d_r, d_az the spatially varying field
 plus drift (``BiasField``). Primary radars report no altitude and address 0, and may add
@@ -33,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from radar_bias.model.atmosphere import Atmosphere, quantise_altitude
 from radar_bias.model.geodesy import TWO_PI, SiteGeometry, ecef_to_geodetic, wrap_angle
 from radar_bias.sim.scenario import BiasFieldConfig, BiasDriftConfig, RadarConfig
 from radar_bias.sim.traffic import TrafficSamples
@@ -165,8 +171,12 @@ def beam_crossings(radar: RadarConfig, geometry: SiteGeometry, traffic: TrafficS
 
 def simulate_radar(radar: RadarConfig, radar_index: int, traffic: TrafficSamples,
                    start_time_s: float, end_time_s: float, sectors_per_scan: int,
-                   rng: np.random.Generator, bias_field: BiasField | None = None) -> RadarDetections:
-    """Detections of one radar over [start, end) (true time), biases and noise applied."""
+                   rng: np.random.Generator, bias_field: BiasField | None = None,
+                   atmosphere: Atmosphere | None = None) -> RadarDetections:
+    """Detections of one radar over [start, end) (true time), biases and noise applied.
+
+    ``atmosphere``: None, the radar reports the height above the ellipsoid; else the
+    pressure altitude of that height on this day."""
     geometry = SiteGeometry(radar.latitude_deg, radar.longitude_deg, radar.height_m)
     k, alpha, t_true = beam_crossings(radar, geometry, traffic, start_time_s)
     pos = traffic.ecef[k] + alpha[:, None] * (traffic.ecef[k + 1] - traffic.ecef[k])
@@ -190,9 +200,9 @@ def simulate_radar(radar: RadarConfig, radar_index: int, traffic: TrafficSamples
     aircraft = traffic.aircraft[k].astype(np.int32)
     if radar.reports_altitude:
         _, _, h_true = ecef_to_geodetic(pos)
-        h_noisy = h_true + (rng.normal(0.0, radar.altitude_sigma_m, n) if radar.altitude_sigma_m > 0 else 0.0)
-        q = radar.altitude_quantum_m
-        z_h = np.round(h_noisy / q) * q if q > 0 else h_noisy
+        a_true = h_true if atmosphere is None else atmosphere.pressure_altitude_m(h_true)
+        a_noisy = a_true + (rng.normal(0.0, radar.altitude_sigma_m, n) if radar.altitude_sigma_m > 0 else 0.0)
+        z_h = quantise_altitude(a_noisy, radar.altitude_quantum_m)
         address = traffic.address[aircraft].astype(np.uint32)
     else:
         z_h = np.full(n, np.nan)

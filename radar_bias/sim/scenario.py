@@ -4,7 +4,8 @@ A scenario is: a time window, a local frame centre, the traffic (synthetic or re
 ADS-B), and the radars with their biases. Every quantity is stored in SI units and
 radians. In the YAML file a key ``<name>_deg`` (or ``<name>_deg_per_s``) is accepted wherever
 the dataclass has a field ``<name>_rad`` (``<name>_rad_per_s``) and is converted (so files stay readable: ``azimuth_sigma_deg:
-0.06``). Unknown keys raise ``ValueError`` naming the key and the place in the file.
+0.06``); likewise ``<name>_ft`` for a field ``<name>_m`` (``altitude_quantum_ft: 100``).
+Unknown keys raise ``ValueError`` naming the key and the place in the file.
 
 Layout of a scenario file (see config/scenarios/default.yaml)::
 
@@ -13,9 +14,15 @@ Layout of a scenario file (see config/scenarios/default.yaml)::
     duration_s: 3600
     centre: {latitude_deg: 47.0, longitude_deg: 2.5}
     sectors_per_scan: 8              # PlotBatch messages per antenna revolution
+    altitude:                        # what secondary radars report, and the day (optional)
+      reported: pressure             # or geometric (default): height above the ellipsoid
+      qnh_hpa: 1028                  # the day: radar_bias.model.atmosphere.Atmosphere
+      isa_deviation_k: 12
+      geoid_undulation_m: 45
     traffic:
       synthetic: {n_aircraft: 150, radius_m: 300000, ...}   # or
-      adsb: {path: ../../data/adsb/paris-2021-10-07.json.gz, max_gap_s: 20}
+      adsb: {path: ../../data/adsb/paris-2021-10-07.json.gz, max_gap_s: 20,
+             recorded_altitude: pressure}   # barometric altitude -> height on the day
     radars:
       - radar_id: R1
         latitude_deg: ...
@@ -38,6 +45,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from radar_bias.model.atmosphere import Atmosphere
+
 FEET = 0.3048
 
 
@@ -58,6 +67,11 @@ def _deg_name(name: str) -> str:
     return re.sub(r"_rad(?=_|$)", "_deg", name, count=1)
 
 
+def _ft_name(key: str) -> str:
+    """``x_ft`` -> ``x_m`` (empty otherwise)."""
+    return key[:-3] + "_m" if key.endswith("_ft") else ""
+
+
 def _build(cls, data: Any, where: str, nested: dict | None = None):
     """Build dataclass ``cls`` from a mapping; ``nested`` maps field -> builder."""
     if data is None:
@@ -72,8 +86,12 @@ def _build(cls, data: Any, where: str, nested: dict | None = None):
         elif _rad_name(key) in names:
             name = _rad_name(key)
             value = _convert_deg(value)
+        elif _ft_name(key) in names:
+            name = _ft_name(key)
+            value = float(value) * FEET
         else:
-            allowed = sorted(names | {_deg_name(n) for n in names if _deg_name(n) != n})
+            allowed = sorted(names | {_deg_name(n) for n in names if _deg_name(n) != n}
+                             | {n[:-2] + "_ft" for n in names if "altitude" in n and n.endswith("_m")})
             raise ValueError(f"{where}: unknown key {key!r} (allowed: {', '.join(allowed)})")
         if name in kwargs:
             raise ValueError(f"{where}: {name} given twice")
@@ -176,7 +194,7 @@ class RadarConfig:
     range_sigma_m: float = 50.0
     azimuth_sigma_rad: float = float(np.radians(0.06))
     reports_altitude: bool = True         # secondary (Mode S) vs primary
-    altitude_quantum_m: float = 25.0 * FEET   # Mode C/S 25 ft coding
+    altitude_quantum_m: float = 25.0 * FEET   # Mode S 25 ft coding (Mode C: 100 ft)
     altitude_sigma_m: float = 0.0
     clutter_per_scan: float = 0.0         # mean false plots per revolution (primary only)
     bias: BiasConfig = field(default_factory=BiasConfig)
@@ -199,6 +217,28 @@ class RadarConfig:
 
 
 @dataclass
+class AirportConfig:
+    """An airport of synthetic traffic: departures and arrivals on one runway direction.
+
+    ``elevation_m`` is the runway's height above the WGS-84 ellipsoid (like a radar's
+    ``height_m``; about MSL elevation + geoid undulation); ``runway_heading_rad`` the
+    direction of take-off and of the final approach.
+    """
+
+    name: str
+    latitude_deg: float
+    longitude_deg: float
+    elevation_m: float = 0.0
+    runway_heading_rad: float = 0.0
+    departures: int = 0
+    arrivals: int = 0
+
+    def __post_init__(self):
+        if self.departures < 0 or self.arrivals < 0:
+            raise ValueError(f"airport {self.name}: departures and arrivals must be >= 0")
+
+
+@dataclass
 class SyntheticTrafficConfig:
     """Synthetic traffic over a disc of radius ``radius_m`` around the scenario centre.
 
@@ -206,7 +246,9 @@ class SyntheticTrafficConfig:
     the area, possibly turning onto a second airway at their intersection), the rest fly
     direct routes between random boundary points through one random waypoint. Legs are
     joined by coordinated turns at ``bank_angle_rad``; aircraft climb or descend between
-    levels at ``vertical_rate_m_s``.
+    levels at ``vertical_rate_m_s``. ``airports`` add departures and arrivals on top of the
+    ``n_aircraft`` en-route aircraft (climbing on ``climb_gradient`` from the runway,
+    descending on ``descent_gradient`` to it; radar_bias.sim.traffic).
     """
 
     n_aircraft: int = 150
@@ -222,8 +264,15 @@ class SyntheticTrafficConfig:
     vertical_rate_m_s: float = 10.0
     bank_angle_rad: float = float(np.radians(25.0))
     step_s: float = 1.0
+    airports: list = field(default_factory=list)
+    climb_gradient: float = 0.07          # height gained per metre flown (about 4 deg)
+    descent_gradient: float = 0.052       # 3 deg approach path
 
     def __post_init__(self):
+        self.airports = [a if isinstance(a, AirportConfig) else _build(AirportConfig, a, f"airports[{i}]")
+                         for i, a in enumerate(self.airports or [])]
+        if not (0 < self.climb_gradient < 0.3 and 0 < self.descent_gradient < 0.3):
+            raise ValueError("synthetic traffic: climb/descent gradients must be in (0, 0.3)")
         if self.n_aircraft < 0 or self.radius_m <= 0 or not 0 < self.speed_min_m_s <= self.speed_max_m_s:
             raise ValueError("synthetic traffic: bad n_aircraft / radius_m / speeds")
         if not self.cruise_levels_m:
@@ -239,6 +288,43 @@ class AdsbTrafficConfig:
     min_segment_s: float = 60.0
     step_s: float = 1.0
     max_altitude_jump_m: float = 300.0    # outlier test against a running median
+    # what the recorded (barometric) altitude is taken as: "geometric" = height above the
+    # ellipsoid as it stands; "pressure" = pressure altitude on the scenario's day
+    # (ScenarioConfig.altitude), converted to the height above the ellipsoid
+    recorded_altitude: str = "geometric"
+
+    def __post_init__(self):
+        if self.recorded_altitude not in ("geometric", "pressure"):
+            raise ValueError("adsb.recorded_altitude must be 'geometric' or 'pressure'")
+
+
+@dataclass
+class AltitudeConfig:
+    """What secondary radars report as altitude, and the day's atmosphere.
+
+    ``reported``: "geometric" (the height above the WGS-84 ellipsoid, the simulator's
+    historical behaviour) or "pressure" (the Mode C/S pressure altitude of that height on
+    the day: ``radar_bias.model.atmosphere.Atmosphere``). Either way the value is then
+    quantised by the radar's ``altitude_quantum_m`` (25 ft Mode S, 100 ft Mode C) after
+    the optional ``altitude_sigma_m`` noise. The day (``qnh_hpa``, ``isa_deviation_k``,
+    ``geoid_undulation_m``) is also what recorded ADS-B barometric altitude is converted
+    with when ``adsb.recorded_altitude: pressure``.
+    """
+
+    reported: str = "geometric"
+    qnh_hpa: float = 1013.25
+    isa_deviation_k: float = 0.0
+    geoid_undulation_m: float = 0.0
+
+    def __post_init__(self):
+        if self.reported not in ("geometric", "pressure"):
+            raise ValueError("altitude.reported must be 'geometric' or 'pressure'")
+        self.atmosphere   # validates the day
+
+    @property
+    def atmosphere(self) -> Atmosphere:
+        return Atmosphere(qnh_hpa=float(self.qnh_hpa), isa_deviation_k=float(self.isa_deviation_k),
+                          geoid_undulation_m=float(self.geoid_undulation_m))
 
 
 @dataclass
@@ -262,6 +348,7 @@ class ScenarioConfig:
     centre_longitude_deg: float | None = None
     sectors_per_scan: int = 8
     seed: int = 0
+    altitude: AltitudeConfig = field(default_factory=AltitudeConfig)
     source_path: str | None = None        # the YAML file, for resolving relative paths
 
     def __post_init__(self):
@@ -327,7 +414,8 @@ def scenario_from_dict(data: dict, source_path: str | None = None) -> ScenarioCo
 
     data["radars"] = [RadarConfig.from_dict(r, f"radars[{i}]") for i, r in enumerate(radars)]
     data["source_path"] = source_path
-    return _build(ScenarioConfig, data, "scenario", nested={"traffic": traffic})
+    return _build(ScenarioConfig, data, "scenario", nested={
+        "traffic": traffic, "altitude": lambda v, w: _build(AltitudeConfig, v, w)})
 
 
 def load_scenario(path) -> ScenarioConfig:

@@ -4,6 +4,11 @@
 (radar_bias.sim.radar) and returns a ``SimulatedScenario``: the reported plots of
 all radars (per radar in time order), the true time and ECEF position of every plot, the
 constant true biases, and the varying bias part as a callable.
+
+Altitude: the truth (``true_ecef``, the bag's truth topics) is always the geometric
+position (height above the WGS-84 ellipsoid); what secondary radars report is set by the
+scenario's ``altitude`` block (``ScenarioConfig.altitude``: geometric height, or pressure
+altitude on the day; ``SimulatedScenario.atmosphere`` is that day, None for geometric).
 """
 from __future__ import annotations
 
@@ -11,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from radar_bias.model.atmosphere import Atmosphere
 from radar_bias.model.geodesy import LocalFrame
 from radar_bias.model.types import PlotTable, RadarBias, RadarSite
 from radar_bias.sim.radar import BiasField, simulate_radar
@@ -36,6 +42,7 @@ class SimulatedScenario:
     end_time_s: float
     aircraft_address: np.ndarray     # (n_aircraft,) true Mode S address
     config: ScenarioConfig | None = None
+    atmosphere: Atmosphere | None = None   # the day when radars report pressure altitude
     traffic: TrafficSamples | None = field(default=None, repr=False)
 
     def sector_slices(self, radar_index: int):
@@ -65,8 +72,10 @@ def build_traffic(config: ScenarioConfig, frame: LocalFrame, rng: np.random.Gene
         return synthetic_traffic(config.traffic.synthetic, frame, start, end - start, rng), start, end
     from radar_bias.sim.adsb import load_adsb, resample  # only needed for recorded traffic
     a = config.traffic.adsb
+    atmosphere = config.altitude.atmosphere if a.recorded_altitude == "pressure" else None
     traffic = load_adsb(config.resolve(a.path), max_gap_s=a.max_gap_s,
-                        min_segment_s=a.min_segment_s, max_altitude_jump_m=a.max_altitude_jump_m)
+                        min_segment_s=a.min_segment_s, max_altitude_jump_m=a.max_altitude_jump_m,
+                        atmosphere=atmosphere)
     if a.step_s > 0:
         traffic = resample(traffic, a.step_s)
     start = float(traffic.time_s.min()) if config.start_time_s is None else float(config.start_time_s)
@@ -84,11 +93,12 @@ def simulate(config: ScenarioConfig, seed: int | None = None) -> SimulatedScenar
     frame = LocalFrame.from_degrees(lat0, lon0, 0.0)
     traffic, start, end = build_traffic(config, frame, traffic_rng)
     bias_field = BiasField.from_config(config.radars, start)
+    atmosphere = config.altitude.atmosphere if config.altitude.reported == "pressure" else None
 
     tables, true_t, true_x, sectors, biases = [], [], [], [], []
     for i, (radar, radar_rng) in enumerate(zip(config.radars, radar_rngs)):
         det = simulate_radar(radar, i, traffic, start, end, config.sectors_per_scan,
-                             radar_rng, bias_field)
+                             radar_rng, bias_field, atmosphere)
         n = len(det.time_s)
         tables.append(PlotTable.from_arrays(
             radar=i, time_s=det.time_s, range_m=det.range_m, azimuth_rad=det.azimuth_rad,
@@ -107,4 +117,4 @@ def simulate(config: ScenarioConfig, seed: int | None = None) -> SimulatedScenar
         true_time_s=np.concatenate(true_t), true_ecef=np.concatenate(true_x).reshape(-1, 3),
         frame=frame, bias_field=bias_field, sector_index=np.concatenate(sectors),
         sectors_per_scan=config.sectors_per_scan, start_time_s=start, end_time_s=end,
-        aircraft_address=traffic.address, config=config, traffic=traffic)
+        aircraft_address=traffic.address, config=config, atmosphere=atmosphere, traffic=traffic)

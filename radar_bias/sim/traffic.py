@@ -10,7 +10,16 @@ Synthetic traffic (``synthetic_traffic``): airways at random headings crossing a
 around the scenario centre, plus direct routes between random boundary points; legs are
 flown with coordinated turns (turn rate omega = g tan(bank) / v, fly-by waypoints with
 lead distance R tan(delta/2), R = v / omega) and climbs/descents at a fixed vertical rate.
-All aircraft are integrated together, one vectorised step per time step.
+Airports (``SyntheticTrafficConfig.airports``) add departures and arrivals: a departure
+takes off along the runway heading from the runway's height, turns out to a random
+direction and climbs on the gradient ``climb_gradient`` (height = elevation + gradient x
+distance flown, capped at its cruise level, vertical rate limited) until it leaves the
+disc; an arrival enters at the boundary at its cruise level, flies to an initial fix
+20 km before a final-approach fix 15 km out on the extended centreline and descends on
+``descent_gradient`` (height = elevation + gradient x remaining route distance) to the
+runway, where it ends. Speeds scale from the low-level to the cruise speed with the
+height above the airport. All aircraft are integrated together, one vectorised step per
+time step.
 """
 from __future__ import annotations
 
@@ -155,21 +164,74 @@ def _routes(cfg, rng, n):
     return routes
 
 
+def _ray_to_circle(point, direction, radius):
+    """Where the ray point + s direction (s >= 0, point inside) leaves the circle."""
+    b = float(np.dot(point, direction))
+    c = float(np.dot(point, point)) - radius * radius
+    return point + direction * (-b + np.sqrt(max(b * b - c, 0.0)))
+
+
+def _unit(angle):
+    return np.array([np.sin(angle), np.cos(angle)])
+
+
+def _airport_routes(cfg, frame: LocalFrame, rng):
+    """Departure and arrival waypoint lists of every airport, their kind (1 departure,
+    2 arrival) and the airport's height above the ellipsoid."""
+    R = cfg.radius_m
+    routes, kind, elevation = [], [], []
+    for ap in cfg.airports:
+        e, n, _ = frame.geodetic_to_enu(np.radians(ap.latitude_deg), np.radians(ap.longitude_deg), 0.0)
+        pos = np.array([float(e), float(n)])
+        if np.hypot(*pos) > R - 60_000.0:
+            raise ValueError(f"airport {ap.name}: {np.hypot(*pos) / 1e3:.0f} km from the centre, "
+                             f"needs to be 60 km inside the traffic disc ({R / 1e3:.0f} km)")
+        runway = _unit(ap.runway_heading_rad)
+        for _ in range(ap.departures):
+            out = rng.uniform(0.0, 2 * np.pi)
+            p1 = pos + 8_000.0 * runway
+            exit1 = _ray_to_circle(p1, _unit(out), R)
+            p2 = p1 + _unit(out) * min(rng.uniform(30e3, 50e3), 0.5 * np.hypot(*(exit1 - p1)))
+            routes.append(np.array([pos, p1, p2,
+                                    _ray_to_circle(p2, _unit(out + rng.normal(0.0, np.radians(20.0))), R)]))
+            kind.append(1)
+            elevation.append(ap.elevation_m)
+        for _ in range(ap.arrivals):
+            faf = pos - 15_000.0 * runway
+            back = ap.runway_heading_rad + np.pi + rng.uniform(-np.radians(60.0), np.radians(60.0))
+            iaf = faf + 20_000.0 * _unit(back)
+            entry = _ray_to_circle(iaf, _unit(back + rng.normal(0.0, np.radians(40.0))), R)
+            routes.append(np.array([entry, iaf, faf, pos]))
+            kind.append(2)
+            elevation.append(ap.elevation_m)
+    return routes, np.array(kind, dtype=int), np.array(elevation, dtype=float)
+
+
 def synthetic_traffic(cfg, frame: LocalFrame, start_time_s: float, duration_s: float,
                       rng: np.random.Generator, margin_s: float = 30.0) -> TrafficSamples:
     """Generate synthetic trajectories sampled every ``cfg.step_s`` seconds.
 
     Aircraft enter at the disc boundary at times spread so that the traffic density is
     roughly stationary over [start, start + duration]; samples are kept from
-    start - margin to start + duration + margin.
+    start - margin to start + duration + margin. Aircraft 0..n_aircraft-1 are the en-route
+    traffic, then each airport's departures and arrivals (module docstring).
     """
     n = int(cfg.n_aircraft)
     dt = float(cfg.step_s)
+    routes = _routes(cfg, rng, n)
+    flight = np.zeros(n, dtype=int)          # 0 en route, 1 departure, 2 arrival
+    elevation = np.zeros(n)                  # airport height (0 en route: speeds as before)
+    airports = getattr(cfg, "airports", None) or []
+    if airports:
+        a_routes, a_kind, a_elev = _airport_routes(cfg, frame, rng)
+        routes = routes + a_routes
+        flight = np.r_[flight, a_kind]
+        elevation = np.r_[elevation, a_elev]
+        n = len(routes)
     if n == 0:
         empty = np.zeros(0)
         return TrafficSamples(np.zeros(0, np.int32), np.zeros(0, np.int64), empty,
                               np.zeros((0, 3)), empty, np.zeros(0, np.uint32), [])
-    routes = _routes(cfg, rng, n)
     n_wp = max(len(r) for r in routes)
     wps = np.full((n, n_wp, 2), np.nan)
     n_legs = np.array([len(r) for r in routes])
@@ -202,6 +264,13 @@ def synthetic_traffic(cfg, frame: LocalFrame, start_time_s: float, duration_s: f
                                        0, len(levels) - 1)]
     t_change = entry + rng.uniform(0.2, 0.7, n) * t_cross
     t_change[climb] = entry[climb] + rng.uniform(0.0, 60.0, np.count_nonzero(climb))
+    departure, arrival = flight == 1, flight == 2
+    if airports:
+        h_a[departure] = elevation[departure]
+        h_b[departure] = cruise[departure]
+        cruise = np.maximum(cruise, elevation + 1_000.0)
+        # an arrival entering closer than its top of descent enters on the descent path
+        h_a[arrival] = h_b[arrival] = np.minimum(cruise, elevation + cfg.descent_gradient * route_len)[arrival]
 
     t_grid0 = np.floor(np.min(entry) / dt) * dt
     n_steps = int(np.ceil((t_end + margin_s - t_grid0) / dt)) + 1
@@ -221,6 +290,15 @@ def synthetic_traffic(cfg, frame: LocalFrame, start_time_s: float, duration_s: f
     leg_heading = np.arctan2(legs[..., 0], legs[..., 1])
     delta = np.abs(wrap_angle(np.diff(leg_heading, axis=1)))  # at waypoints 1..n_wp-2
     delta = np.nan_to_num(delta, nan=0.0)
+    # route distance from each waypoint to the last (arrivals descend on it)
+    leg_len = np.nan_to_num(np.hypot(legs[..., 0], legs[..., 1]), nan=0.0)
+    rest = np.concatenate([np.cumsum(leg_len[:, ::-1], axis=1)[:, ::-1], np.zeros((n, 1))], axis=1)
+    flown = np.zeros(n)
+    prev_dist = np.full(n, np.inf)
+    # vertical rate of departures and arrivals: their gradient at cruise speed, with room to
+    # catch up where a fly-by corner shortens the remaining route, at most 20 m/s (4,000 ft/min)
+    airport_rate = np.clip(1.25 * max(cfg.climb_gradient, cfg.descent_gradient) * v_cruise,
+                           cfg.vertical_rate_m_s, max(cfg.vertical_rate_m_s, 20.0))
 
     e_hist = np.full((n_steps, n), np.nan)
     n_hist = np.full((n_steps, n), np.nan)
@@ -229,7 +307,7 @@ def synthetic_traffic(cfg, frame: LocalFrame, start_time_s: float, duration_s: f
     for k in range(n_steps):
         t = t_grid0 + k * dt
         active |= (k == k_entry) & ~done
-        v = v_low + (v_cruise - v_low) * np.clip(h / cruise, 0.0, 1.0)
+        v = v_low + (v_cruise - v_low) * np.clip((h - elevation) / (cruise - elevation), 0.0, 1.0)
         # steer toward the current waypoint with the coordinated-turn rate limit
         tgt = wps[rows, np.minimum(target_wp, n_wp - 1)]
         to_tgt = tgt - pos
@@ -241,8 +319,15 @@ def synthetic_traffic(cfg, frame: LocalFrame, start_time_s: float, duration_s: f
         pos = pos + step[:, None] * np.stack([np.sin(mid_heading), np.cos(mid_heading)], axis=-1)
         heading = np.where(active, heading + turn, heading)
         h_target = np.where(t < t_change, h_a, h_b)
-        h = np.where(active, h + np.clip(h_target - h, -cfg.vertical_rate_m_s * dt,
-                                         cfg.vertical_rate_m_s * dt), h)
+        rate = cfg.vertical_rate_m_s
+        if airports:
+            flown += step
+            remaining = np.hypot(*(tgt - pos).T) + rest[rows, np.minimum(target_wp, n_wp - 1)]
+            profile = np.where(departure, elevation + cfg.climb_gradient * flown,
+                               elevation + cfg.descent_gradient * remaining)
+            h_target = np.where(flight > 0, np.minimum(cruise, profile), h_target)
+            rate = np.where(flight > 0, airport_rate, rate)
+        h = np.where(active, h + np.clip(h_target - h, -rate * dt, rate * dt), h)
         e_hist[k, active] = pos[active, 0]
         n_hist[k, active] = pos[active, 1]
         h_hist[k, active] = h[active]
@@ -255,6 +340,9 @@ def synthetic_traffic(cfg, frame: LocalFrame, start_time_s: float, duration_s: f
         lead = np.minimum(lead, 40_000.0)  # very sharp route corners: start turning early, not absurdly early
         reached = active & (dist < np.maximum(lead, 1.5 * v * dt))
         finished = reached & last
+        if airports:   # an arrival that overshot the runway point ends there, not in an orbit
+            finished |= active & last & arrival & (dist < 5_000.0) & (dist > prev_dist)
+            prev_dist = np.where(last, dist, np.inf)
         target_wp = np.where(reached & ~last, target_wp + 1, target_wp)
         done |= finished
         active &= ~finished
