@@ -51,6 +51,36 @@ def test_crossing_aircraft_same_level_primary_radar():
         assert np.all(after == main) and np.mean(before == main) >= 0.9
 
 
+def test_coasting_primary_track_does_not_carry_on_with_another_aircraft():
+    """Issue 12's root cause: a primary track (no address) whose aircraft vanishes picks up,
+    through the manoeuvre gate of its coast, another aircraft appearing 2 km from its
+    prediction two scans later; the cross-radar association then fused both aircraft.
+    The continuation gets a new track id, so no track holds both aircraft."""
+    site = primary_site(scan=5.0)
+    rng = np.random.default_rng(11)
+    a = straight([-40e3, 60e3, 8000.0], [220.0, 0.0, 0.0])
+    # B appears at t = 312 s, 2 km to the side of where A would be, flying 30 deg off
+    p_b = a(np.array([312.0]))[0] + np.array([0.0, 2000.0, 0.0])
+    v_b = 220.0 * np.array([np.cos(np.radians(30.0)), np.sin(np.radians(30.0)), 0.0])
+    b = straight(p_b - 312.0 * v_b, v_b)
+    plots = plots_from_paths(site, [a, b], 600.0, rng)
+    t, label = plots.time_s, plots.truth_id
+    plots = plots.select(((label == 0) & (t < 300.0)) | ((label == 1) & (t > 310.0)))
+
+    def mixed_tracks(cfg):
+        data = track_plots([site], plots, cfg)
+        tid, lab = data.track_id, data.plots.truth_id
+        return [k for k in np.unique(tid[tid >= 0]) if len(np.unique(lab[tid == k])) > 1], data
+
+    mixed, data = mixed_tracks(TrackingConfig())
+    assert mixed == []
+    # both aircraft still tracked
+    for lab in (0, 1):
+        assert np.mean(data.track_id[data.plots.truth_id == lab] >= 0) >= 0.95
+    # the same plots without the rule: one track carries both aircraft
+    assert mixed_tracks(TrackingConfig(break_doubtful=False))[0] != []
+
+
 def test_manoeuvring_aircraft_keeps_one_track():
     """A 180 deg turn at 3 deg/s (about 1.2 g at 230 m/s) without address: one track."""
     site = primary_site(scan=4.0)

@@ -35,3 +35,17 @@ def test_addresses_pair_secondary_radars_exactly():
     for addr in np.unique(p.target_address[ssr])[:20]:
         ids = np.unique(data.aircraft_id[ssr & (p.target_address == addr)])
         assert len(ids) == 1
+
+
+def test_merge_never_gives_an_aircraft_two_addresses():
+    """A primary track (no address) matching two addressed aircraft in turn (it swapped
+    targets) joins only the better match; the two aircraft stay apart (issue 12)."""
+    from radar_bias.tracking.crossradar import _greedy_merge
+    radar = np.array([0, 1, 2])
+    t_first, t_last = np.array([0.0, 600.0, 0.0]), np.array([500.0, 1200.0, 1200.0])
+    cost = {(0, 2): 0.1, (1, 2): 0.2}
+    tol = np.full(3, 20.0)
+    label = _greedy_merge(cost, radar, t_first, t_last, 3, tol, np.array([0xA1, 0xB2, 0]))
+    assert label[0] == label[2] and label[1] != label[0]
+    # without addresses the same costs chain all three together
+    assert len(set(_greedy_merge(cost, radar, t_first, t_last, 3, tol).tolist())) == 1

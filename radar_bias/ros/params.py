@@ -43,6 +43,8 @@ TRACKING_DOC = {
     "chunks_per_scan": ("processing chunks per shortest scan period (> 1)", (1.0, 64.0)),
     "max_latency_s": ("a silent radar stalls the others at most this long [s]", (0.1, 3600.0)),
     "use_address": ("associate by Mode S address where present", None),
+    "break_doubtful": ("a track without address taking a plot only through the manoeuvre gate "
+                       "after a missed scan continues under a new track id", None),
     "max_range_offset_m": ("cross-radar gate: largest range offset [m]", (0.0, 1e4)),
     "max_azimuth_offset_rad": ("cross-radar gate: largest azimuth offset [rad]", (0.0, 0.5)),
     "max_time_offset_s": ("cross-radar gate: largest time-stamp offset [s]", (0.0, 60.0)),

@@ -20,7 +20,10 @@ gives at most one plot per radar per chunk); in each chunk:
    EKF innovation gives d^2 = nu' S^-1 nu; where a plot falls outside that gate, the
    prediction with process noise x ``gate_q_scale`` is tried instead (a manoeuvre gate:
    the plot is then taken, and the update made, with the wider prediction, which is how a
-   turn onset is caught before the adaptive q has reacted). Pairs with d^2 < gate_chi2 enter a global
+   turn onset is caught before the adaptive q has reacted; a track without address that
+   takes its plot this way after missing a scan continues under a new track id,
+   ``break_doubtful``, because the wide gate of a coast may have caught another aircraft).
+   Pairs with d^2 < gate_chi2 enter a global
    nearest neighbour assignment with cost d^2 + ln det S (negative log-likelihood up to a
    constant), solved by ``scipy.optimize.linear_sum_assignment`` on each connected
    component of the gating graph (components of one pair are taken directly).
@@ -150,6 +153,7 @@ class MultiRadarTracker:
         self._knn = 4                              # neighbours asked of the KD-tree (grows if needed)
         self._axis_q = axis_noise(self.params)[0]  # spectral density per axis at q_scale 1
         self._zero_q = np.zeros((0, 3))
+        self.n_broken = 0                          # tracks continued under a new id (_break_doubtful)
 
     # ------------------------------------------------------------------ bookkeeping
     def pending_plots(self) -> int:
@@ -365,6 +369,8 @@ class MultiRadarTracker:
                     pairs.append((ti[sel], pj[sel], np.where(w, qw[sel], qs[sel]), nu[sel], hp[sel],
                                   np.where(w[:, None, None], si_w[sel], si_n[sel]), d2[sel]))
                     assigned[pj[sel]] = ti[sel]
+                    if cfg.break_doubtful:
+                        self._break_doubtful(ti[sel][w], t[pj[sel][w]])
 
         # 4. batched EKF update of every assigned track, all in one go
         if pairs:
@@ -392,6 +398,23 @@ class MultiRadarTracker:
             speed = np.hypot(self.x[tent, 3], self.x[tent, 4])
             self.confirmed[tent] = (speed >= cfg.min_speed_mps) & (speed <= cfg.max_speed_mps)
         return n_dup
+
+    def _break_doubtful(self, tracks, t_plot):
+        """Continue under a new track id every track without a Mode S address that took its
+        plot only through the manoeuvre gate after missing at least one scan: the wide gate
+        of a coasting track reaches kilometres, so the plot may be another aircraft (a
+        primary track seduced by a neighbour, or by a new aircraft appearing where its own
+        vanished). The filter state carries on; the cross-radar association rejoins the two
+        pieces when both match the same aircraft, and keeps them apart when they do not."""
+        scan = self.model.scan_period[self.radar[tracks]]
+        doubt = tracks[(self.address[tracks] == 0) & (t_plot - self.t_last[tracks] > 1.5 * scan)]
+        if len(doubt) == 0:
+            return
+        self.n_broken += len(doubt)
+        old = doubt[self.confirmed[doubt]]
+        self._retired_ids = np.concatenate([self._retired_ids, self.track_id[old]])
+        self._retired_last = np.concatenate([self._retired_last, self.t_last[old]])
+        self.track_id[doubt] = self.ids.take(len(doubt))
 
     def _candidates(self, cand_tracks, free_plots, t, radar, z, pos):
         """KD-tree pre-gate: (track, plot) pairs whose horizontal distance at the chunk's

@@ -57,6 +57,7 @@ class TrackingConfig:
     chunks_per_scan: float = 1.25           # chunk = shortest scan period / this (> 1)
     max_latency_s: float = 30.0             # a silent radar stalls the others at most this long
     use_address: bool = True                # Mode S address association where present
+    break_doubtful: bool = True             # new track id after a coasting manoeuvre-gate continuation
     # cross-radar association (bias tolerance, before biases are known)
     max_range_offset_m: float = 500.0
     max_azimuth_offset_rad: float = float(np.radians(0.5))

@@ -31,7 +31,8 @@ samples at the same grid time and within the largest gate are compared. The scor
 pair is cost = mean (d / G)^2 over in-gate samples + (1 - in-gate fraction). Tracks are
 merged greedily in order of increasing cost (union-find); a merge is refused when it
 would put two tracks of one radar that overlap in time (by more than the deletion delay,
-(max_missed_scans + 1) scans) into one aircraft.
+(max_missed_scans + 1) scans) into one aircraft, and when it would give one aircraft two
+different Mode S addresses.
 """
 from __future__ import annotations
 
@@ -163,7 +164,7 @@ def associate_tracks(data, config) -> np.ndarray:
                         cost_of[(int(min(i, j)), int(max(i, j)))] = -1.0
     # a broken track and its successor may overlap while the old one awaits deletion
     tol = np.array([site.scan_period_s for site in data.sites])[radar] * (config.max_missed_scans + 1.0)
-    label = _greedy_merge(cost_of, radar, t_first, t_last, n, tol)
+    label = _greedy_merge(cost_of, radar, t_first, t_last, n, tol, address)
     _, ac = np.unique(label, return_inverse=True)
     aircraft[conf] = ac[inv]
     return aircraft
@@ -202,12 +203,16 @@ def _discrepancy(a, b, s_track, s_pos, s_alt, s_speed, radar, has_alt, models, s
     return d, gate, alt_ok
 
 
-def _greedy_merge(cost_of, radar, t_first, t_last, n, overlap_tol):
+def _greedy_merge(cost_of, radar, t_first, t_last, n, overlap_tol, address=None):
     """Union-find merge of track pairs in increasing cost, refusing merges that would put
     two tracks of one radar overlapping in time by more than ``overlap_tol`` (per track)
-    into one aircraft."""
+    into one aircraft, or two different Mode S addresses (``address`` per track, 0 = none):
+    an aircraft has one address, so a track without one that matches two addressed
+    aircraft in turn (a primary track that swapped targets) joins only the better match,
+    instead of fusing both aircraft into one."""
     parent = np.arange(n)
     members = {i: [i] for i in range(n)}
+    group_address = np.zeros(n, np.int64) if address is None else np.asarray(address, np.int64).copy()
 
     def find(i):
         while parent[i] != i:
@@ -226,6 +231,10 @@ def _greedy_merge(cost_of, radar, t_first, t_last, n, overlap_tol):
                    > np.minimum(overlap_tol[mi][:, None], overlap_tol[mj][None, :]))
         if np.any(same & overlap):
             continue
+        ai, aj = group_address[ri], group_address[rj]
+        if ai and aj and ai != aj:
+            continue
+        group_address[ri] = ai or aj
         parent[rj] = ri
         members[ri].extend(members.pop(rj))
     return np.array([find(i) for i in range(n)])
