@@ -43,9 +43,30 @@ estimator:
     window_s: 3600.0              # sliding window of smoothed tracks [s, data time]
     min_rows: 200
     state_file: ""                # e.g. /var/lib/radar_bias/estimator-state.json
+    # safety gate (monitoring/gate.py): an estimate outside these bounds, or moving more than
+    # max_jump_sigma from the last valid one without a confirmed change, is not applied
+    gate:
+      max_range_offset_m: 1000.0
+      max_range_gain: 0.01
+      max_azimuth_offset_rad: 0.017453292519943295   # 1 deg
+      max_time_offset_s: 5.0
+      max_jump_sigma: 10.0
+    # EUROCONTROL limits shown per radar on /diagnostics (monitoring/limits.py)
+    limits:
+      range_offset_m: 100.0
+      range_gain: 0.0005399568034557236              # 1 m/NM
+      azimuth_offset_rad: 0.0017453292519943296      # 0.1 deg
+      time_offset_s: 0.1
 corrector:
   ros__parameters:
     max_range_m: 1000000.0
+    state_file: ""                # the estimator's: estimates applied at start, before /bias/estimates
+    gate:                         # the corrector's own safety gate (same meaning as the estimator's)
+      max_range_offset_m: 1000.0
+      max_range_gain: 0.01
+      max_azimuth_offset_rad: 0.017453292519943295
+      max_time_offset_s: 5.0
+      max_jump_sigma: 10.0
 replay:
   ros__parameters:
     rate: 1.0

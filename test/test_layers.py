@@ -16,10 +16,12 @@ ALLOWED = {
     "sim": {"model", "io"},
     "tracking": {"model"},
     "estimators": {"model", "tracking"},
-    "evaluation": {"model", "io", "sim", "tracking", "estimators"},
-    "ros": {"model", "io", "tracking", "estimators"},
-    "nodes": {"model", "io", "sim", "tracking", "estimators", "evaluation", "ros"},
-    "commands": {"model", "io", "sim", "tracking", "estimators", "evaluation", "ros", "nodes"},
+    "monitoring": {"model"},
+    "evaluation": {"model", "io", "sim", "tracking", "estimators", "monitoring"},
+    "ros": {"model", "io", "tracking", "estimators", "monitoring"},
+    "nodes": {"model", "io", "sim", "tracking", "estimators", "monitoring", "evaluation", "ros"},
+    "commands": {"model", "io", "sim", "tracking", "estimators", "monitoring", "evaluation", "ros",
+                 "nodes"},
     "cli": {"commands"},
 }
 

@@ -6,8 +6,10 @@ result, e.g. a radar that saw no common traffic in the window, never overwrites 
 estimate); radars never estimated validly are published with ``valid`` false.
 ``merge`` returns the changes (radar, old, new) so that the node can log them.
 
-State file: JSON ``{"method": ..., "saved_unix_s": ..., "estimates": [RadarBias.to_dict()]}``
-of the valid estimates, written atomically (temporary file + rename) so that a crash
+State file: JSON ``{"method": ..., "saved_unix_s": ..., "estimates": [RadarBias.to_dict()],
+"updated_unix_s": {radar_id: wall time the estimate was accepted}, "epochs": {radar_id:
+data time of the radar's last confirmed bias change}}`` of the valid estimates (the last two
+keys may be absent in files of older versions), written atomically (temporary file + rename) so that a crash
 during the write leaves the previous file intact; ``load`` restores it on restart and
 ignores (with the reason) a file that is missing, unreadable or malformed.
 """
@@ -28,6 +30,8 @@ class EstimateState:
         self.method = ""
         self.current: dict[str, RadarBias] = {}
         self.radar_ids = list(radar_ids)
+        self.updated_unix_s: dict[str, float] = {}    # when each estimate was accepted
+        self.epochs: dict[str, float] = {}            # monitoring: last confirmed change per radar
 
     def set_radars(self, radar_ids):
         self.radar_ids = list(radar_ids)
@@ -40,6 +44,7 @@ class EstimateState:
                 continue
             old = self.current.get(b.radar_id)
             self.current[b.radar_id] = b
+            self.updated_unix_s[b.radar_id] = time.time()
             changes.append((b.radar_id, old, b))
         if changes:
             self.method = method
@@ -53,7 +58,9 @@ class EstimateState:
 
     def save(self, path: str) -> None:
         doc = {"method": self.method, "saved_unix_s": time.time(),
-               "estimates": [b.to_dict() for b in self.current.values()]}
+               "estimates": [b.to_dict() for b in self.current.values()],
+               "updated_unix_s": {r: self.updated_unix_s[r] for r in self.current if r in self.updated_unix_s},
+               "epochs": dict(self.epochs)}
         folder = os.path.dirname(os.path.abspath(path))
         os.makedirs(folder, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".estimator-state-", suffix=".json")
@@ -78,7 +85,15 @@ class EstimateState:
             return f"state file {path} unreadable: {exc}"
         self.current = {b.radar_id: b for b in biases if b.valid}
         self.method = str(doc.get("method", ""))
+        saved = float(doc.get("saved_unix_s", 0.0) or 0.0)
+        updated = doc.get("updated_unix_s") or {}
+        self.updated_unix_s = {r: float(updated.get(r, saved)) for r in self.current}
+        self.epochs = {str(r): float(v) for r, v in (doc.get("epochs") or {}).items()}
         return None
+
+    def newest_update_unix_s(self) -> float:
+        """Wall time of the most recent accepted estimate (0 if none)."""
+        return max(self.updated_unix_s.values(), default=0.0)
 
 
 def describe_change(radar_id: str, old: RadarBias | None, new: RadarBias) -> str:

@@ -8,7 +8,18 @@ Subscribes ``/bias/estimates`` (latched) and every ``/radar/<id>/plots`` (radars
 
 (``RadarBias.correct``), working on the serialized batch (``io.cdr.PlotBatchView``: the
 corrected bytes are the incoming bytes with three columns rewritten). A radar without a valid estimate yet is passed through unchanged
-(counted as ``uncorrected_plots``). Plots failing the per-plot input checks
+(counted as ``uncorrected_plots``).
+
+It never depends on the estimator being alive. The estimates it applies are the last ones
+that passed its own safety gate (``monitoring.gate.EstimateGuard``, parameters ``gate.*``
+as the estimator's: plausible bounds, and no jump of more than ``gate.max_jump_sigma``
+from the applied estimate unless ``/bias/changes`` announces a confirmed change of that
+radar); a rejected estimate is logged at ERROR and the applied one stays. They come from
+the latched ``/bias/estimates`` or, at start (e.g. a restart while the estimator is down),
+from the estimator's ``state_file``. /diagnostics gives per radar
+(``radar_bias/corrector/<radar_id>``) the applied estimate, where it came from, its age
+(``estimate_age_s``: wall time since the estimator accepted it, from the message stamp or
+the state file) and the gate's last decision. Plots failing the per-plot input checks
 (``model.validate_plots``: NaN, negative or absurd range, azimuth outside [0, 2 pi), ...)
 are left out of the corrected batch and counted by reason; a batch with arrays of unequal
 length or a radar id that disagrees with its topic is dropped whole and counted. The work
@@ -25,12 +36,15 @@ from rclpy.node import Node
 from rclpy.serialization import serialize_message
 
 from radar_bias.io.cdr import PlotBatchView
+from radar_bias.io.estimate_state import EstimateState
 from radar_bias.model.geodesy import TWO_PI
 from radar_bias.model.types import REJECT_REASONS, validate_plots
+from radar_bias.monitoring.gate import EstimateGuard, GateConfig, SafetyGate
+from radar_bias.monitoring.status import estimate_values
 from radar_bias.ros import convert
 from radar_bias.ros import qos
-from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
-from radar_bias.ros.params import ParameterGuard, declare
+from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from radar_bias.ros.params import GATE_DOC, ParameterGuard, declare, declare_config, prefixed
 from radar_bias.ros.runtime import EndOfStream, spin_node
 from radar_bias_msgs.msg import BiasEstimateArray, PlotBatch, RadarSiteArray
 
@@ -46,32 +60,66 @@ class Corrector(Node):
                                    value_range=(1.0, 1e7)),
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
                                             value_range=(0.05, 3600.0)),
+            "state_file": declare(self, "state_file", "", "the estimator's state file: the estimates "
+                                  "applied at start, before /bias/estimates (empty = none)", read_only=True),
         }
+        declare_config(self, GateConfig, prefix="gate", docs=GATE_DOC)
+        gate = GateConfig(**prefixed(self._values(), "gate")).validate()
         self.guard = ParameterGuard(self, self._check, self._apply)
+        self.gate = EstimateGuard(SafetyGate(gate))
         self.biases = {}
+        self.applied_since = {}              # radar -> wall time the applied estimate was accepted
+        self.source = {}                     # radar -> "topic" | "state_file"
+        self.epochs = {}                     # radar -> last confirmed change (/bias/changes)
         self.method = ""
         self.pubs, self.subs, self.out_topics = {}, {}, {}
         self.received, self.published = {}, {}
         self.rejected = dict.fromkeys(REJECT_REASONS + ("unequal_lengths", "radar_id_mismatch", "malformed"), 0)
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
-                                rate_keys=("batches", "plots"))
+                                rate_keys=("batches", "plots"), substatus=self._radar_statuses)
         self.end = EndOfStream(self, "corrector")
+        if self.p["state_file"]:
+            self._restore(self.p["state_file"])
+        from std_msgs.msg import String
+        self.create_subscription(String, qos.CHANGES_TOPIC, self.on_changes, qos.LATCHED)
         self.create_subscription(BiasEstimateArray, qos.ESTIMATES_TOPIC, self.on_estimates, qos.LATCHED)
         self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
         if self.p["radar_ids"]:
             self._add_radars(self.p["radar_ids"])
         self.end_timer = self.create_timer(0.1, self._check_end)
 
+    def _values(self):
+        return {name: prm.value for name, prm in self._parameters.items()}
+
     def _check(self, v):
         if not (np.isfinite(v["max_range_m"]) and v["max_range_m"] > 0):
             raise ValueError("max_range_m must be finite and > 0")
         if not v["diagnostics_period_s"] > 0:
             raise ValueError("diagnostics_period_s must be > 0")
+        GateConfig(**prefixed(v, "gate")).validate()
 
     def _apply(self, v, changed):
         self.p.update({k: v[k] for k in ("max_range_m", "diagnostics_period_s")})
         if "diagnostics_period_s" in changed:
             self.diag.set_period(v["diagnostics_period_s"])
+        if any(k.startswith("gate.") for k in changed):
+            self.gate.gate = SafetyGate(GateConfig(**prefixed(v, "gate")).validate())
+
+    def _restore(self, path):
+        """The estimator's state file: estimates to apply until /bias/estimates brings others."""
+        state = EstimateState()
+        why = state.load(path)
+        if why is not None:
+            self.get_logger().info(f"{why}; no estimate applied before /bias/estimates")
+            return
+        for b in self.gate.seed(list(state.current.values()), state.epochs):
+            self.biases[b.radar_id] = b
+            self.applied_since[b.radar_id] = state.updated_unix_s.get(b.radar_id, time.time())
+            self.source[b.radar_id] = "state_file"
+        self.method = state.method
+        self.get_logger().info(f"applying {len(self.biases)} estimates ({state.method}) of {path}: "
+                               + ", ".join(f"{r} ({time.time() - self.applied_since[r]:.0f} s old)"
+                                           for r in sorted(self.biases)))
 
     def on_sites(self, msg):
         self._add_radars([s.radar_id for s in msg.sites])
@@ -89,9 +137,35 @@ class Corrector(Node):
             self.published[qos.corrected_topic(rid)] = 0
             self.out_topics[rid] = qos.corrected_topic(rid)
 
+    def on_changes(self, msg):
+        import json
+        try:
+            epochs = {str(r): float(v) for r, v in json.loads(msg.data)["epochs"].items()}
+        except (ValueError, KeyError, TypeError, AttributeError):
+            self.diag.count("bad_change_messages")
+            self.get_logger().error(f"malformed {qos.CHANGES_TOPIC} message: {msg.data[:200]!r}")
+            return
+        for r, e in epochs.items():
+            self.epochs[r] = max(self.epochs.get(r, 0.0), e)
+
     def on_estimates(self, msg):
-        new = {b.radar_id: b for b in convert.estimates_from_msg(msg) if b.valid}
-        self.biases.update(new)
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        now = time.time()
+        candidates = [b for b in convert.estimates_from_msg(msg) if b.valid]
+        for b in self.gate.review(candidates, self.epochs):
+            old = self.biases.get(b.radar_id)
+            if old is None or not np.array_equal(old.vector(), b.vector()):
+                self.applied_since[b.radar_id] = stamp if 0 < stamp <= now else now
+                self.source[b.radar_id] = "topic"
+            self.biases[b.radar_id] = b
+        for b in candidates:
+            st = self.gate.state[b.radar_id]
+            if st.error and st.logged != st.last_decision.reason:
+                st.logged = st.last_decision.reason
+                self.get_logger().error(f"{b.radar_id}: estimate not applied, keeping the applied one: "
+                                        f"{st.last_decision.reason}")
+            elif not st.error:
+                st.logged = None
         self.method = msg.method
         self.diag.count("estimate_updates")
 
@@ -158,11 +232,43 @@ class Corrector(Node):
                           stream_cpu_s=time.process_time() - (self.cpu_at_first or 0.0))
             self.diag.publish()
 
+    def estimate_age_s(self, radar_id: str) -> float:
+        return time.time() - self.applied_since[radar_id]
+
+    def _radar_statuses(self):
+        out = []
+        for rid in sorted(set(self.subs) | set(self.biases)):
+            b = self.biases.get(rid)
+            st = self.gate.state.get(rid)
+            values = {}
+            if b is not None:
+                values.update(estimate_values(b))
+                values["estimate_age_s"] = f"{self.estimate_age_s(rid):.1f}"
+                values["source"] = self.source.get(rid, "")
+            if st is not None:
+                values["gate_rejections"] = str(sum(st.rejected.values()))
+                if st.last_decision is not None and st.last_decision.reason:
+                    values["gate_reason"] = st.last_decision.reason
+            if st is not None and st.error:
+                out.append((rid, 2, f"estimate rejected by the safety gate, applying the previous one: "
+                            f"{st.last_decision.reason}", values))
+            elif b is None:
+                out.append((rid, 1, "no valid estimate: plots pass uncorrected", values))
+            else:
+                out.append((rid, 0, f"correcting ({values['estimate_age_s']} s old estimate)", values))
+        return out
+
     def _status(self):
         extra = {f"rejected_{k}": v for k, v in self.rejected.items()}
         extra["method"] = self.method
         extra["corrected_radars"] = ",".join(sorted(self.biases))
+        extra["estimates_rejected"] = self.gate.rejected_total()
+        if self.biases:
+            extra["estimate_age_s"] = f"{max(self.estimate_age_s(r) for r in self.biases):.1f}"
         total = sum(self.rejected.values())
+        gated = sorted(r for r, st in self.gate.state.items() if st.error)
+        if gated:
+            return ERROR, f"estimates rejected by the safety gate: {', '.join(gated)}", extra
         if not self.subs:
             return WARN, "waiting for /radar/sites", extra
         if total:

@@ -9,8 +9,19 @@ worker thread so that the node keeps taking messages and answering parameter req
 
 Publishes ``/bias/estimates`` (BiasEstimateArray, transient local) after every run. The
 published estimates are stable (``io.estimate_state.EstimateState``): a radar's estimate is
-replaced only by a new *valid* one, and every change is logged. The valid estimates are
-saved to ``state_file`` after each run and restored (and published at once) on start.
+replaced only by a new *valid* one that passes the safety gate (``monitoring.monitor``:
+plausible bounds ``gate.*``, no jump of more than ``gate.max_jump_sigma`` without a
+confirmed change; a rejected estimate is logged at ERROR, the last valid one stays), and
+every change is logged. The header stamp is the wall time of the newest accepted estimate.
+The valid estimates are saved to ``state_file`` after each run and restored (and published
+at once) on start.
+
+/diagnostics: besides the node's own status, one status per radar,
+``radar_bias/estimator/<radar_id>`` (``monitoring.status``): ERROR while its newest estimate
+stands rejected by the gate (with the reason), WARN when a bias exceeds its EUROCONTROL
+limit (``limits.*``) or the estimator's self-check of the radar failed, OK otherwise; the
+values are the applied estimate, its sigmas, the limit margins, the gate's decision and the
+estimator's self-checks (``result.info["checks"][radar_id]``, when the method reports them).
 
 At the end of a replay (the tracker's end-of-stream marker, see runtime.EndOfStream) the
 node runs one final estimate over everything received, publishes it and sends its own
@@ -31,8 +42,13 @@ from radar_bias.estimators.window import EstimateWindow
 from radar_bias.estimators import ESTIMATORS, METHODS, make_estimator
 from radar_bias.ros import convert
 from radar_bias.ros import qos
+from radar_bias.monitoring.change import ChangeConfig
+from radar_bias.monitoring.gate import GateConfig
+from radar_bias.monitoring.limits import LimitsConfig
+from radar_bias.monitoring.monitor import NetworkMonitor
 from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
-from radar_bias.ros.params import ParameterGuard, declare, declare_config, prefixed
+from radar_bias.ros.params import (CHANGE_DOC, GATE_DOC, LIMITS_DOC, ParameterGuard, declare,
+                                   declare_config, prefixed)
 from radar_bias.ros.runtime import EndOfStream, spin_node
 from radar_bias.nodes.tracker import map_sequence
 from radar_bias_msgs.msg import (BiasEstimate, BiasEstimateArray, RadarSiteArray, TrackAircraft,
@@ -46,6 +62,27 @@ def param_prefix(method: str) -> str:
 def method_params(values: dict, method: str) -> dict:
     """Flat parameter dict for ``make_estimator(method, ...)`` from the node's values."""
     return {f"{method}.{k}": v for k, v in prefixed(values, param_prefix(method)).items()}
+
+
+def monitoring_configs(values: dict):
+    """(GateConfig, LimitsConfig, ChangeConfig) from the parameters gate.*, limits.*, change.*
+    (validated: ValueError with the reason)."""
+    return (GateConfig(**prefixed(values, "gate")).validate(),
+            LimitsConfig(**prefixed(values, "limits")).validate(),
+            ChangeConfig(**prefixed(values, "change")).validate())
+
+
+def declare_monitoring(node) -> None:
+    declare_config(node, GateConfig, prefix="gate", docs=GATE_DOC)
+    declare_config(node, LimitsConfig, prefix="limits", docs=LIMITS_DOC)
+    declare_config(node, ChangeConfig, prefix="change", docs=CHANGE_DOC)
+
+
+def radar_checks(info: dict) -> dict:
+    """{radar_id: {check: value}} of an estimator result's self-checks
+    (``info["checks"]``), {} when the method reports none."""
+    checks = info.get("checks") if isinstance(info, dict) else None
+    return {str(r): dict(c) for r, c in checks.items()} if isinstance(checks, dict) else {}
 
 
 class Estimator(Node):
@@ -67,9 +104,11 @@ class Estimator(Node):
         for m in METHODS:
             if m in ESTIMATORS:
                 declare_config(self, ESTIMATORS[m].config_class, prefix=param_prefix(m))
+        declare_monitoring(self)
         values = {name: prm.value for name, prm in self._parameters.items()}
         self._check(values)
         self.guard = ParameterGuard(self, self._check, self._apply)
+        self.monitor = NetworkMonitor(*monitoring_configs(values))
         self.state = EstimateState()
         self.window = None
         self.sites = None
@@ -83,12 +122,15 @@ class Estimator(Node):
         self.worker = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         self.future = None
         self.final_pending = False
-        self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status, rate_keys=("rows_in",))
+        self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status, rate_keys=("rows_in",),
+                                substatus=self._radar_statuses)
         self.pub = self.create_publisher(BiasEstimateArray, qos.ESTIMATES_TOPIC, qos.LATCHED)
         self.end = EndOfStream(self, "estimator")
         if self.p["state_file"]:
             why = self.state.load(self.p["state_file"])
             if why is None:
+                kept = self.monitor.guard.seed(list(self.state.current.values()), self.state.epochs)
+                self.state.current = {b.radar_id: b for b in kept}
                 self.get_logger().info(f"restored {len(self.state.current)} estimates "
                                        f"({self.state.method}) from {self.p['state_file']}")
                 self.publish()
@@ -111,6 +153,7 @@ class Estimator(Node):
             raise ValueError("min_rows must be >= 1")
         for m in ESTIMATORS:          # every method's settings must build (validate())
             make_estimator(m, method_params(v, m))
+        monitoring_configs(v)
 
     def _apply(self, v, changed):
         old_method = self.p["method"]
@@ -126,6 +169,8 @@ class Estimator(Node):
             self.diag.set_period(v["diagnostics_period_s"])
         if v["method"] != old_method:
             self.get_logger().info(f"method {old_method} -> {v['method']}")
+        if any(k.split(".")[0] in ("gate", "limits", "change") for k in changed):
+            self.monitor.configure(*monitoring_configs(v))
 
     # -- input
     def on_sites(self, msg):
@@ -212,7 +257,7 @@ class Estimator(Node):
                 self.runs += 1
                 self.last_seconds = seconds
                 self.last_error = ""
-                changes = self.state.merge(result.method, result.biases)
+                changes = self.state.merge(result.method, self._gated(result))
                 for rid, old, new in changes:
                     if old is None or not np.array_equal(old.vector(), new.vector()):
                         self.get_logger().info(describe_change(rid, old, new))
@@ -233,10 +278,33 @@ class Estimator(Node):
                               rows=0 if self.window is None else len(self.window))
         self._check_end()
 
+    def _gated(self, result):
+        """The estimates of a run that pass the monitor (safety gate, held changes); each
+        new rejection is logged at ERROR with its reason."""
+        accepted = self.monitor.review(result.biases, radar_checks(result.info))
+        for b in result.biases:
+            st = self.monitor.guard.state.get(b.radar_id)
+            if st is not None and st.error and st.last_decision.reason != st.logged:
+                st.logged = st.last_decision.reason
+                self.get_logger().error(f"{b.radar_id}: {result.method} estimate not applied, the "
+                                        f"last valid one stays: {st.last_decision.reason}")
+            elif st is not None and not st.error:
+                st.logged = None
+        return accepted
+
+    def _radar_statuses(self):
+        ids = list(self.state.radar_ids) + [r for r in self.monitor.guard.state if r not in self.state.radar_ids]
+        return [(s.radar_id, s.level, s.message, s.values) for s in self.monitor.statuses(ids)]
+
     def publish(self):
         msg = convert.fill_estimates_msg(BiasEstimateArray(), BiasEstimate,
                                          self.state.method or self.p["method"], self.state.published())
-        msg.header.stamp = self.get_clock().now().to_msg()
+        newest = self.state.newest_update_unix_s()
+        if newest > 0:      # the stamp says how old the newest estimate is, not when it was resent
+            msg.header.stamp.sec = int(newest)
+            msg.header.stamp.nanosec = int((newest - int(newest)) * 1e9) % 1_000_000_000
+        else:
+            msg.header.stamp = self.get_clock().now().to_msg()
         self.pub.publish(msg)
         self.published[qos.ESTIMATES_TOPIC] += 1
 
@@ -259,9 +327,13 @@ class Estimator(Node):
                  "valid_radars": ",".join(sorted(self.state.current)),
                  "window_rows": 0 if self.window is None else len(self.window),
                  "received_batches": self.received[qos.TRACK_SMOOTHED_TOPIC]}
+        extra["gate_rejections"] = self.monitor.guard.rejected_total()
         if self.last_error:
             extra["last_error"] = self.last_error
             return ERROR, f"estimation failed: {self.last_error[:120]}", extra
+        gated = sorted(r for r, st in self.monitor.guard.state.items() if st.error)
+        if gated:
+            return ERROR, f"estimates rejected by the safety gate: {', '.join(gated)}", extra
         if not self.state.current:
             return WARN, "no valid estimate yet", extra
         return OK, f"{len(self.state.current)} radars estimated ({self.state.method})", extra

@@ -157,3 +157,32 @@ def prefixed(values: dict, prefix: str) -> dict:
     """{field: value} of the parameters named ``<prefix>.<field>``."""
     head = prefix + "."
     return {k[len(head):]: v for k, v in values.items() if k.startswith(head)}
+
+
+# monitoring (monitoring/gate.py, limits.py, change.py): parameters gate.*, limits.*, change.*
+GATE_DOC = {
+    "max_range_offset_m": ("safety gate: largest plausible |range offset| [m]", (1.0, 1e5)),
+    "max_range_gain": ("safety gate: largest plausible |range gain|", (1e-6, 1.0)),
+    "max_azimuth_offset_rad": ("safety gate: largest plausible |azimuth offset| [rad]", (1e-6, 1.0)),
+    "max_time_offset_s": ("safety gate: largest plausible |time offset| [s]", (1e-4, 3600.0)),
+    "max_jump_sigma": ("safety gate: largest move from the last valid estimate without a "
+                       "confirmed change [sigma of the difference]", (0.1, 1e6)),
+}
+LIMITS_DOC = {
+    "range_offset_m": ("EUROCONTROL limit on the range bias [m]", (1e-3, 1e5)),
+    "range_gain": ("EUROCONTROL limit on the range gain (1 m/NM = 1/1852)", (1e-9, 1.0)),
+    "azimuth_offset_rad": ("EUROCONTROL limit on the azimuth bias [rad]", (1e-9, 1.0)),
+    "time_offset_s": ("EUROCONTROL limit on the time-stamp bias [s]", (1e-6, 3600.0)),
+}
+CHANGE_DOC = {
+    "block_s": ("change detection: data time of one block estimate [s]", (10.0, 86400.0)),
+    "settle_s": ("change detection: estimate a block once the data are this far past its end [s]",
+                 (0.0, 86400.0)),
+    "drift_sigma": ("change detection: CUSUM drift kappa [block sigma]", (0.0, 100.0)),
+    "clip_sigma": ("change detection: largest |z| one block adds [block sigma]", (0.1, 1000.0)),
+    "suspect_sigma": ("change detection: CUSUM sum at which a change is suspected", (0.1, 1e4)),
+    "confirm_sigma": ("change detection: CUSUM sum at which a change is confirmed", (0.1, 1e4)),
+    "min_reference_blocks": ("change detection: blocks in the reference before testing", (1, 10000)),
+    "changed_hold_s": ("change detection: a confirmed change is shown this long [s, data time]",
+                       (0.0, 1e7)),
+}

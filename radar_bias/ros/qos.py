@@ -39,4 +39,6 @@ TRACK_SMOOTHED_TOPIC = "/tracks/smoothed"
 ESTIMATES_TOPIC = "/bias/estimates"
 SITES_TOPIC = "/radar/sites"
 END_TOPIC = "/pipeline/end"
+# the estimator's confirmed bias changes (std_msgs/String JSON, latched; monitoring.monitor)
+CHANGES_TOPIC = "/bias/changes"
 PROGRESS_TOPIC = "/pipeline/progress"
