@@ -11,6 +11,7 @@ association:
     cross_radar_window_s: 600.0   # tracks with a plot this recent are re-associated by each map [s, data time]
     silence_scans: 3.0            # a radar is reported silent after this many scans
     reorder_hold_s: 30.0          # a radar whose batches stop arriving holds the others this long [s, wall]
+    end_timeout_s: 30.0           # after the replay's end marker, finish with an ERROR once no announced batch came for this long [s, wall]
     # tracking chain (core/chain.py TrackingConfig)
     model: adaptive
     q_horizontal: 1.0
@@ -33,6 +34,7 @@ tracker:
     period_s: 1.0                 # look for new rows this often [s, wall clock]
     min_step_s: 10.0              # ... and smooth once the data advanced this much [s, data time]
     step_data_s: 300.0            # smooth at once, between ticks, after this much data [s, data time]
+    end_timeout_s: 30.0           # bounded wait for the association's announced messages [s, wall]
     model: adaptive
     q_horizontal: 1.0
     q_vertical: 0.5
@@ -42,7 +44,12 @@ estimator:
     period_s: 30.0                # estimation period [s, wall clock]
     window_s: 3600.0              # sliding window of smoothed tracks [s, data time]
     min_rows: 200
+    accumulate: true              # parametric: whole-stream sums of per-aircraft contributions (estimators/accumulate.py)
+    close_after_s: 600.0          # ... an aircraft silent this long is fitted once and summed [s, data time]
+    forget_s: 0.0                 # ... exponential forgetting of the sums (0 = off) [s, data time]
+    relinearise_sigma: 0.5        # ... an open aircraft is refitted when the estimate moved this many sigma
     state_file: ""                # e.g. /var/lib/radar_bias/estimator-state.json
+    end_timeout_s: 30.0           # bounded wait for the tracker's announced messages [s, wall]
     # safety gate (monitoring/gate.py): an estimate outside these bounds, or moving more than
     # max_jump_sigma from the last valid one without a confirmed change, is not applied
     gate:

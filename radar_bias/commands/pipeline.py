@@ -228,6 +228,10 @@ def run(args) -> int:
             done = sup.exited()
             if "record" in done and done["record"] == 0:
                 break
+            if done.get("record") == 3:       # the recorder closed on a stream with losses
+                code = 3
+                _report_incomplete(log_dir)
+                break
             crashed = {n: c for n, c in done.items()}
             if crashed:
                 for n, c in crashed.items():
@@ -247,10 +251,23 @@ def run(args) -> int:
         signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
     progress.close()
-    if code == 0:
-        print(f"pipeline: done in {time.monotonic() - t0:.1f} s, recorded {out}")
+    if code in (0, 3):
+        print(f"pipeline: {'done' if code == 0 else 'INCOMPLETE'} in {time.monotonic() - t0:.1f} s, "
+              f"recorded {out}")
         _print_final(out)
     return code
+
+
+def _report_incomplete(log_dir: Path):
+    """The recorder's ERROR lines: which stage lost which messages (exit status 3)."""
+    print("pipeline: ERROR: the stream was not processed whole:", file=sys.stderr)
+    try:
+        lines = (log_dir / "record.log").read_text(errors="replace").splitlines()
+    except OSError:
+        return
+    for line in lines:
+        if "[ERROR]" in line:
+            print(f"    {line}", file=sys.stderr)
 
 
 def bag_duration_s(bag) -> float:

@@ -104,6 +104,39 @@ def hooke_jeeves(fun, x0, step, min_step, max_evaluations=4000, shrink=0.5):
     return x, fx, evals
 
 
+@dataclass
+class AircraftContribution:
+    """What one aircraft tells about the biases of the radars that saw it, its trajectory
+    eliminated: information S_a and vector eta_a (S_a b = eta_a for its data alone) over the
+    estimated parameters of ``radar_slots`` (global radar indices), plus bookkeeping."""
+
+    aircraft_id: int
+    radar_slots: np.ndarray
+    information: np.ndarray
+    eta: np.ndarray
+    plots_per_slot: np.ndarray
+    estimate: np.ndarray
+    iterations: int = 0
+    evaluations: int = 0
+    plots: int = 0
+    t_min: float = 0.0
+    t_max: float = 0.0
+    trend: tuple | None = None
+
+    def global_index(self, n_e: int) -> np.ndarray:
+        return (self.radar_slots[:, None] * n_e + np.arange(n_e)).ravel()
+
+    def add_to(self, s_tot, eta_tot, used, n_e: int, weight: float = 1.0) -> None:
+        g = self.global_index(n_e)
+        s_tot[np.ix_(g, g)] += weight * self.information
+        eta_tot[g] += weight * self.eta
+        used[self.radar_slots] += self.plots_per_slot
+
+    def summary(self, sites) -> dict:
+        return {"aircraft_id": self.aircraft_id, "radars": [sites[i].radar_id for i in self.radar_slots],
+                "estimate": self.estimate.tolist(), "plots": self.plots, "iterations": self.iterations}
+
+
 @register_estimator
 class ParametricEstimator(Estimator):
     name = "parametric"
@@ -118,22 +151,41 @@ class ParametricEstimator(Estimator):
 
     def _estimate(self, data):
         cfg = self.config
+        est = cfg.estimated_parameters
+        contributions = self.aircraft_contributions(data)
+        rejected = self.contribution_outliers(data.sites, contributions)
+        kept = [c for c, r in zip(contributions, rejected) if not r]
+        biases, cinfo = self.combine(data.sites, kept)
+        info = dict(cinfo, solver=cfg.solver, aircraft_used=len(kept),
+                    aircraft_rejected=int(np.sum(rejected)),
+                    gauss_newton_iterations=int(sum(c.iterations for c in contributions)),
+                    per_aircraft=[c.summary(data.sites) for c in kept],
+                    estimated_parameters=[BIAS_PARAMETERS[i] for i in est])
+        if cfg.solver == "hooke-jeeves":
+            info["hooke_jeeves_evaluations"] = int(sum(c.evaluations for c in contributions))
+        if cfg.linear_trend and kept:
+            info["linear_trend"] = self._fit_trend(data.sites, est, [c.trend for c in kept], biases)
+        return EstimateResult(self.name, biases, info, 0.0)
+
+    # --- the per-aircraft contributions and their combination (also used by
+    # estimators.accumulate, which sums them over a whole stream)
+    def aircraft_contributions(self, data: EstimatorInput, initial_biases=None,
+                               geometry: SiteFrames | None = None) -> list["AircraftContribution"]:
+        """Stage 1: one ``AircraftContribution`` (S_a, eta_a; trajectory eliminated) per
+        aircraft with plots of two or more radars in overlap. ``initial_biases`` (n_sites,
+        4): where the per-aircraft problems start (default zero biases)."""
+        cfg = self.config
         sites, plots = data.sites, data.plots
         est = cfg.estimated_parameters
-        n_e, m = len(est), len(sites)
-        geo = SiteFrames(sites, data.frame)
+        m = len(sites)
+        geo = SiteFrames(sites, data.frame) if geometry is None else geometry
         segment = segment_tracks(data.aircraft_id, plots.time_s, cfg.max_gap_s)
         keep = overlap_mask(plots, data.aircraft_id, cfg.overlap_window_s)
-        s_tot = np.zeros((m * n_e, m * n_e))
-        eta_tot = np.zeros(m * n_e)
-        used = np.zeros(m, dtype=np.int64)
-        per_aircraft = []
-        trend_terms = []
-        iterations = evaluations = 0
         rows_all = np.flatnonzero(keep)
         aircraft = data.aircraft_id[rows_all]
         order = rows_all[np.argsort(aircraft, kind="stable")]
         bounds = np.flatnonzero(np.diff(data.aircraft_id[order])) + 1
+        out = []
         for rows in np.split(order, bounds):
             if rows.size == 0:
                 continue
@@ -144,34 +196,42 @@ class ParametricEstimator(Estimator):
             rows = rows[ok_radar[plots.radar[rows]]]
             sub = plots.select(rows)
             prob = TrackBiasProblem(geo, sub, segment[rows], est, cfg)
-            x0 = prob.initial_state()
+            x0 = prob.initial_state(initial_biases)
+            evaluations = 0
             if cfg.solver == "hooke-jeeves":
                 x, res = self._solve_hooke_jeeves(prob, x0)
-                evaluations += res["evaluations"]
+                evaluations = res["evaluations"]
             else:
                 x, res = prob.solve(x0, max_iterations=cfg.max_iterations)
-            iterations += res["iterations"]
-            gidx = (prob.radar_slots[:, None] * n_e + np.arange(n_e)).ravel()
-            s_tot[np.ix_(gidx, gidx)] += res["information"]
-            eta_tot[gidx] += res["eta"]
-            used[prob.radar_slots] += np.bincount(prob.slot, minlength=prob.radar_slots.size)
-            aid = int(data.aircraft_id[rows[0]])
-            per_aircraft.append({"aircraft_id": aid,
-                                 "radars": [sites[i].radar_id for i in prob.radar_slots],
-                                 "estimate": x[prob.n_traj:].tolist(),
-                                 "plots": int(rows.size), "iterations": int(res["iterations"])})
-            if cfg.linear_trend:
-                trend_terms.append(self._trend_term(prob, geo, res, x))
-        biases, cinfo = biases_from_information(sites, np.arange(m), est, s_tot, eta=eta_tot,
-                                                config=cfg, plots_used=used)
-        info = dict(cinfo, solver=cfg.solver, aircraft_used=len(per_aircraft),
-                    gauss_newton_iterations=int(iterations), per_aircraft=per_aircraft,
-                    estimated_parameters=[BIAS_PARAMETERS[i] for i in est])
-        if cfg.solver == "hooke-jeeves":
-            info["hooke_jeeves_evaluations"] = int(evaluations)
-        if cfg.linear_trend and trend_terms:
-            info["linear_trend"] = self._fit_trend(sites, est, trend_terms, biases)
-        return EstimateResult(self.name, biases, info, 0.0)
+            out.append(AircraftContribution(
+                aircraft_id=int(data.aircraft_id[rows[0]]), radar_slots=prob.radar_slots.copy(),
+                information=res["information"], eta=res["eta"],
+                plots_per_slot=np.bincount(prob.slot, minlength=prob.radar_slots.size),
+                estimate=x[prob.n_traj:].copy(), iterations=int(res["iterations"]),
+                evaluations=int(evaluations), plots=int(rows.size),
+                t_min=float(np.min(sub.time_s)), t_max=float(np.max(sub.time_s)),
+                trend=self._trend_term(prob, geo, res, x) if cfg.linear_trend else None))
+        return out
+
+    def contribution_outliers(self, sites, contributions, reference=None) -> np.ndarray:
+        """Per-aircraft outlier test: True where a contribution is to be left out of the
+        combination. ``reference``: the combined estimate to test against, if the caller
+        has one (the live accumulator tests each aircraft once, when it closes, against
+        the estimate then). Leaves every contribution in (no test configured)."""
+        return np.zeros(len(contributions), bool)
+
+    def combine(self, sites, contributions, extra=None):
+        """Stage 2: b = (sum_a S_a)^+ sum_a eta_a under the sum-zero constraint.
+        ``extra``: an already summed (S, eta, plots per radar) to add (the accumulator's)."""
+        est = self.config.estimated_parameters
+        n_e, m = len(est), len(sites)
+        s_tot, eta_tot, used = (np.zeros((m * n_e, m * n_e)), np.zeros(m * n_e),
+                                np.zeros(m, dtype=np.int64)) if extra is None else \
+            (extra[0].copy(), extra[1].copy(), extra[2].copy())
+        for c in contributions:
+            c.add_to(s_tot, eta_tot, used, n_e)
+        return biases_from_information(sites, np.arange(m), est, s_tot, eta=eta_tot,
+                                       config=self.config, plots_used=used)
 
     # --- Hooke-Jeeves over the biases, the track minimised out per trial
     def _solve_hooke_jeeves(self, prob: TrackBiasProblem, x0):

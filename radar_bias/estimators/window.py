@@ -60,11 +60,29 @@ class EstimateWindow:
         self._consolidate()
         return 0 if self.rows is None else len(self.rows["time_s"])
 
-    def estimator_input(self):
-        """EstimatorInput over the window: raw plots, dense aircraft ids, SmoothedTracks."""
+    def labels(self) -> np.ndarray:
+        """Aircraft label of every held row (newest map; the tracker's label if the map does
+        not know the track; -1 if neither does)."""
+        self._consolidate()
+        if self.rows is None:
+            return np.zeros(0, np.int64)
+        label = self.aircraft.lookup(self.rows["track_id"])
+        return np.where(label >= 0, label, self.rows["aircraft_id"])
+
+    def drop(self, select) -> None:
+        """Forget the held rows where ``select`` (a mask over them) is True."""
+        self._consolidate()
+        if self.rows is not None and np.any(select):
+            self.rows = {c: v[~select] for c, v in self.rows.items()}
+
+    def estimator_input(self, select=None):
+        """EstimatorInput over the window (or the rows where ``select``): raw plots, dense
+        aircraft ids, SmoothedTracks."""
         self._consolidate()
         r = self.rows if self.rows is not None else empty_smoothed_rows() | {
             "position_covariance": np.zeros((0, 6))}
+        if select is not None and self.rows is not None:
+            r = {c: v[select] for c, v in r.items()}
         label = self.aircraft.lookup(r["track_id"])
         label = np.where(label >= 0, label, r["aircraft_id"])
         order = np.lexsort((r["time_s"], r["track_id"], r["radar"]))

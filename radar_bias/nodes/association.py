@@ -40,14 +40,18 @@ from radar_bias.tracking.intake import PlotIntake, ReorderBuffer
 from radar_bias.model.types import RadarSite
 from radar_bias.ros import convert
 from radar_bias.ros import qos
-from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
+from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
 from radar_bias.ros.params import (TRACKING_DOC, TRACKING_READ_ONLY, ParameterGuard, declare,
                                      declare_config)
-from radar_bias.ros.runtime import EndOfStream, spin_node
+from radar_bias.ros.runtime import EndOfStream, spin_node, take_stranded
 from radar_bias_msgs.msg import PlotBatch, RadarSiteArray, TrackAircraft, TrackPlots
 
 NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "cross_radar_data_period_s",
-               "cross_radar_window_s", "silence_scans", "diagnostics_period_s", "reorder_hold_s")
+               "cross_radar_window_s", "silence_scans", "diagnostics_period_s", "reorder_hold_s",
+               "end_timeout_s")
+# a stream announced longer than received, silent this long, is looked for in the reader by
+# hand (ros.runtime.take_stranded) [s, wall]
+STRANDED_AFTER_S = 0.5
 
 
 def batch_columns(view: PlotBatchView) -> dict:
@@ -80,7 +84,7 @@ def check_node_params(v: dict) -> None:
     if not v["max_batch_plots"] >= 1:
         raise ValueError("max_batch_plots must be >= 1")
     for k in ("max_delay_s", "cross_radar_period_s", "cross_radar_data_period_s", "cross_radar_window_s",
-              "silence_scans", "diagnostics_period_s", "reorder_hold_s"):
+              "silence_scans", "diagnostics_period_s", "reorder_hold_s", "end_timeout_s"):
         if not (np.isfinite(v[k]) and v[k] > 0):
             raise ValueError(f"{k} must be finite and > 0")
 
@@ -112,6 +116,10 @@ class Association(Node):
         p["reorder_hold_s"] = declare(self, "reorder_hold_s", 30.0,
                                       "a radar whose batches stopped arriving holds the others "
                                       "back at most this long [s, wall]", value_range=(0.0, 3600.0))
+        p["end_timeout_s"] = declare(self, "end_timeout_s", 30.0,
+                                     "after the replay's end marker, finish with an error once "
+                                     "no announced batch has arrived for this long [s, wall]",
+                                     value_range=(0.1, 86400.0))
         p["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 1.0,
                                             "diagnostics period [s]", value_range=(0.05, 3600.0))
         self.p = p
@@ -133,7 +141,10 @@ class Association(Node):
                                 rate_keys=("batches", "plots", "tracked_plots"))
         self.tracks_pub = self.create_publisher(TrackPlots, qos.TRACK_PLOTS_TOPIC, qos.STREAM)
         self.aircraft_pub = self.create_publisher(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, qos.LATCHED)
-        self.end = EndOfStream(self, "association", on_marker=self._check_end)
+        self.end = EndOfStream(self, "association", on_marker=self._check_end,
+                               timeout_s=p["end_timeout_s"])
+        self.stranded = 0             # batches taken by hand (ros.runtime.take_stranded)
+        self.last_stranded_look = 0.0
         self.subs = {}
         self.silent = set()
         self.announced = {}
@@ -170,6 +181,7 @@ class Association(Node):
             self.cross_timer = self.create_timer(v["cross_radar_period_s"], self.on_cross_timer)
         if "diagnostics_period_s" in changed:
             self.diag.set_period(v["diagnostics_period_s"])
+        self.end.timeout_s = self.p["end_timeout_s"]
         if self.intake is not None:
             self.intake.silence_scans = self.p["silence_scans"]
             self.buffer.hold_s = self.p["reorder_hold_s"]
@@ -268,8 +280,34 @@ class Association(Node):
         if self.buffer is not None and self.buffer.pending and \
                 time.monotonic() - self.pending_since >= 0.5 * self.p["max_delay_s"]:
             self.process()
+        self._take_stranded()
         self._watch_silence()
         self._check_end()
+
+    def _take_stranded(self):
+        """Batches announced (progress or end markers) but not received, on a topic quiet
+        for STRANDED_AFTER_S: look in the reader by hand (ros.runtime.take_stranded)."""
+        if self.intake is None:
+            return
+        now = time.monotonic()
+        if now - self.last_stranded_look < STRANDED_AFTER_S:
+            return
+        self.last_stranded_look = now
+        announced = dict(self.announced)
+        for t, n in self.end.markers.get("replay", {}).items():
+            announced[t] = max(announced.get(t, 0), int(n))
+        for i, rid in enumerate(self.radar_ids):
+            topic = qos.plots_topic(rid)
+            heard = self.intake.last_heard[i]
+            if announced.get(topic, 0) > self.received.get(topic, 0) and \
+                    not now - heard < STRANDED_AFTER_S:          # NaN (never heard): look too
+                n = take_stranded(self.subs[rid])
+                if n:
+                    self.stranded += n
+                    self.diag.count("stranded_batches", n)
+                    self.get_logger().warning(
+                        f"{topic}: took {n} batches that were in the reader without a new-data "
+                        f"event (ros.runtime.take_stranded); {self.stranded} so far")
 
     def _watch_silence(self):
         if self.intake is None:
@@ -353,7 +391,8 @@ class Association(Node):
         if self.end.sent or self.chain is None:
             return
         topics = {qos.plots_topic(r) for r in self.radar_ids}
-        if self.end.ready("replay", self.received, topics):
+        state = self.end.settle("replay", self.received, topics, list(self.subs.values()))
+        if state != "waiting":
             self.process(flush=True)
             self.publish_aircraft(final=True)
             self.end.send(dict(self.published), cpu_s=time.process_time(),
@@ -381,12 +420,21 @@ class Association(Node):
         extra["queued_plots"] = self.buffer.pending
         for t, n in self.received.items():
             extra[f"received {t}"] = n
+        extra["stranded_batches"] = self.stranded
+        missing = {}
         if "replay" in self.end.markers:
             missing = self.end.missing("replay", self.received,
                                        {qos.plots_topic(r) for r in self.radar_ids})
             extra["missing_batches"] = sum(missing.values())
         silent = self.intake.silent_radars(self.delayed())
         extra["silent_radars"] = ",".join(silent)
+        if self.end.lost:
+            return ERROR, (f"stream incomplete: {sum(self.end.lost.values())} announced batches "
+                           f"never arrived ({', '.join(sorted(self.end.lost))})"), extra
+        if missing and not self.end.sent:
+            return WARN, (f"end of stream: waiting for {extra['missing_batches']} announced batches "
+                          f"({self.end.quiet_s():.0f} s without one; error after "
+                          f"{self.p['end_timeout_s']:.0f} s)"), extra
         if silent:
             return WARN, f"silent radars: {', '.join(silent)}", extra
         if extra["rejected_total"]:

@@ -1,4 +1,13 @@
-"""estimator: bias estimation on a timer over a sliding window of smoothed tracks.
+"""estimator: bias estimation on a timer over the whole stream or a sliding window.
+
+With ``method: parametric`` and ``accumulate: true`` (the default) the node sums every
+aircraft's contribution to the normal equations over the whole stream
+(``estimators.accumulate.StreamAccumulator``: an aircraft is fitted once, when it has been
+silent for ``close_after_s``; each period solves the sums plus the open aircraft; optional
+forgetting ``forget_s``), so the final estimate of a long stream is the offline one and a
+period costs the same after 24 hours as after one. Otherwise (another method, or
+``accumulate: false``) the method runs on the last ``window_s`` of rows, as below; after a
+switch from accumulating, that window starts filling at the switch.
 
 Subscribes ``/tracks/smoothed`` (TrackSmoothed) and ``/tracks/aircraft`` (latched), keeps
 the last ``window_s`` seconds in a ``estimators.window.EstimateWindow`` and every ``period_s``
@@ -30,6 +39,7 @@ marker, which the pipeline waits for.
 from __future__ import annotations
 
 import concurrent.futures
+import threading
 import time
 import traceback
 
@@ -100,6 +110,21 @@ class Estimator(Node):
                                   "(restored on start); empty = none", read_only=True),
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
                                             value_range=(0.05, 3600.0)),
+            "accumulate": declare(self, "accumulate", True, "parametric: sum every aircraft's "
+                                  "contribution over the whole stream (estimators.accumulate) "
+                                  "instead of refitting the window"),
+            "close_after_s": declare(self, "close_after_s", 600.0, "accumulate: an aircraft without "
+                                     "a row this long before the newest is closed [s, data time]",
+                                     value_range=(1.0, 86400.0)),
+            "forget_s": declare(self, "forget_s", 0.0, "accumulate: exponential forgetting time "
+                                "constant of closed aircraft (0 = off) [s, data time]",
+                                value_range=(0.0, 1e9)),
+            "relinearise_sigma": declare(self, "relinearise_sigma", 0.5, "accumulate: refit an open "
+                                         "aircraft when the estimate moved by this many sigma",
+                                         value_range=(1e-3, 1e3)),
+            "end_timeout_s": declare(self, "end_timeout_s", 30.0, "after the tracker's end marker, "
+                                     "finish with an error once no announced message has arrived "
+                                     "for this long [s, wall]", value_range=(0.1, 86400.0)),
         }
         for m in METHODS:
             if m in ESTIMATORS:
@@ -111,6 +136,10 @@ class Estimator(Node):
         self.monitor = NetworkMonitor(*monitoring_configs(values))
         self.state = EstimateState()
         self.window = None
+        self.accumulator = None
+        self.acc_pending = []          # rows / maps for the accumulator, taken by the worker
+        self.acc_lock = threading.Lock()
+        self.acc_info = {}
         self.sites = None
         self.aircraft = None
         self.received = {qos.TRACK_SMOOTHED_TOPIC: 0, qos.TRACK_AIRCRAFT_TOPIC: 0}
@@ -125,7 +154,7 @@ class Estimator(Node):
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status, rate_keys=("rows_in",),
                                 substatus=self._radar_statuses)
         self.pub = self.create_publisher(BiasEstimateArray, qos.ESTIMATES_TOPIC, qos.LATCHED)
-        self.end = EndOfStream(self, "estimator")
+        self.end = EndOfStream(self, "estimator", timeout_s=self.p["end_timeout_s"])
         if self.p["state_file"]:
             why = self.state.load(self.p["state_file"])
             if why is None:
@@ -137,16 +166,20 @@ class Estimator(Node):
             else:
                 self.get_logger().info(why)
         self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
-        self.create_subscription(TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC, self.on_smoothed, qos.STREAM)
+        self.smoothed_sub = self.create_subscription(TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC,
+                                                     self.on_smoothed, qos.STREAM)
         self.create_subscription(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, self.on_aircraft, qos.LATCHED)
         self.timer = self.create_timer(self.p["period_s"], self.start_run)
         self.poll_timer = self.create_timer(0.05, self.poll)
 
     # -- parameters
     def _check(self, v):
+        from radar_bias.estimators.accumulate import AccumulatorConfig
+        AccumulatorConfig(close_after_s=v["close_after_s"], forget_s=v["forget_s"],
+                          relinearise_sigma=v["relinearise_sigma"]).validate()
         if v["method"] not in ESTIMATORS:
             raise ValueError(f"unknown method {v['method']!r}; known: {sorted(ESTIMATORS)}")
-        for k in ("period_s", "window_s", "diagnostics_period_s"):
+        for k in ("period_s", "window_s", "diagnostics_period_s", "end_timeout_s"):
             if not (np.isfinite(v[k]) and v[k] > 0):
                 raise ValueError(f"{k} must be finite and > 0")
         if v["min_rows"] < 1:
@@ -160,8 +193,11 @@ class Estimator(Node):
         self.values = v
         for k in self.p:
             self.p[k] = v[k]
+        self.end.timeout_s = v["end_timeout_s"]
         if self.window is not None:
             self.window.window_s = v["window_s"]
+        if self.accumulator is not None and self.future is None:
+            self.accumulator.config = self._acc_config()
         if "period_s" in changed:
             self.timer.cancel()
             self.timer = self.create_timer(v["period_s"], self.start_run)
@@ -194,6 +230,9 @@ class Estimator(Node):
         self.aircraft = (tracks.copy(), labels.copy())
         if self.window is not None:
             self.window.aircraft.update(*self.aircraft)
+        if self.accumulator is not None:
+            with self.acc_lock:
+                self.acc_pending.append(("map", self.aircraft))
 
     def on_smoothed(self, msg):
         self.received[qos.TRACK_SMOOTHED_TOPIC] += 1
@@ -212,16 +251,61 @@ class Estimator(Node):
             self.diag.count("rejected_unequal_lengths", n)
             self.get_logger().error("TrackSmoothed with arrays of unequal length rejected")
             return
+        if self._accumulating():
+            if self.accumulator is None:
+                self.accumulator = self._make_accumulator(self.window.frame)
+                if self.aircraft is not None:
+                    self.acc_pending.append(("map", self.aircraft))
+            with self.acc_lock:
+                self.acc_pending.append(("rows", (list(msg.radar_ids), a["radar_index"], a)))
+            self.diag.count("rows_in", n)
+            return
         kept = self.window.add(list(msg.radar_ids), a["radar_index"], a)
         self.diag.count("rows_in", kept)
+
+    # -- whole-stream accumulation (parametric)
+    def _accumulating(self) -> bool:
+        return self.p["method"] == "parametric" and self.p["accumulate"]
+
+    def _make_accumulator(self, frame):
+        from radar_bias.estimators.accumulate import AccumulatorConfig, StreamAccumulator
+        est = make_estimator("parametric", method_params(self._values(), "parametric"))
+        return StreamAccumulator(self.sites, frame, est, self._acc_config())
+
+    def _acc_config(self):
+        from radar_bias.estimators.accumulate import AccumulatorConfig
+        return AccumulatorConfig(close_after_s=self.p["close_after_s"], forget_s=self.p["forget_s"],
+                                 relinearise_sigma=self.p["relinearise_sigma"]).validate()
+
+    def _run_accumulator(self, final):
+        """Worker thread: take the rows that came in, then one accumulator step."""
+        acc = self.accumulator
+        with self.acc_lock:
+            pending, self.acc_pending = self.acc_pending, []
+        for kind, item in pending:
+            if kind == "map":
+                acc.aircraft.update(*item)
+            else:
+                acc.add(*item)
+        t0 = time.perf_counter()
+        result = acc.finish() if final else acc.step()
+        self.acc_info = {k: result.info.get(k, 0) for k in
+                         ("accumulated_aircraft", "open_aircraft", "held_rows")}
+        return result, time.perf_counter() - t0
 
     # -- estimation
     def start_run(self, final=False):
         if self.future is not None or self.window is None:
             return False
+        method = self.p["method"]
+        if self._accumulating() and self.accumulator is not None:
+            if not final and self.diag.counters.get("rows_in", 0) < self.p["min_rows"]:
+                return False
+            self.last_method = method
+            self.future = self.worker.submit(self._run_accumulator, final)
+            return True
         if not final and len(self.window) < self.p["min_rows"]:
             return False
-        method = self.p["method"]
         try:
             estimator = make_estimator(method, method_params(self._values(), method))
             data = self.window.estimator_input()
@@ -311,23 +395,42 @@ class Estimator(Node):
     def _check_end(self):
         if self.end.sent or self.final_pending or self.future is not None:
             return
-        if self.end.ready("tracker", self.received) and \
-                self.received[qos.TRACK_AIRCRAFT_TOPIC] >= self.end.markers.get("association", {}).get(
-                    qos.TRACK_AIRCRAFT_TOPIC, 0):
-            self.get_logger().info("end of stream: final estimate")
-            if self.start_run(final=True):
-                self.final_pending = True
-            else:
-                self.end.send(dict(self.published), runs=self.runs,
-                              rows=0 if self.window is None else len(self.window))
+        state = self.end.settle("tracker", self.received, {qos.TRACK_SMOOTHED_TOPIC},
+                                [self.smoothed_sub])
+        if state == "waiting":
+            return
+        maps = self.end.markers.get("association", {}).get(qos.TRACK_AIRCRAFT_TOPIC, 0)
+        if self.received[qos.TRACK_AIRCRAFT_TOPIC] < maps:
+            # the last cross-radar map (latched) is still on its way: bounded like the rest
+            now = time.monotonic()
+            self.maps_wait_since = getattr(self, "maps_wait_since", None) or now
+            if now - self.maps_wait_since < self.end.timeout_s:
+                return
+            self.end.lost[qos.TRACK_AIRCRAFT_TOPIC] = maps - self.received[qos.TRACK_AIRCRAFT_TOPIC]
+            self.get_logger().error(f"end of stream: the association's last aircraft map ({maps}) "
+                                    f"never arrived; final estimate with map "
+                                    f"{self.received[qos.TRACK_AIRCRAFT_TOPIC]}")
+        self.get_logger().info("end of stream: final estimate")
+        if self.start_run(final=True):
+            self.final_pending = True
+        else:
+            self.end.send(dict(self.published), runs=self.runs,
+                          rows=0 if self.window is None else len(self.window))
 
     def _status(self):
         extra = {"method": self.p["method"], "runs": self.runs, "failures": self.failures,
                  "last_run_seconds": f"{self.last_seconds:.3f}", "running": self.future is not None,
                  "valid_radars": ",".join(sorted(self.state.current)),
                  "window_rows": 0 if self.window is None else len(self.window),
+                 # the worker owns the accumulator: its figures as of its last step
+                 "accumulated_aircraft": self.acc_info.get("accumulated_aircraft", 0),
+                 "accumulator_open_aircraft": self.acc_info.get("open_aircraft", 0),
+                 "accumulator_rows": self.acc_info.get("held_rows", 0),
                  "received_batches": self.received[qos.TRACK_SMOOTHED_TOPIC]}
         extra["gate_rejections"] = self.monitor.guard.rejected_total()
+        if self.end.incomplete():
+            extra["incomplete"] = str(self.end.incomplete())
+            return ERROR, f"stream incomplete: {self.end.incomplete()}", extra
         if self.last_error:
             extra["last_error"] = self.last_error
             return ERROR, f"estimation failed: {self.last_error[:120]}", extra

@@ -17,6 +17,7 @@ Bag timestamps are the receive times (node clock, i.e. /clock under use_sim_time
 """
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -26,7 +27,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
 from radar_bias.ros.params import ParameterGuard, declare
 from radar_bias.ros.convert import message_class
-from radar_bias.ros.runtime import EndOfStream, spin_node
+from radar_bias.ros.runtime import EndOfStream, spin_node, take_stranded
 
 PKG = "radar_bias_msgs/msg"
 KNOWN = {"/radar/sites": f"{PKG}/RadarSiteArray", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
@@ -159,10 +160,20 @@ class Record(Node):
                 self.t_all_markers = time.monotonic()
             complete = all(self.end.ready(s, self.received, set(self.received)) for s in stages)
             no_status = self._statuses_missing()
+            if not complete and time.monotonic() - self.t_all_markers > 0.5:
+                for t, sub in self.subs.items():      # samples left without a new-data event
+                    if any(self.end.missing(s, self.received, {t}) for s in stages):
+                        take_stranded(sub)
+                complete = all(self.end.ready(s, self.received, set(self.received)) for s in stages)
             if (complete and not no_status) or time.monotonic() - self.t_all_markers > self.p["end_timeout_s"]:
                 if not complete:
                     missing = {s: self.end.missing(s, self.received, set(self.received)) for s in stages}
-                    self.get_logger().warning(f"closing with messages missing: {missing}")
+                    self.get_logger().error(f"closing with messages missing: {missing}")
+                    self.exit_code = 3
+                incomplete = self.end.incomplete()
+                if incomplete:
+                    # a stage finished without part of its input: the run is not whole
+                    self.get_logger().error(f"INCOMPLETE stream {json.dumps(incomplete)}")
                     self.exit_code = 3
                 if no_status:
                     self.get_logger().warning(f"closing without a /diagnostics status of {no_status}")

@@ -66,6 +66,9 @@ class Replay(Node):
             "duration_s": declare(self, "duration_s", 0.0, "play only this many seconds of bag time "
                                   "after the first message (0 = all)", read_only=True,
                                   value_range=(0.0, 1e9)),
+            "ack_timeout_s": declare(self, "ack_timeout_s", 600.0, "with exit_when_done, wait this long "
+                                     "at most for every reader to acknowledge every sample [s]",
+                                     value_range=(0.0, 86400.0)),
             "progress_every": declare(self, "progress_every", 20, "publish a progress marker (messages "
                                       "sent per topic) every this many messages (0 = never)",
                                       value_range=(0, 10**6)),
@@ -113,7 +116,8 @@ class Replay(Node):
             # keep the current position: restart the clock at the next message
             self.t0_wall, self.t0_bag = time.monotonic(), self._next[2]
         self.p.update({k: v[k] for k in ("rate", "wait_subscribers", "wait_timeout_s",
-                                         "start_delay_s", "exit_when_done", "progress_every")})
+                                         "start_delay_s", "exit_when_done", "progress_every",
+                                         "ack_timeout_s")})
 
     def _prepare_publishers(self):
         """Publishers for every connection of the bag (read once from the metadata)."""
@@ -208,10 +212,19 @@ class Replay(Node):
                 self.t_done = time.monotonic()
             return
         if self.state == "done" and self.p["exit_when_done"] and time.monotonic() - self.t_done > 1.0:
+            # A reliable writer's unacknowledged samples die with it: a slow reader's backlog
+            # beyond its own history (Fast DDS keeps it in the writer) would be lost without a
+            # word if the process left now. Wait until every reader has acknowledged, bounded.
             from rclpy.duration import Duration
-            for p in self.pubs.values():   # reliable delivery of the tail before the process ends
-                p.wait_for_all_acked(Duration(seconds=5.0))
-            self.done = True
+            unacked = [t for t, p in self.pubs.items() if not p.wait_for_all_acked(Duration(seconds=0.02))]
+            if not unacked:
+                self.done = True
+            elif time.monotonic() - self.t_done > self.p["ack_timeout_s"]:
+                self.get_logger().error(f"exiting with samples not acknowledged by every reader after "
+                                        f"ack_timeout_s = {self.p['ack_timeout_s']} s on {unacked}: "
+                                        "those readers lose them")
+                self.exit_code = 3
+                self.done = True
 
     def _status(self):
         extra = {f"published {t}": n for t, n in self.counts.items()}

@@ -24,7 +24,7 @@ from radar_bias.tracking.ekf import FilterParams
 from radar_bias.tracking.window import SmoothingWindow
 from radar_bias.ros import convert
 from radar_bias.ros import qos
-from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
+from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
 from radar_bias.ros.params import TRACKING_DOC, ParameterGuard, declare, declare_config
 from radar_bias.ros.runtime import EndOfStream, spin_node
 from radar_bias_msgs.msg import RadarSiteArray, TrackAircraft, TrackPlots, TrackSmoothed
@@ -61,6 +61,9 @@ class Tracker(Node):
                                    value_range=(1.0, 86400.0)),
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
                                             value_range=(0.05, 3600.0)),
+            "end_timeout_s": declare(self, "end_timeout_s", 30.0, "after the association's end "
+                                     "marker, finish with an error once no announced message has "
+                                     "arrived for this long [s, wall]", value_range=(0.1, 86400.0)),
             "max_rows_per_message": declare(self, "max_rows_per_message", 500,
                                             "rows per TrackSmoothed message", value_range=(1, 10**7)),
         }
@@ -76,11 +79,13 @@ class Tracker(Node):
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
                                 rate_keys=("plots_in", "rows_out"))
         self.pub = self.create_publisher(TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC, qos.STREAM)
-        self.end = EndOfStream(self, "tracker", on_marker=self._check_end)
+        self.end = EndOfStream(self, "tracker", on_marker=self._check_end,
+                               timeout_s=self.p["end_timeout_s"])
         self.sites = None
         self.waiting = []          # TrackPlots that came before /radar/sites
         self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
-        self.create_subscription(TrackPlots, qos.TRACK_PLOTS_TOPIC, self.on_tracks, qos.STREAM)
+        self.tracks_sub = self.create_subscription(TrackPlots, qos.TRACK_PLOTS_TOPIC, self.on_tracks,
+                                                   qos.STREAM)
         self.create_subscription(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, self.on_aircraft, qos.LATCHED)
         self.timer = self.create_timer(self.p["period_s"], self.step)
         # the end of stream is looked for more often than the smoothing period
@@ -95,7 +100,7 @@ class Tracker(Node):
             raise ValueError("need 0 <= lag_s < window_s")
         if v["max_rows_per_message"] < 1:
             raise ValueError("max_rows_per_message must be >= 1")
-        for k in ("period_s", "end_s", "diagnostics_period_s", "step_data_s"):
+        for k in ("period_s", "end_s", "diagnostics_period_s", "step_data_s", "end_timeout_s"):
             if not (np.isfinite(v[k]) and v[k] > 0):
                 raise ValueError(f"{k} must be finite and > 0")
 
@@ -103,6 +108,7 @@ class Tracker(Node):
         self.config = self._config_from(v)
         for k in self.p:
             self.p[k] = v[k]
+        self.end.timeout_s = v["end_timeout_s"]
         if self.window is not None:
             self.window.config = self.config
             self.window.set_timing(v["window_s"], v["lag_s"], v["end_s"])
@@ -207,7 +213,7 @@ class Tracker(Node):
     def _check_end(self):
         if self.end.sent:
             return
-        if self.end.ready("association", self.received):
+        if self.end.settle("association", self.received, subscriptions=[self.tracks_sub]) != "waiting":
             if self.window is not None:
                 self.step(final=True)
             self.end.send(dict(self.published), cpu_s=time.process_time(),
@@ -218,6 +224,8 @@ class Tracker(Node):
         extra = {"smooth_seconds": f"{self.smooth_seconds:.3f}",
                  "received_batches": self.received[qos.TRACK_PLOTS_TOPIC],
                  "published_batches": self.published[qos.TRACK_SMOOTHED_TOPIC]}
+        if self.end.lost:
+            return ERROR, f"stream incomplete: {self.end.incomplete()}", extra
         if self.window is None:
             return WARN, "waiting for tracks", extra
         extra["window_rows"] = self.window.held_rows()

@@ -52,6 +52,27 @@ def spin_node(node_factory, args=None) -> int:
     return code
 
 
+def take_stranded(subscription) -> int:
+    """Take, by hand, every sample waiting in ``subscription``'s reader and run its callback.
+
+    The EventsExecutor takes exactly as many samples as the middleware's new-data events
+    announced; a sample for which no event is left (e.g. one Fast DDS counted while it was
+    still behind a gap awaiting repair, or any other miscount) would wait in the reader for
+    ever, and the end of stream with it (docs/design.md section 8). A node calls this when
+    its upstream announced more messages than it received and the topic has been quiet for
+    a while. Taking samples whose events are still queued is harmless: the executor's
+    later takes find nothing and return. Returns the number of samples taken."""
+    n = 0
+    handle = subscription.handle
+    while True:
+        with handle:
+            taken = handle.take_message(subscription.msg_type, subscription.raw)
+        if taken is None:
+            return n
+        n += 1
+        subscription.callback(taken[0])
+
+
 class EndOfStream:
     """End-of-stream protocol of the live pipeline on /pipeline/end (std_msgs/String, JSON).
 
@@ -61,9 +82,16 @@ class EndOfStream:
     and data travel on different topics, so their order is not guaranteed), then finishes
     its own work and publishes its marker. ``ready(stage, received)`` tells whether the
     marker of ``stage`` has come and ``received`` (a {topic: count} dict) covers it.
+
+    The wait is bounded: ``wait(stage, received, topics)`` returns ``"ready"``, ``"waiting"``
+    or ``"stalled"`` -- the marker is in, messages are missing and no message has arrived
+    for ``timeout_s`` (wall clock). A stage that stalls finishes with what it has and says
+    so: its marker carries ``"incomplete": {stage: {topic: missing}}`` (merged with its
+    upstream's, ``incomplete()``), so that the recorder and ``radar-bias pipeline`` report
+    the loss as an error instead of waiting for it forever.
     """
 
-    def __init__(self, node, stage: str, on_marker=None):
+    def __init__(self, node, stage: str, on_marker=None, timeout_s: float = 30.0):
         from std_msgs.msg import String
         from radar_bias.ros import qos
         self.node, self.stage, self._string = node, stage, String
@@ -72,12 +100,17 @@ class EndOfStream:
         self.pub = node.create_publisher(String, qos.END_TOPIC, qos.END_MARKERS)
         self.sub = node.create_subscription(String, qos.END_TOPIC, self._on_marker, qos.END_MARKERS)
         self.sent = False
+        self.timeout_s = float(timeout_s)
+        self._progress = None          # (messages received, wall time they were first seen)
+        self.lost: dict[str, int] = {}  # this stage's own missing messages, if it stalled
+        self.upstream_incomplete: dict[str, dict] = {}
 
     def _on_marker(self, msg):
         import json
         try:
             doc = json.loads(msg.data)
             self.markers[str(doc["stage"])] = dict(doc.get("counts", {}))
+            self.upstream_incomplete.update(dict(doc.get("incomplete", {})))
         except (ValueError, KeyError, TypeError):
             self.node.get_logger().error(f"malformed end marker: {msg.data[:200]!r}")
             return
@@ -96,8 +129,66 @@ class EndOfStream:
         wanted = counts if topics is None else {t: n for t, n in counts.items() if t in topics}
         return {t: n - received.get(t, 0) for t, n in wanted.items() if received.get(t, 0) < n}
 
+    def wait(self, stage: str, received: dict, topics=None, now: float | None = None) -> str:
+        """"ready", "waiting" (no marker yet, or messages still coming) or "stalled" (marker
+        in, messages missing, none received for ``timeout_s``); see the class docstring."""
+        import time
+        if self.ready(stage, received, topics):
+            return "ready"
+        if stage not in self.markers:
+            return "waiting"
+        now = time.monotonic() if now is None else now
+        total = sum(received.values())
+        if self._progress is None or self._progress[0] != total:
+            self._progress = (total, now)
+            return "waiting"
+        return "stalled" if now - self._progress[1] >= self.timeout_s else "waiting"
+
+    def settle(self, stage: str, received: dict, topics=None, subscriptions=()) -> str:
+        """``wait`` plus the remedies: once the marker is in and nothing has come for half a
+        second, the ``subscriptions`` are searched by hand (``take_stranded``); on a stall,
+        once more, and if messages are still missing, this stage's ``lost`` is set and
+        logged as an error. Returns "ready", "waiting" or "stalled"."""
+        state = self.wait(stage, received, topics)
+        if state == "ready" or stage not in self.markers:
+            return state
+        if self.quiet_s() >= 0.5 and subscriptions:
+            taken = sum(take_stranded(s) for s in subscriptions)
+            if taken:
+                self.node.get_logger().warning(f"end of stream: took {taken} messages that were in "
+                                               "the reader without a new-data event")
+                state = self.wait(stage, received, topics)
+        if state == "stalled":
+            self.lost = self.missing(stage, received, topics)
+            self.node.get_logger().error(
+                f"end of stream: {sum(self.lost.values())} messages announced by {stage} never "
+                f"arrived within {self.timeout_s:g} s: {self.lost}; finishing without them")
+        return state
+
+    def quiet_s(self, now: float | None = None) -> float:
+        """Seconds since the last received message while waiting (0 before ``wait``)."""
+        import time
+        if self._progress is None:
+            return 0.0
+        return (time.monotonic() if now is None else now) - self._progress[1]
+
+    def incomplete(self) -> dict:
+        """{stage: {topic: missing messages}} of every upstream marker and this stage."""
+        out = dict(self.upstream_incomplete)
+        if self.lost:
+            out[self.stage] = dict(self.lost)
+        return out
+
     def send(self, counts: dict, **extra) -> None:
         import json
-        self.pub.publish(self._string(data=json.dumps({"stage": self.stage, "counts": counts, **extra})))
+        doc = {"stage": self.stage, "counts": counts, **extra}
+        incomplete = self.incomplete()
+        if incomplete:
+            doc["incomplete"] = incomplete
+        self.pub.publish(self._string(data=json.dumps(doc)))
         self.sent = True
-        self.node.get_logger().info(f"end of stream: {self.stage} {counts}")
+        if incomplete:
+            self.node.get_logger().error(f"end of stream: {self.stage} {counts}, INCOMPLETE: "
+                                         f"messages that never arrived {incomplete}")
+        else:
+            self.node.get_logger().info(f"end of stream: {self.stage} {counts}")

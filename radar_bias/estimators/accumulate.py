@@ -1,0 +1,216 @@
+"""Whole-stream estimation: the parametric method's normal equations summed over a stream.
+
+The parametric method (estimators/parametric.py) is a sum over aircraft: aircraft a, its
+trajectory eliminated, contributes the bias information S_a and vector eta_a, and
+
+    b = (sum_a S_a)^+ sum_a eta_a,        cov(b) = (sum_a S_a)^+
+
+(time offsets under the sum-zero constraint). A sliding window refits the last hour every
+period and forgets the rest; ``StreamAccumulator`` keeps the whole stream instead, at a
+cost per period that does not grow with it:
+
+* rows come in as the tracker publishes them (``add``) and are held per aircraft while the
+  aircraft is *open*;
+* an aircraft is *closed* once the newest row is ``close_after_s`` (data time) past its
+  own newest row (the tracker has then published all its rows); its contribution is
+  computed once -- each per-aircraft problem starting from the current estimate, the
+  linearisation point -- put through the method's own per-aircraft outlier test
+  (``ParametricEstimator.contribution_outliers``, so that what the offline method
+  rejects is rejected here), added to the running sums, and its rows are dropped;
+* each ``step`` solves the closed sums plus the contributions of the open aircraft; an
+  open aircraft's contribution is recomputed only when its rows have grown by
+  ``refresh_fraction`` or the estimate has moved by more than ``relinearise_sigma`` of its
+  own sigma since that contribution was linearised (cached otherwise);
+* optional exponential forgetting (``forget_s`` > 0, data time): the closed sums are
+  weighted by exp(-age / forget_s), so that the estimate follows drifting biases with an
+  effective memory of ``forget_s``.
+
+``finish`` closes every aircraft: over a whole bag the result is the parametric method's
+over that bag (to the per-aircraft linearisation points, and to the labels the live
+association had when each aircraft closed). Pure numpy; no rclpy.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from radar_bias.estimators.base import EstimateResult, SiteFrames
+from radar_bias.estimators.parametric import ParametricEstimator
+from radar_bias.estimators.window import EstimateWindow
+from radar_bias.model.types import BIAS_PARAMETERS
+
+
+@dataclass
+class AccumulatorConfig:
+    close_after_s: float = 600.0      # an aircraft without a row this long before the newest is closed [s, data]
+    refresh_fraction: float = 0.25    # an open aircraft is refitted when its rows grew by this fraction
+    relinearise_sigma: float = 0.5    # ... or the estimate moved by this many of its sigmas
+    forget_s: float = 0.0             # exponential forgetting of closed aircraft [s, data]; 0 = off
+    start_from_estimate: bool = True  # per-aircraft problems start at the current estimate (else at zero, as offline)
+
+    def validate(self):
+        if not (self.close_after_s > 0 and self.refresh_fraction >= 0 and self.relinearise_sigma > 0):
+            raise ValueError("close_after_s and relinearise_sigma must be > 0, refresh_fraction >= 0")
+        if not (self.forget_s >= 0 and np.isfinite(self.forget_s)):
+            raise ValueError("forget_s must be finite and >= 0 (0 = no forgetting)")
+        return self
+
+
+class StreamAccumulator:
+    """Running sums of closed aircraft plus the open ones (module docstring)."""
+
+    def __init__(self, sites, frame, estimator: ParametricEstimator,
+                 config: AccumulatorConfig | None = None):
+        self.sites, self.frame = list(sites), frame
+        self.estimator = estimator
+        self.config = (config or AccumulatorConfig()).validate()
+        if frame is None:
+            from radar_bias.estimators.base import centroid_frame
+            frame = self.frame = centroid_frame(self.sites)
+        self.window = EstimateWindow(self.sites, frame, window_s=np.inf)
+        self.geometry = SiteFrames(self.sites, frame)
+        est = estimator.config.estimated_parameters
+        self.n_e, m = len(est), len(self.sites)
+        self.s_sum = np.zeros((m * self.n_e, m * self.n_e))
+        self.eta_sum = np.zeros(m * self.n_e)
+        self.used = np.zeros(m, np.int64)
+        self.sums_time = -np.inf          # data time the forgetting weight of the sums refers to
+        self.closed = 0
+        self.rejected = 0
+        self.open_cache = {}              # label -> (rows when computed, estimate then, contribution)
+        self.current = None               # (n_sites, 4) biases of the last step (linearisation point)
+        self.current_sigma = None         # (n_sites, 4) their sigmas (inf where unknown)
+        self.last_result = None
+        self.fits = 0                     # per-aircraft problems solved (cost counter)
+
+    # -- input
+    def add(self, radar_ids, radar_index, columns) -> int:
+        return self.window.add(radar_ids, radar_index, columns)
+
+    @property
+    def aircraft(self):
+        return self.window.aircraft
+
+    def held_rows(self) -> int:
+        return len(self.window)
+
+    # -- contributions
+    def _contributions(self, select, labels):
+        """Contributions of the aircraft of the rows where ``select``, keyed by label."""
+        if not np.any(select):
+            return {}
+        data = self.window.estimator_input(select)
+        uniq = np.unique(labels[select & (labels >= 0)])
+        start = self.current if self.config.start_from_estimate else None
+        out = self.estimator.aircraft_contributions(data, initial_biases=start, geometry=self.geometry)
+        self.fits += len(out)
+        return {int(uniq[c.aircraft_id]): c for c in out}
+
+    def _weight(self, t: float) -> float:
+        """exp(-(t - sums_time) / forget_s): decay of the closed sums from sums_time to t."""
+        f = self.config.forget_s
+        if f <= 0 or not np.isfinite(self.sums_time):
+            return 1.0
+        return float(np.exp(-max(t - self.sums_time, 0.0) / f))
+
+    def _close(self, labels, closing):
+        """Close the aircraft of the labels in ``closing``: test, sum, drop their rows."""
+        select = np.isin(labels, closing)
+        contrib = self._contributions(select, labels)
+        cs = list(contrib.values())
+        if cs:
+            rejected = self.estimator.contribution_outliers(self.sites, cs, reference=self.current)
+            newest = self.window.newest
+            w = self._weight(newest)
+            self.s_sum *= w
+            self.eta_sum *= w
+            self.sums_time = newest
+            for c, r in zip(cs, rejected):
+                if r:
+                    self.rejected += 1
+                    continue
+                c.add_to(self.s_sum, self.eta_sum, self.used, self.n_e)
+                self.closed += 1
+        for lab in closing:
+            self.open_cache.pop(int(lab), None)
+        self.window.drop(select)
+
+    def _moved(self, then) -> bool:
+        if then is None or self.current is None:
+            return self.current is not None
+        sig = self.current_sigma
+        d = np.abs(self.current - then) / np.where(np.isfinite(sig) & (sig > 0), sig, np.inf)
+        return bool(np.nanmax(d) > self.config.relinearise_sigma)
+
+    # -- a period
+    def step(self, final: bool = False) -> EstimateResult:
+        """Close what is due (everything if ``final``), refresh the open aircraft that
+        need it, solve. Returns the parametric method's EstimateResult."""
+        labels = self.window.labels()
+        if len(labels):
+            t = self.window.rows["time_s"]
+            ok = labels >= 0
+            uniq, inv = np.unique(labels[ok], return_inverse=True)
+            newest = np.full(uniq.size, -np.inf)
+            np.maximum.at(newest, inv, t[ok])
+            due = uniq if final else uniq[newest < self.window.newest - self.config.close_after_s]
+            if due.size:
+                self._close(labels, due)
+            # rows of no aircraft (unconfirmed, unlabelled) are never used: drop the old ones
+            stale = (labels < 0) & (t < self.window.newest - self.config.close_after_s)
+            if final:
+                stale = labels < 0
+            self.window.drop(stale)
+            labels = self.window.labels()
+        open_contribs = []
+        if len(labels):
+            ok = labels >= 0
+            uniq, counts = np.unique(labels[ok], return_counts=True)
+            refresh = []
+            for lab, n in zip(uniq.tolist(), counts.tolist()):
+                cached = self.open_cache.get(lab)
+                if cached is None or n > cached[0] * (1.0 + self.config.refresh_fraction) \
+                        or self._moved(cached[1]):
+                    refresh.append(lab)
+                elif cached[2] is not None:
+                    open_contribs.append(cached[2])
+            if refresh:
+                fresh = self._contributions(np.isin(labels, refresh), labels)
+                rows = dict(zip(uniq.tolist(), counts.tolist()))
+                now = None if self.current is None else self.current.copy()
+                for lab in refresh:
+                    c = fresh.get(lab)
+                    self.open_cache[lab] = (rows[lab], now, c)
+                    if c is not None:
+                        open_contribs.append(c)
+            # open aircraft that no longer hold rows (relabelled) leave the cache
+            for lab in set(self.open_cache) - set(uniq.tolist()):
+                self.open_cache.pop(lab)
+        if open_contribs:
+            rejected = self.estimator.contribution_outliers(self.sites, open_contribs,
+                                                            reference=self.current)
+            open_contribs = [c for c, r in zip(open_contribs, rejected) if not r]
+        w = self._weight(self.window.newest)
+        biases, cinfo = self.estimator.combine(self.sites, open_contribs,
+                                               extra=(self.s_sum * w, self.eta_sum * w, self.used))
+        est = self.estimator.config.estimated_parameters
+        vec = np.zeros((len(self.sites), 4))
+        sig = np.full((len(self.sites), 4), np.inf)
+        for i, b in enumerate(biases):
+            vec[i] = b.vector()
+            cov = np.asarray(b.covariance, float).reshape(4, 4)
+            d = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            if b.valid:
+                sig[i, est] = d[est]
+        if any(b.valid for b in biases):
+            self.current, self.current_sigma = vec, sig
+        info = dict(cinfo, accumulated_aircraft=self.closed, rejected_aircraft=self.rejected,
+                    open_aircraft=len(open_contribs), held_rows=self.held_rows(),
+                    estimated_parameters=[BIAS_PARAMETERS[i] for i in est])
+        self.last_result = EstimateResult(self.estimator.name, biases, info, 0.0)
+        return self.last_result
+
+    def finish(self) -> EstimateResult:
+        """Close every aircraft and solve: the whole stream's estimate."""
+        return self.step(final=True)

@@ -1,0 +1,143 @@
+"""The whole-stream accumulator (estimators/accumulate.py) without DDS: fed a stream in
+pieces, its final estimate equals the parametric method over the whole stream (within
+numerical noise); what it holds and fits per period does not grow with the stream; the
+per-aircraft outlier test of the method applies to it; forgetting down-weights the past."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from radar_bias.estimators import make_estimator
+from radar_bias.estimators.accumulate import AccumulatorConfig, StreamAccumulator
+from radar_bias.estimators.base import EstimatorInput, centroid_frame
+
+from _tracking_fixture import small_sim
+
+
+def _rows(plots, sel):
+    """Tracker-like rows of the plots ``sel`` (labels: the true aircraft)."""
+    p = plots.select(sel)
+    n = len(p)
+    z = np.zeros(n)
+    lab = p.truth_id.astype(np.int64)
+    return {"time_s": p.time_s, "range_m": p.range_m, "azimuth_rad": p.azimuth_rad,
+            "altitude_m": p.altitude_m, "target_address": p.target_address,
+            "track_number": p.track_number, "track_id": lab, "aircraft_id": lab,
+            "east_m": z, "north_m": z, "up_m": z, "east_mps": z, "north_mps": z, "up_mps": z,
+            "position_covariance": np.zeros(6 * n), "smoothed_range_m": z,
+            "smoothed_azimuth_rad": z, "smoothed_altitude_m": z}, p.radar
+
+
+def _repeated(sim, copies):
+    """The scenario's plots ``copies`` times one after the other (new aircraft labels)."""
+    from radar_bias.model.types import PlotTable
+    p = sim.plots.select(sim.plots.truth_id >= 0)
+    span = float(np.ptp(p.time_s)) + 300.0
+    return PlotTable.concat([p.with_columns(time_s=p.time_s + k * span,
+                                            truth_id=(p.truth_id + 1000 * k).astype(p.truth_id.dtype))
+                             for k in range(copies)]).sorted_by_time()
+
+
+def _stream(acc, sim, piece_s=60.0, copies=1):
+    plots = _repeated(sim, copies)
+    ids = [s.radar_id for s in sim.sites]
+    t = plots.time_s
+    held, fits = [], []
+    for a in np.arange(t.min(), t.max() + piece_s, piece_s):
+        sel = (t >= a) & (t < a + piece_s)
+        if not sel.any():
+            continue
+        cols, radar = _rows(plots, sel)
+        acc.add(ids, radar, cols)
+        f0 = acc.fits
+        acc.step()
+        held.append(acc.held_rows())
+        fits.append(acc.fits - f0)
+    return plots, held, fits
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return small_sim(3)
+
+
+def _offline(sim, plots):
+    est = make_estimator("parametric")
+    return est.estimate(EstimatorInput(sim.sites, plots, plots.truth_id.astype(np.int64)))
+
+
+def test_accumulated_final_estimate_equals_the_batch_fit(sim):
+    est = make_estimator("parametric")
+    acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), est,
+                            AccumulatorConfig(close_after_s=120.0, start_from_estimate=False))
+    plots, held, _ = _stream(acc, sim)
+    live = acc.finish()
+    ref = _offline(sim, plots)
+    assert acc.closed > 10 and acc.held_rows() == 0
+    for a, b in zip(live.biases, ref.biases):
+        assert a.valid == b.valid
+        sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))
+        d = np.abs(a.vector() - b.vector())
+        assert np.all(d <= 1e-6 * np.maximum(sig, 1e-12) + 1e-12), (a.radar_id, d / sig)
+        np.testing.assert_allclose(np.asarray(a.covariance), np.asarray(b.covariance), rtol=1e-6, atol=1e-18)
+
+
+@pytest.fixture(scope="module")
+def started_at_estimate(sim):
+    """The default accumulator over the stream, finished: (accumulator, its result)."""
+    acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), make_estimator("parametric"),
+                            AccumulatorConfig(close_after_s=120.0))
+    plots, _, _ = _stream(acc, sim)
+    return plots, acc.finish()
+
+
+def test_started_at_the_estimate_it_stays_within_a_small_fraction_of_sigma(sim, started_at_estimate):
+    plots, live = started_at_estimate
+    ref = _offline(sim, plots)
+    for a, b in zip(live.biases, ref.biases):
+        sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))
+        ok = sig > 0
+        assert np.all(np.abs(a.vector() - b.vector())[ok] < 0.1 * sig[ok]), a.radar_id
+
+
+def test_period_cost_does_not_grow_with_the_stream(sim):
+    """The same traffic three times in a row: rows held and aircraft fitted per period in
+    the third copy are no more than in the first (nothing accumulates but the sums)."""
+    est = make_estimator("parametric")
+    acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), est, AccumulatorConfig(close_after_s=120.0))
+    plots, held, fits = _stream(acc, sim, copies=3)
+    k = len(held) // 3
+    assert max(held[-k:]) <= 1.1 * max(held[:k])
+    assert sum(fits[-k:]) <= 1.1 * sum(fits[:k]) + 2
+    assert max(held) < 0.5 * len(plots)
+    assert acc.closed >= 60
+
+
+def test_the_methods_outlier_test_applies_live(sim, monkeypatch):
+    """A contribution the method's per-aircraft test rejects is left out of the sums."""
+    est = make_estimator("parametric")
+    bad = {5}
+
+    def outliers(sites, contributions, reference=None):
+        return np.array([c.aircraft_id in bad for c in contributions], bool)
+    monkeypatch.setattr(est, "contribution_outliers", outliers)
+    acc2 = StreamAccumulator(sim.sites, centroid_frame(sim.sites), est,
+                             AccumulatorConfig(close_after_s=120.0, start_from_estimate=False))
+    plots, _, _ = _stream(acc2, sim)
+    live = acc2.finish()
+    ref = est.estimate(EstimatorInput(sim.sites, plots, plots.truth_id.astype(np.int64)))
+    assert acc2.rejected == 1 and ref.info["aircraft_rejected"] == 1
+    for a, b in zip(live.biases, ref.biases):
+        np.testing.assert_allclose(a.vector(), b.vector(), rtol=1e-6, atol=1e-9)
+
+
+def test_forgetting_weights_the_past_down(sim, started_at_estimate):
+    est = make_estimator("parametric")
+    acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), est,
+                            AccumulatorConfig(close_after_s=120.0, forget_s=120.0))
+    _stream(acc, sim)
+    a, b = acc.finish(), started_at_estimate[1]
+    # less information kept: larger covariance for every valid radar
+    for x, y in zip(a.biases, b.biases):
+        if x.valid and y.valid:
+            assert np.trace(np.asarray(x.covariance).reshape(4, 4)) > np.trace(np.asarray(y.covariance).reshape(4, 4))
