@@ -53,6 +53,14 @@ def test_round_trip_arrays(bag, scenario):
     assert float(got.custom["radar_bias/start_time_s"]) == scenario.start_time_s
 
 
+def test_read_without_truth(bag, scenario):
+    path, _ = bag
+    lean = bagio.read_bag(path, truth=False)
+    assert lean.truth is None and np.all(lean.plots.truth_id == -1) and lean.truth_biases
+    for c in COLUMNS[:-1]:
+        assert np.array_equal(getattr(lean.plots, c), getattr(scenario.plots, c), equal_nan=True), c
+
+
 def test_layout_and_time_order(bag, scenario):
     path, counts = bag
     store = bagio.typestore()
@@ -113,6 +121,33 @@ def test_message_helpers_round_trip(scenario):
     msg = bagio.deserialize(raw, bagio.BIAS_ARRAY)
     assert msg.method == "truth"
     assert [b.radar_id for b in bagio.msg_to_biases(msg)] == [s.radar_id for s in scenario.sites]
+
+
+def test_read_without_truth_and_bad_batches_skipped(tmp_path, scenario):
+    """truth=False reads the same plots without the truth topics; a PlotBatch with arrays
+    of unequal length or truncated bytes is skipped and counted, the rest is read."""
+    from rosbags.rosbag2 import Writer
+    store = bagio.typestore()
+    path = tmp_path / "bad"
+    sites_raw = bagio.serialize(bagio.sites_to_msg(scenario.sites, 0.0, store), bagio.SITE_ARRAY, store)
+    good = scenario.plots.for_radar(0).select(slice(0, 12))
+    good_raw = bagio.serialize(bagio.plots_to_msg(good, scenario.sites[0], None, store), bagio.PLOT_BATCH, store)
+    uneven = bagio.plot_batch_msg(scenario.sites[0].radar_id, good.time_s[:5], good.range_m[:4],
+                                  good.azimuth_rad[:5], good.altitude_m[:5], good.target_address[:5],
+                                  good.track_number[:5], store=store)
+    uneven_raw = bagio.serialize(uneven, bagio.PLOT_BATCH, store)
+    writer = Writer(path, version=9)
+    writer.open()
+    c_sites = writer.add_connection(bagio.SITES_TOPIC, bagio.SITE_ARRAY, typestore=store)
+    c_plots = writer.add_connection(bagio.plots_topic(scenario.sites[0].radar_id), bagio.PLOT_BATCH,
+                                    typestore=store)
+    writer.write(c_sites, 1, sites_raw)
+    for k, raw in enumerate((good_raw, uneven_raw, good_raw[:40], good_raw)):
+        writer.write(c_plots, 10 + k, raw)
+    writer.close()
+    got = bagio.read_bag(path)
+    assert got.bad_batches == 2 and len(got.plots) == 24 and got.truth is None
+    assert np.array_equal(got.plots.range_m[:12], good.range_m)
 
 
 def test_typestore_from_env_dir(tmp_path, monkeypatch):

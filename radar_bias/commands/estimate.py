@@ -51,7 +51,7 @@ def run(args) -> int:
         print(f"estimate: tracking chain unavailable ({exc})", file=sys.stderr)
         return 1
     est_params, trk_params = load_params(args.params, tracking_parameter_names())
-    bag = read_bag(args.bag)
+    bag = read_bag(args.bag, truth=False)   # the plots and /bias/truth; per-plot truth unused
     run_ = run_offline(bag.sites, bag.plots, args.method, est_params, trk_params)
     print(format_estimate_table(run_.result, run_.bound, bag.truth_biases))
     if args.json:

@@ -307,19 +307,34 @@ def bag_custom_data(path) -> dict:
     return dict(info.get("custom_data") or {})
 
 
-@dataclass
 class BagTruth:
     """Per-plot truth from the /truth/ topics, parallel to BagContents.plots (NaN/0 for
     clutter): true time, true range/azimuth from the plot's radar, true height, address,
-    aircraft index (-1 clutter) and the true ECEF position."""
+    aircraft index (-1 clutter), and the true ECEF position (``ecef``: computed from the
+    plot's site, range, azimuth and height on first use, then kept)."""
 
-    time_s: np.ndarray
-    range_m: np.ndarray
-    azimuth_rad: np.ndarray
-    height_m: np.ndarray
-    address: np.ndarray
-    aircraft: np.ndarray
-    ecef: np.ndarray
+    def __init__(self, time_s, range_m, azimuth_rad, height_m, address, aircraft, radar=None,
+                 sites=None, ecef=None):
+        self.time_s, self.range_m, self.azimuth_rad = time_s, range_m, azimuth_rad
+        self.height_m, self.address, self.aircraft = height_m, address, aircraft
+        self.radar, self.sites = radar, sites
+        if ecef is not None:
+            self._ecef = ecef
+
+    @property
+    def ecef(self) -> np.ndarray:
+        try:
+            return self._ecef
+        except AttributeError:
+            pass
+        ecef = np.full((len(self.aircraft), 3), np.nan)
+        for i, site in enumerate(self.sites or []):
+            rows = (self.radar == i) & (self.aircraft >= 0)
+            if rows.any():
+                ecef[rows] = site.geometry().plot_to_ecef(self.range_m[rows], self.azimuth_rad[rows],
+                                                         self.height_m[rows])
+        self._ecef = ecef
+        return ecef
 
 
 @dataclass
@@ -332,72 +347,104 @@ class BagContents:
     custom: dict                      # bag custom_data
     config: object | None = None      # ScenarioConfig, filled by sim.scenario_bag.read_scenario_bag
     bias_field: object | None = None  # varying bias part, likewise
+    bad_batches: int = 0              # PlotBatch messages skipped (malformed, unequal arrays)
 
     def for_radar(self, radar_id: str) -> PlotTable:
         return self.plots.for_radar([s.radar_id for s in self.sites].index(radar_id))
 
 
-def read_bag(path) -> BagContents:
-    """Read a scenario (or any contract) bag into arrays."""
+class _Columns:
+    """The plot messages of one topic kind, per radar: each PlotBatch read as views into
+    its CDR bytes (``io.cdr.PlotBatchView``: no message object, no copy per message) and
+    concatenated once per radar at the end."""
+
+    def __init__(self):
+        self.floats, self.uints = {}, {}
+
+    def add(self, radar_id, view) -> None:
+        self.floats.setdefault(radar_id, []).append(view.floats())
+        self.uints.setdefault(radar_id, []).append(view.uints())
+
+    def sizes(self, radar_id) -> list:
+        return [f.shape[1] for f in self.floats.get(radar_id, [])]
+
+    def gather(self, ids):
+        """(float64 (4, N), uint32 (2, N), radar int16 (N,)) over the radars in site order."""
+        f_parts, u_parts, r_parts = [], [], []
+        for i, rid in enumerate(ids):
+            fl = self.floats.pop(rid, [])
+            if fl:
+                f_parts.append(np.concatenate(fl, axis=1))
+                u_parts.append(np.concatenate(self.uints.pop(rid), axis=1))
+                r_parts.append(np.full(f_parts[-1].shape[1], i, np.int16))
+        if not f_parts:
+            return np.zeros((4, 0)), np.zeros((2, 0), np.uint32), np.zeros(0, np.int16)
+        return np.concatenate(f_parts, axis=1), np.concatenate(u_parts, axis=1), np.concatenate(r_parts)
+
+
+def read_bag(path, truth: bool = True) -> BagContents:
+    """Read a scenario (or any contract) bag into arrays.
+
+    PlotBatch messages are read as views into their CDR bytes (``io.cdr.PlotBatchView``),
+    not deserialised into message objects; one whose arrays differ in length (or whose
+    bytes are malformed) is skipped and counted in ``bad_batches``. ``truth=False`` leaves
+    the /truth/ plot topics unread (``truth`` None, ``plots.truth_id`` -1): what
+    ``radar-bias estimate`` needs, at half the reading.
+    """
+    from radar_bias.io.cdr import PlotBatchView
+
     store = typestore()
     sites, truth_biases = None, None
-    plot_parts, truth_parts = {}, {}
-    custom = {}
+    plot_cols, truth_cols = _Columns(), _Columns()
+    bad = 0
+    custom = bag_custom_data(path)
     with Reader(Path(path)) as reader:
-        custom = bag_custom_data(path)
-        for conn, _, raw in reader.messages():
+        conns = []
+        for c in reader.connections:
+            is_truth = c.msgtype == PLOT_BATCH and c.topic.startswith("/truth/")
+            if c.topic in (SITES_TOPIC, TRUTH_BIAS_TOPIC) or (is_truth and truth) or (
+                    c.msgtype == PLOT_BATCH and c.topic.startswith("/radar/") and c.topic.endswith("/plots")):
+                conns.append(c)
+        for conn, _, raw in reader.messages(connections=conns):
             topic = conn.topic
-            if topic == SITES_TOPIC and sites is None:
-                sites = msg_to_sites(store.deserialize_cdr(raw, conn.msgtype))
-            elif topic == TRUTH_BIAS_TOPIC and truth_biases is None:
-                truth_biases = msg_to_biases(store.deserialize_cdr(raw, conn.msgtype))
-            elif conn.msgtype == PLOT_BATCH and topic.startswith("/radar/") and topic.endswith("/plots"):
-                msg = store.deserialize_cdr(raw, conn.msgtype)
-                plot_parts.setdefault(msg.radar_id, []).append(msg_to_arrays(msg))
-            elif conn.msgtype == PLOT_BATCH and topic.startswith("/truth/"):
-                msg = store.deserialize_cdr(raw, conn.msgtype)
-                truth_parts.setdefault(msg.radar_id, []).append(msg_to_arrays(msg))
+            if topic == SITES_TOPIC:
+                if sites is None:
+                    sites = msg_to_sites(store.deserialize_cdr(raw, conn.msgtype))
+                continue
+            if topic == TRUTH_BIAS_TOPIC:
+                if truth_biases is None:
+                    truth_biases = msg_to_biases(store.deserialize_cdr(raw, conn.msgtype))
+                continue
+            try:
+                view = PlotBatchView(raw)
+            except ValueError:
+                bad += 1
+                continue
+            if view.n is None:
+                bad += 1
+                continue
+            (truth_cols if topic.startswith("/truth/") else plot_cols).add(view.radar_id, view)
     if sites is None:
         raise ValueError(f"{path}: no {SITES_TOPIC} message")
     ids = [s.radar_id for s in sites]
-    unknown = set(plot_parts) - set(ids)
+    unknown = set(plot_cols.floats) - set(ids)
     if unknown:
         raise ValueError(f"{path}: plots of radars not in {SITES_TOPIC}: {sorted(unknown)}")
-
-    cols = ("time_s", "range_m", "azimuth_rad", "altitude_m", "target_address", "track_number")
-
-    def gather(parts, i, rid):
-        msgs = parts.get(rid, [])
-        out = {c: np.concatenate([m[c] for m in msgs]) if msgs else np.zeros(0) for c in cols}
-        out["radar"] = np.full(len(out["time_s"]), i, np.int16)
-        return out
-
-    plot_cols = [gather(plot_parts, i, rid) for i, rid in enumerate(ids)]
-    have_truth = bool(truth_parts)
-    truth_cols = [gather(truth_parts, i, rid) for i, rid in enumerate(ids)] if have_truth else None
-    merged = {c: np.concatenate([p[c] for p in plot_cols]) for c in cols + ("radar",)}
-    truth = None
-    truth_id = np.full(len(merged["time_s"]), -1, np.int32)
+    batch_sizes = {rid: plot_cols.sizes(rid) for rid in ids}
+    have_truth = bool(truth_cols.floats)
+    floats, uints, radar = plot_cols.gather(ids)
+    truth_out = None
+    truth_id = np.full(radar.shape[0], -1, np.int32)
     if have_truth:
-        tm = {c: np.concatenate([p[c] for p in truth_cols]) for c in cols + ("radar",)}
-        if len(tm["time_s"]) != len(merged["time_s"]):
+        t_floats, t_uints, t_radar = truth_cols.gather(ids)
+        if t_floats.shape[1] != floats.shape[1] or not np.array_equal(t_radar, radar):
             raise ValueError(f"{path}: truth topics are not parallel to the plot topics")
-        truth_id = tm["track_number"].astype(np.int64) - 1
-        ecef = np.full((len(truth_id), 3), np.nan)
-        for i, site in enumerate(sites):
-            rows = (tm["radar"] == i) & (truth_id >= 0)
-            if rows.any():
-                ecef[rows] = site.geometry().plot_to_ecef(tm["range_m"][rows], tm["azimuth_rad"][rows],
-                                                         tm["altitude_m"][rows])
-        truth = BagTruth(time_s=tm["time_s"], range_m=tm["range_m"], azimuth_rad=tm["azimuth_rad"],
-                         height_m=tm["altitude_m"], address=tm["target_address"],
-                         aircraft=truth_id.astype(np.int32), ecef=ecef)
-    plots = PlotTable(radar=merged["radar"], time_s=merged["time_s"], range_m=merged["range_m"],
-                      azimuth_rad=merged["azimuth_rad"], altitude_m=merged["altitude_m"],
-                      target_address=merged["target_address"].astype(np.uint32),
-                      track_number=merged["track_number"].astype(np.uint32),
-                      truth_id=truth_id.astype(np.int32))
-    return BagContents(sites=sites, plots=plots, truth_biases=truth_biases, truth=truth,
-                       batch_sizes={rid: [len(m["time_s"]) for m in plot_parts.get(rid, [])]
-                                    for rid in ids},
-                       custom=custom)
+        truth_id = t_uints[1].astype(np.int32) - 1
+        truth_out = BagTruth(time_s=t_floats[0], range_m=t_floats[1], azimuth_rad=t_floats[2],
+                             height_m=t_floats[3], address=t_uints[0], aircraft=truth_id,
+                             radar=t_radar, sites=sites)
+    plots = PlotTable(radar=radar, time_s=floats[0], range_m=floats[1], azimuth_rad=floats[2],
+                      altitude_m=floats[3], target_address=uints[0], track_number=uints[1],
+                      truth_id=truth_id)
+    return BagContents(sites=sites, plots=plots, truth_biases=truth_biases, truth=truth_out,
+                       batch_sizes=batch_sizes, custom=custom, bad_batches=bad)

@@ -29,6 +29,7 @@ def attach_scenario(bag: BagContents) -> BagContents:
     return bag
 
 
-def read_scenario_bag(path) -> BagContents:
-    """``read_bag`` plus the scenario configuration and bias field, where present."""
-    return attach_scenario(read_bag(path))
+def read_scenario_bag(path, truth: bool = True) -> BagContents:
+    """``read_bag`` plus the scenario configuration and bias field, where present
+    (``truth=False``: without the per-plot truth topics, see ``read_bag``)."""
+    return attach_scenario(read_bag(path, truth=truth))

@@ -227,8 +227,15 @@ class TrackingChain:
 
 
 def track_plots(sites, plots: PlotTable, config: TrackingConfig | None = None,
-                frame: LocalFrame | None = None) -> TrackedData:
-    """One-shot: the whole table through a fresh chain (window covering all of it)."""
+                frame: LocalFrame | None = None, feed_s: float = 300.0) -> TrackedData:
+    """One-shot: the whole table through a fresh chain (window covering all of it).
+
+    The plots are fed in slices of ``feed_s`` seconds of data, in time order (each slice
+    per radar in time order), as a live stream would bring them: the chain's result does
+    not depend on how its input is batched (module docstring), and the per-plot work
+    arrays of the association (measurements, covariances, positions) then exist for one
+    slice at a time instead of for every plot of the bag.
+    """
     config = config or TrackingConfig()
     fin = plots.time_s[np.isfinite(plots.time_s)]
     if len(fin):
@@ -237,7 +244,18 @@ def track_plots(sites, plots: PlotTable, config: TrackingConfig | None = None,
             config = TrackingConfig(**{**config.__dict__, "window_s": span + 1.0})
     chain = TrackingChain(sites, config, frame)
     order = np.lexsort((plots.time_s, plots.radar))
-    chain.add(plots.select(order))
+    t = plots.time_s[order]
+    finite = np.isfinite(t)
+    if not finite.any() or feed_s <= 0:
+        chain.add(plots.select(order))
+        return chain.result()
+    # slice index per plot (non-finite times go with the first slice: rejected there)
+    piece = np.where(finite, np.floor((np.where(finite, t, fin.min()) - fin.min()) / feed_s), 0).astype(np.int64)
+    by_piece = order[np.argsort(piece, kind="stable")]     # stable: radar, then time, inside
+    bounds = np.r_[0, np.cumsum(np.bincount(piece))]
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        if hi > lo:
+            chain.add(plots.select(by_piece[lo:hi]))
     return chain.result()
 
 

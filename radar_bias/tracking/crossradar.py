@@ -27,7 +27,8 @@ carries no radar bias). Where neither does, the gate is widened by the effect of
 unknown height on ground range.
 
 Candidate pairs come from a KD-tree over (e, n, grid index x 1e9) of the samples, so only
-samples at the same grid time and within the largest gate are compared. The score of a
+samples at the same grid time and within the largest gate are compared, and only where at
+least one of the two tracks has no address (``_candidate_pairs``). The score of a
 pair is cost = mean (d / G)^2 over in-gate samples + (1 - in-gate fraction). Tracks are
 merged greedily in order of increasing cost (union-find); a merge is refused when it
 would put two tracks of one radar that overlap in time (by more than the deletion delay,
@@ -126,14 +127,15 @@ def associate_tracks(data, config) -> np.ndarray:
                          + config.max_time_offset_s * v_max + 4.0 * np.sqrt(np.max(rsig ** 2 + (max_r * asig) ** 2)))
         # unknown height of tracks without altitude shifts their ground position
         pregate = 2.0 * per_radar_max + 0.5 * config.assumed_altitude_sigma_m
-        pts = np.column_stack([s_pos[:, :2], s_k * 1.0e9 / 1.0])
-        pairs = cKDTree(pts).query_pairs(r=pregate, output_type="ndarray")
-        if len(pairs):
-            a, b = pairs[:, 0], pairs[:, 1]
-            keep = radar[s_track[a]] != radar[s_track[b]]
-            a, b = a[keep], b[keep]
-            d, gate, alt_ok = _discrepancy(a, b, s_track, s_pos, s_alt, s_speed, radar, has_alt,
-                                           models, site_enu, rsig, asig, config)
+        a, b = _candidate_pairs(s_pos, s_k, s_track, radar, address, pregate)
+        if len(a):
+            # in blocks of pairs: the per-pair temporaries (positions in each reference
+            # radar's frame, gates) stay small however many pairs there are
+            parts = [_discrepancy(a[i:i + 200_000], b[i:i + 200_000], s_track, s_pos, s_alt, s_speed,
+                                  radar, has_alt, models, site_enu, rsig, asig, config)
+                     for i in range(0, len(a), 200_000)]
+            d, gate, alt_ok = (np.concatenate([q[j] for q in parts]) for j in range(3))
+            del parts
             in_gate = (d <= gate) & alt_ok
             ta, tb = s_track[a], s_track[b]
             lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
@@ -168,6 +170,38 @@ def associate_tracks(data, config) -> np.ndarray:
     _, ac = np.unique(label, return_inverse=True)
     aircraft[conf] = ac[inv]
     return aircraft
+
+
+def _candidate_pairs(s_pos, s_k, s_track, radar, address, pregate, chunk=50_000):
+    """Sample pairs (a, b) at the same grid time, within ``pregate`` horizontally, of tracks
+    of different radars, at least one of them without a Mode S address (pairs of tracks
+    that both carry one are decided by the address alone, so their kinematics are never
+    compared: on a network of secondary radars that is most of the pairs). One KD-tree over
+    (e, n, grid index x 1e9) of all samples, queried with the samples of tracks without
+    address; a pair of two such samples is kept once (a < b)."""
+    pts = np.column_stack([s_pos[:, :2], s_k * 1.0e9])
+    no_addr = np.flatnonzero(address[s_track] == 0)
+    if len(no_addr) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    tree = cKDTree(pts)
+    s_radar = radar[s_track]
+    s_no_addr = address[s_track] == 0
+    out_a, out_b = [], []
+    # queried in chunks, so that the raw neighbour lists (same-radar and duplicate pairs
+    # included) never exist for all samples at once
+    for start in range(0, len(no_addr), chunk):
+        q = no_addr[start:start + chunk]
+        found = cKDTree(pts[q]).sparse_distance_matrix(tree, pregate, output_type="ndarray")
+        a = q[found["i"]].astype(np.int64)
+        b = found["j"].astype(np.int64)
+        del found
+        keep = (s_radar[a] != s_radar[b]) & (~s_no_addr[b] | (a < b))
+        a, b = a[keep], b[keep]
+        out_a.append(np.minimum(a, b))                 # the order of query_pairs (a < b)
+        out_b.append(np.maximum(a, b))
+    lo, hi = np.concatenate(out_a), np.concatenate(out_b)
+    order = np.lexsort((hi, lo))
+    return lo[order], hi[order]
 
 
 def _discrepancy(a, b, s_track, s_pos, s_alt, s_speed, radar, has_alt, models, site_enu, rsig, asig, config):
