@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TrackPlots.msg"
   "msg/TrackAircraft.msg"
   "msg/TrackSmoothed.msg"
+  "msg/AsterixRecords.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -14,6 +14,7 @@ import sys
 # subcommand name -> module under radar_bias.commands
 COMMANDS = {
     "simulate": "simulate",
+    "import": "import_asterix",
     "estimate": "estimate",
     "evaluate": "evaluate",
     "tune": "tune",

@@ -45,8 +45,10 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from radar_bias.model.types import PlotTable, RadarBias, RadarSite
 
 PACKAGE = "radar_bias_msgs"
-MSG_NAMES = ("RadarSite", "RadarSiteArray", "PlotBatch", "BiasEstimate", "BiasEstimateArray")
+MSG_NAMES = ("RadarSite", "RadarSiteArray", "PlotBatch", "BiasEstimate", "BiasEstimateArray",
+             "AsterixRecords")     # the last is internal (ASTERIX records beside the plots)
 PLOT_BATCH = f"{PACKAGE}/msg/PlotBatch"
+ASTERIX_RECORDS = f"{PACKAGE}/msg/AsterixRecords"
 SITE_ARRAY = f"{PACKAGE}/msg/RadarSiteArray"
 BIAS_ARRAY = f"{PACKAGE}/msg/BiasEstimateArray"
 SITES_TOPIC = "/radar/sites"
@@ -60,6 +62,10 @@ def plots_topic(radar_id: str) -> str:
 
 def truth_plots_topic(radar_id: str) -> str:
     return f"/truth/{radar_id}/plots"
+
+
+def asterix_records_topic(radar_id: str) -> str:
+    return f"/asterix/{radar_id}/records"
 
 
 # ---------------------------------------------------------------------------------------
@@ -280,6 +286,56 @@ def write_scenario_bag(path, scenario, storage: str = "sqlite3", seed: int | Non
             qos = _qos_latched() if topic in (SITES_TOPIC, TRUTH_BIAS_TOPIC) else ()
             conns[topic] = writer.add_connection(topic, msgtype, typestore=store,
                                                  offered_qos_profiles=qos)
+        for stamp, _, topic, _, raw in pending:
+            writer.write(conns[topic], int(round(stamp * 1e9)), raw)
+            counts[topic] = counts.get(topic, 0) + 1
+    finally:
+        writer.close()
+    return counts
+
+
+def asterix_records_msg(radar_id: str, stamp_s: float, records: bytes, record_end, trailer: bytes = b"",
+                        category: int = 48, store=None):
+    """An AsterixRecords message (the original records beside a PlotBatch)."""
+    store = store or typestore()
+    return store.types[ASTERIX_RECORDS](
+        header=_header(store, stamp_s, radar_id), radar_id=radar_id, category=int(category),
+        records=np.frombuffer(records, np.uint8).copy(),
+        record_end=np.ascontiguousarray(record_end if record_end is not None else [], dtype=np.uint32),
+        trailer=np.frombuffer(trailer, np.uint8).copy())
+
+
+def write_contract_bag(path, sites, batches, storage: str = "sqlite3", records=None,
+                       custom: dict | None = None) -> dict:
+    """Write a contract bag: ``/radar/sites`` (stamped 1 ms before the first plot) and one
+    ``/radar/<id>/plots`` message per batch, in time order. ``batches`` are (radar_id,
+    {PlotBatch field: array}) pairs; ``records``, if given, is parallel to them: raw
+    AsterixRecords CDR bytes (or None) written to ``/asterix/<id>/records`` with the same
+    timestamp. ``path`` must not exist. Returns {topic: message count}."""
+    if storage not in STORAGES:
+        raise ValueError(f"storage must be one of {sorted(STORAGES)}")
+    store = typestore()
+    stamps = [float(np.max(a["time_s"])) for _, a in batches]
+    first = min((float(np.min(a["time_s"])) for _, a in batches if len(a["time_s"])), default=0.0)
+    meta = first - 1e-3
+    pending = [(meta, 0, SITES_TOPIC, SITE_ARRAY, serialize(sites_to_msg(sites, meta, store), SITE_ARRAY, store))]
+    for k, ((rid, a), stamp) in enumerate(zip(batches, stamps)):
+        msg = plot_batch_msg(rid, a["time_s"], a["range_m"], a["azimuth_rad"], a["altitude_m"],
+                             a["target_address"], a["track_number"], stamp, store)
+        pending.append((stamp, 1 + 2 * k, plots_topic(rid), PLOT_BATCH, serialize(msg, PLOT_BATCH, store)))
+        if records is not None and records[k] is not None:
+            pending.append((stamp, 2 + 2 * k, asterix_records_topic(rid), ASTERIX_RECORDS, records[k]))
+    pending.sort(key=lambda m: (m[0], m[1]))
+    counts = {}
+    writer = Writer(Path(path), version=9, storage_plugin=STORAGES[storage])
+    for k, v in (custom or {}).items():
+        writer.set_custom_data(k, str(v))
+    writer.open()
+    try:
+        conns = {}
+        for topic, msgtype in dict.fromkeys((m[2], m[3]) for m in pending):
+            qos = _qos_latched() if topic == SITES_TOPIC else ()
+            conns[topic] = writer.add_connection(topic, msgtype, typestore=store, offered_qos_profiles=qos)
         for stamp, _, topic, _, raw in pending:
             writer.write(conns[topic], int(round(stamp * 1e9)), raw)
             counts[topic] = counts.get(topic, 0) + 1
