@@ -12,6 +12,8 @@ NODES = {
     "corrector": "radar_bias.nodes.corrector:main",
     "replay": "radar_bias.nodes.replay:main",
     "record": "radar_bias.nodes.record:main",
+    "asterix_in": "radar_bias.nodes.asterix_in:main",
+    "asterix_out": "radar_bias.nodes.asterix_out:main",
     "demo_talker": "radar_bias.nodes.demo_talker:main",
     "demo_listener": "radar_bias.nodes.demo_listener:main",
 }
@@ -25,6 +27,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
         (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
+        (f"share/{PACKAGE}/config/asterix", glob("config/asterix/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
     install_requires=["setuptools"],

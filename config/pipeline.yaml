@@ -81,3 +81,26 @@ replay:
 record:
   ros__parameters:
     storage: sqlite3
+asterix_in:
+  ros__parameters:
+    group: 127.0.0.1              # multicast group to join (e.g. 232.1.1.31), or unicast address to bind
+    port: 8600
+    interface: ""                 # interface address or name for the multicast join ('' = system's choice)
+    sites_file: ""                # SAC/SIC -> radar id, position, noise (config/asterix/sites.yaml layout)
+    date: ""                      # YYYY-MM-DD of the records ('' = the arrival clock's)
+    sectors_per_scan: 8           # batches per scan for radars that send no CAT034
+    reorder_s: 1.0                # reorder buffer per radar [s, data time]
+    max_time_jump_s: 60.0
+    dedup_window_s: 2.0           # identical payloads this close are one datagram (two channels) [s]
+    flush_after_s: 2.0            # send a radar's held plots after this much silence [s, wall]
+    idle_end_s: 0.0               # end the stream after this much silence (0 = live: never)
+asterix_out:
+  ros__parameters:
+    destination: 127.0.0.1        # where the corrected CAT048 goes (a multicast group in production)
+    port: 8601
+    interface: ""                 # outgoing interface address for a multicast destination
+    ttl: 1                        # multicast hops
+    loop: false
+    max_datagram_bytes: 1400
+    max_wait_s: 5.0               # records whose corrected batch does not come are sent as received
+    send_uncorrected: true

@@ -3,6 +3,8 @@
     ros2 launch radar_bias pipeline.launch.py bag:=/path/to/bag out:=/path/to/record \\
         radar_ids:="[A, B, C_PSR]" rate:=1.0 params:=/path/to/pipeline.yaml
 
+With ``asterix_in:=GROUP:PORT sites:=SITES.yaml`` the live ASTERIX feed replaces the bag
+(give ``bag:=""``), and ``asterix_out:=GROUP:PORT`` sends the corrected plots as CAT048.
 Every node is its own process; the record node exits once the estimator's final estimate
 and every corrected batch are written, and its exit shuts the launch down.
 """
@@ -26,6 +28,11 @@ def generate_launch_description():
         DeclareLaunchArgument("radar_ids", description="radar ids of the bag, e.g. [A, B]"),
         DeclareLaunchArgument("rate", default_value="1.0", description="replay rate, 0 = fastest"),
         DeclareLaunchArgument("params", default_value=os.path.join(share, "config", "pipeline.yaml")),
+        # ASTERIX proxy (radar-bias pipeline --asterix-in/--asterix-out): GROUP:PORT, "" = off
+        DeclareLaunchArgument("asterix_in", default_value="", description="live ASTERIX GROUP:PORT instead of the bag"),
+        DeclareLaunchArgument("asterix_out", default_value="", description="send corrected CAT048 to GROUP:PORT"),
+        DeclareLaunchArgument("sites", default_value="", description="ASTERIX sites file (with asterix_in)"),
+        DeclareLaunchArgument("interface", default_value="", description="interface for the multicast join/sending"),
     ]
     # 50 ms reliable-writer heartbeats (see config/fastdds.xml), unless the caller set a profile
     profile = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", os.path.join(share, "config", "fastdds.xml"))
@@ -52,5 +59,18 @@ def _nodes(context):
                              "wait_subscribers": 2, "exit_when_done": False,
                              "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"]})
     stop = RegisterEventHandler(OnProcessExit(target_action=record, on_exit=[EmitEvent(event=Shutdown())]))
-    return [record, node("estimator"), node("tracker"), node("association"),
-            node("corrector", {"radar_ids": ids}), replay, stop]
+    nodes = [record, node("estimator"), node("tracker"), node("association"), node("corrector", {"radar_ids": ids})]
+    iface = LaunchConfiguration("interface").perform(context)
+    ast_in, ast_out = (LaunchConfiguration(n).perform(context) for n in ("asterix_in", "asterix_out"))
+    if ast_in:
+        group, port = ast_in.rsplit(":", 1)
+        nodes.append(node("asterix_in", {"group": group, "port": int(port), "interface": iface,
+                                         "sites_file": LaunchConfiguration("sites").perform(context),
+                                         "wait_subscribers": 2, "end_stage": "replay"}))
+    else:
+        nodes.append(replay)
+    if ast_out:
+        host, port = ast_out.rsplit(":", 1)
+        nodes.append(node("asterix_out", {"destination": host, "port": int(port), "interface": iface,
+                                          "radar_ids": ids}))
+    return nodes + [stop]

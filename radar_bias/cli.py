@@ -15,6 +15,7 @@ import sys
 COMMANDS = {
     "simulate": "simulate",
     "import": "import_asterix",
+    "asterix-send": "asterix_send",
     "estimate": "estimate",
     "evaluate": "evaluate",
     "tune": "tune",

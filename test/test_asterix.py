@@ -4,6 +4,9 @@ independent decoder), time of day to UNIX time, batching, sites, pcap, and bad b
 from __future__ import annotations
 
 import math
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -381,3 +384,137 @@ def run_fuzz(dgs, sites, date, n_mutations=10_000, seed=12):
 def test_fuzz_10000_mutations_of_encoded_blocks():
     dgs, sites, date = _fuzz_base(None)
     assert run_fuzz(dgs, sites, date) >= 10_000
+
+
+# ---------------------------------------------------------------------------------------
+# sockets: the multicast options are checked without sending anything
+class _RecordingSocket:
+    """Stands in for socket.socket: records setsockopt / bind, sends nothing."""
+
+    def __init__(self, *args):
+        self.options, self.bound, self.closed, self.blocking = [], None, False, True
+
+    def setsockopt(self, level, option, value):
+        self.options.append((level, option, value))
+
+    def bind(self, address):
+        self.bound = address
+
+    def setblocking(self, flag):
+        self.blocking = flag
+
+    def close(self):
+        self.closed = True
+
+
+def test_receiver_joins_the_group_on_the_interface():
+    import socket
+    from radar_bias.io.asterix.udp import open_receiver
+    sock = open_receiver("232.1.1.31", 21131, "10.1.2.3", socket_factory=_RecordingSocket)
+    assert sock.bound == ("232.1.1.31", 21131) and not sock.blocking
+    joins = [v for lvl, opt, v in sock.options if (lvl, opt) == (socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP)]
+    assert joins == [socket.inet_aton("232.1.1.31") + socket.inet_aton("10.1.2.3")]
+    # by interface name: ip_mreqn with the interface index
+    sock = open_receiver("239.0.0.7", 5000, "lo", socket_factory=_RecordingSocket)
+    (join,) = [v for lvl, opt, v in sock.options if opt == socket.IP_ADD_MEMBERSHIP]
+    assert join[:4] == socket.inet_aton("239.0.0.7") and len(join) == 12
+    assert int.from_bytes(join[8:], sys.byteorder) == socket.if_nametoindex("lo")
+    # unicast: bound, no membership
+    sock = open_receiver("127.0.0.1", 5000, socket_factory=_RecordingSocket)
+    assert not [o for o in sock.options if o[1] == socket.IP_ADD_MEMBERSHIP]
+
+
+def test_sender_multicast_options_read_back_without_sending():
+    import socket
+    from radar_bias.io.asterix.udp import open_sender, parse_endpoint
+    assert parse_endpoint("232.1.1.31:21131") == ("232.1.1.31", 21131)
+    with pytest.raises(Exception, match="ADDRESS:PORT"):
+        parse_endpoint("232.1.1.31")
+    sock, dest = open_sender("232.1.1.31", 21131, "127.0.0.1", ttl=3, loop=False)   # a real socket
+    try:
+        assert dest == ("232.1.1.31", 21131)
+        assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL) == 3
+        assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP) == 0
+        assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, 4) == socket.inet_aton("127.0.0.1")
+    finally:
+        sock.close()
+
+
+def test_loopback_unicast_round_trip():
+    """A few datagrams to 127.0.0.1 (bounded): received, decoded to the plots sent."""
+    from radar_bias.io.asterix.udp import open_receiver, open_sender, receive
+    rx = open_receiver("127.0.0.1", 0)
+    port = rx.getsockname()[1]
+    tx, dest = open_sender("127.0.0.1", port)
+    raw, records, lengths = synthetic_records(30, seed=6)
+    dgs = datagrams_of(records, lengths, per_block=10)
+    try:
+        for d in dgs:
+            tx.sendto(d, dest)
+        got, deadline = [], time.monotonic() + 5.0
+        while len(got) < len(dgs) and time.monotonic() < deadline:
+            got += receive(rx)
+            time.sleep(0.01)
+    finally:
+        tx.close()
+        rx.close()
+    assert [p for p, _ in got] == dgs
+    out = _feed_all(AsterixDecoder(SITES, DecoderConfig(date=DATE)), [p for p, _ in got])
+    assert sum(len(b) for b in out) == 30
+
+
+def test_reencode_writes_only_i040_and_i140():
+    raw, records, lengths = synthetic_records(50, seed=8)
+    ends = np.cumsum(lengths)
+    _, _, r = decode_bytes(B.write_block(48, records))
+    t = day0(DATE) + r.tod_raw / 128.0 - 0.25
+    rng = r.rho_raw / 256.0 * 1852.0 - 120.0
+    az = np.mod(r.theta_raw * 2 * math.pi / 65536 - 0.002, 2 * math.pi)
+    out, counts = cat048.reencode(records, ends, t, rng, az)
+    assert counts["range_clipped"] == int(np.count_nonzero(rng < 0)) and counts["no_item"] == 0
+    _, _, r2 = decode_bytes(B.write_block(48, out))
+    np.testing.assert_array_equal(r2.tod_raw, r.tod_raw - 32)
+    np.testing.assert_array_equal(r2.rho_raw, np.clip(np.round(rng / 1852 * 256), 0, None))
+    np.testing.assert_array_equal(r2.theta_raw, np.round(az / (2 * math.pi) * 65536).astype(int) % 65536)
+    # every byte outside I040 and I140 unchanged
+    changed = np.flatnonzero(np.frombuffer(out, np.uint8) != np.frombuffer(records, np.uint8))
+    allowed = set()
+    for k in range(len(r)):
+        o140, o040 = r.layout.at("140")[k] - 3, r.layout.at("040")[k] - 3
+        allowed |= set(range(o140, o140 + 3)) | set(range(o040, o040 + 4))
+    assert set(changed.tolist()) <= allowed
+
+
+def test_simulated_feed_imports_to_the_bag_it_came_from(small_bag, tmp_path):
+    """small.yaml as a pcap (CAT048 + CAT034), imported: the bag's batches and plots, within
+    the items' quantisation (half a step: 1/512 NM, 1/256 s, 180/2^16 deg)."""
+    import yaml
+    from radar_bias.commands.import_asterix import import_files
+    from radar_bias.io.bag import read_bag
+    from radar_bias.sim import asterix
+    from radar_bias.sim.scenario import load_scenario
+    from radar_bias.sim.simulation import simulate
+    repo = Path(__file__).resolve().parents[1]
+    scenario = simulate(load_scenario(repo / "config" / "scenarios" / "small.yaml"))
+    datagrams, dropped = asterix.scenario_datagrams(scenario)
+    cap = tmp_path / "small.pcap"
+    asterix.write_pcap_file(cap, datagrams)
+    sites = tmp_path / "sites.yaml"
+    sites.write_text(yaml.safe_dump(asterix.sites_document(scenario)))
+    batches, summary, _ = import_files([cap], sites)
+    assert summary["rejected"] == {} and dropped["beyond_256_nm"] == 0
+    bag = read_bag(small_bag)
+    for i, site in enumerate(bag.sites):
+        mine = [b for b in batches if b.radar_id == site.radar_id]
+        assert [len(b) for b in mine] == bag.batch_sizes[site.radar_id]
+        ref = bag.for_radar(site.radar_id)
+        t = np.concatenate([b.time_s for b in mine])
+        assert np.max(np.abs(t - ref.time_s)) <= 1 / 256 + 1e-6
+        assert np.max(np.abs(np.concatenate([b.range_m for b in mine]) - ref.range_m)) <= 1852 / 512 + 1e-6
+        daz = np.concatenate([b.azimuth_rad for b in mine]) - ref.azimuth_rad
+        daz = (daz + math.pi) % (2 * math.pi) - math.pi
+        assert np.max(np.abs(daz)) <= math.pi / 65536 + 1e-9
+        np.testing.assert_array_equal(np.concatenate([b.target_address for b in mine]), ref.target_address)
+        h = np.concatenate([b.altitude_m for b in mine])
+        np.testing.assert_array_equal(np.isnan(h), np.isnan(ref.altitude_m))
+        assert np.nanmax(np.abs(h - ref.altitude_m), initial=0.0) <= 30.48 / 8 + 1e-6

@@ -58,7 +58,18 @@ NODES_BEFORE_REPLAY = ("record", "estimator", "tracker", "association", "correct
 
 def add_parser(subparsers):
     p = subparsers.add_parser("pipeline", help="run the live node pipeline over a bag")
-    p.add_argument("--replay", required=True, metavar="BAG", help="bag to play")
+    p.add_argument("--replay", metavar="BAG", help="bag to play")
+    p.add_argument("--asterix-in", metavar="GROUP:PORT", default=None,
+                   help="instead of a bag: live ASTERIX on this multicast group (or unicast address) "
+                        "and port (node asterix_in; needs --sites)")
+    p.add_argument("--asterix-out", metavar="GROUP:PORT", default=None,
+                   help="also send the corrected plots as CAT048 there (node asterix_out)")
+    p.add_argument("--sites", metavar="SITES.yaml", default=None, help="ASTERIX sites file (--asterix-in)")
+    p.add_argument("--date", default=None, help="UTC date YYYY-MM-DD of the ASTERIX records (default: "
+                   "the arrival clock's)")
+    p.add_argument("--interface", default="", help="interface for the multicast join / sending")
+    p.add_argument("--asterix-idle-end-s", type=float, default=0.0,
+                   help="end the ASTERIX stream after this long without a datagram (0 = live, never)")
     p.add_argument("--record", required=True, metavar="OUT", help="rosbag2 directory to write")
     p.add_argument("--rate", type=float, default=0.0,
                    help="replay rate: 1 = real time, 0 = as fast as possible (default)")
@@ -174,13 +185,41 @@ class Supervisor:
             log.close()
 
 
+def asterix_overrides(args):
+    """(radar ids, source node name, its parameters, asterix_out parameters or None) of
+    ``--asterix-in`` / ``--asterix-out`` (the ASTERIX proxy: nodes asterix_in, asterix_out)."""
+    from radar_bias.io.asterix.sites import SiteTable
+    from radar_bias.io.asterix.udp import parse_endpoint
+    out_params = None
+    if args.asterix_out:
+        host, port = parse_endpoint(args.asterix_out)
+        out_params = {"destination": host, "port": port}
+        if args.interface:
+            out_params["interface"] = args.interface
+    if not args.asterix_in:
+        return None, "replay", None, out_params
+    if not args.sites:
+        raise ValueError("--asterix-in needs --sites (the radar ids of the feed)")
+    group, port = parse_endpoint(args.asterix_in)
+    ids = [e.radar_id for e in SiteTable.load(args.sites).entries.values()]
+    params = {"group": group, "port": port, "sites_file": str(Path(args.sites).resolve()),
+              "idle_end_s": float(args.asterix_idle_end_s), "end_stage": "replay", "wait_subscribers": 2}
+    # (an empty string is not a valid -p override: leave the file's value)
+    params.update({k: v for k, v in (("interface", args.interface), ("date", args.date)) if v})
+    return ids, "asterix_in", params, out_params
+
+
 def run(args) -> int:
     out = Path(args.record)
     if out.exists():
         print(f"pipeline: {out} exists", file=sys.stderr)
         return 2
+    if bool(args.replay) == bool(args.asterix_in):
+        print("pipeline: give --replay BAG or --asterix-in GROUP:PORT", file=sys.stderr)
+        return 2
     try:
-        radar_ids = bag_radar_ids(args.replay)
+        ast_ids, source, source_params, out_params = asterix_overrides(args)
+        radar_ids = ast_ids if ast_ids is not None else bag_radar_ids(args.replay)
     except (ValueError, OSError) as exc:
         print(f"pipeline: {exc}", file=sys.stderr)
         return 2
@@ -202,6 +241,14 @@ def run(args) -> int:
                    "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"],
                    "exit_when_done": False},
     }
+    if source_params is not None:
+        overrides["asterix_in"] = source_params
+    extra_nodes = ()
+    if out_params is not None:
+        overrides["asterix_out"] = dict(out_params, radar_ids=radar_ids)
+        extra_nodes = ("asterix_out",)
+    overrides["record"]["status_stages"] = [n for n in NODES_BEFORE_REPLAY + extra_nodes + (source,)
+                                            if n != "record"]
     if args.method:
         overrides["estimator"]["method"] = args.method
     if args.state_file:
@@ -215,9 +262,9 @@ def run(args) -> int:
     old_term = signal.signal(signal.SIGTERM, lambda *_: interrupted.append(signal.SIGTERM))
     code = 0
     t0 = time.monotonic()
-    progress = ReplayProgress(log_dir / "replay.log", bag_duration_s(args.replay))
+    progress = ReplayProgress(log_dir / "replay.log", bag_duration_s(args.replay) if args.replay else 0.0)
     try:
-        for name in NODES_BEFORE_REPLAY + ("replay",):
+        for name in NODES_BEFORE_REPLAY + extra_nodes + (source,):
             sup.start(name, node_command(name, params, overrides[name]))
         (log_dir / "pids.json").write_text(json.dumps({n: p.pid for n, p in sup.procs.items()}))
         while True:

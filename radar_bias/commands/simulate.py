@@ -15,6 +15,9 @@ def add_parser(subparsers):
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the file's seed)")
     p.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3")
     p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.add_argument("--asterix", metavar="FILE", default=None,
+                   help="also write the scenario as ASTERIX CAT048 + CAT034: a pcap capture if FILE "
+                        "ends in .pcap, else a raw block file; its sites file beside it (FILE.sites.yaml)")
     p.set_defaults(func=run)
     return p
 
@@ -44,4 +47,26 @@ def run(args) -> int:
     print(f"{out}: {config.name} seed {seed}, {sum(counts)} plots ({per_radar}), "
           f"{scenario.end_time_s - scenario.start_time_s:.0f} s simulated in "
           f"{time.perf_counter() - t0:.1f} s")
+    if args.asterix:
+        write_asterix(scenario, args.asterix)
     return 0
+
+
+def write_asterix(scenario, path) -> None:
+    import datetime as dt
+
+    import yaml
+
+    from radar_bias.sim import asterix
+    datagrams, dropped = asterix.scenario_datagrams(scenario)
+    path = Path(path)
+    if path.suffix == ".pcap":
+        asterix.write_pcap_file(path, datagrams)
+    else:
+        asterix.write_block_file(path, datagrams)
+    sites = path.with_name(path.name + ".sites.yaml")
+    sites.write_text(yaml.safe_dump(asterix.sites_document(scenario), sort_keys=False))
+    day = dt.datetime.fromtimestamp(scenario.start_time_s, dt.timezone.utc).date().isoformat()
+    print(f"{path}: {len(datagrams)} datagrams of CAT048 + CAT034 (sites: {sites}; date {day}"
+          + (f"; {dropped['beyond_256_nm']} plots beyond 256 NM left out" if dropped["beyond_256_nm"] else "")
+          + ")")

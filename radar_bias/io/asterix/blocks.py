@@ -378,3 +378,17 @@ def write_block(category: int, records: bytes) -> bytes:
     if n > 0xFFFF:
         raise ValueError(f"data block of {n} bytes: at most 65535")
     return bytes((category, n >> 8, n & 0xFF)) + records
+
+
+def write_blocks(category: int, records: bytes, record_end, max_bytes: int = 1400) -> list:
+    """Records (back to back, ``record_end`` their end offsets) in data blocks of at most
+    ``max_bytes`` each (a record larger than that in a block of its own)."""
+    out, start, cut = [], 0, 0
+    ends = [int(e) for e in record_end]
+    for k, e in enumerate(ends):
+        if e - cut + 3 > max_bytes and start < k:
+            out.append(write_block(category, records[cut:ends[k - 1]]))
+            cut, start = ends[k - 1], k
+    if ends and ends[-1] > cut:
+        out.append(write_block(category, records[cut:ends[-1]]))
+    return out

@@ -234,3 +234,34 @@ def patch_polar_time(records: bytearray, o140, o040, tod_raw, rho_raw, theta_raw
         data = _be(values, nbytes)
         idx = np.asarray(offs, np.int64)[:, None] + np.arange(nbytes)[None, :]
         buf[idx] = data
+
+
+def reencode(records: bytes, record_end, time_s, range_m, azimuth_rad):
+    """The records with I140, I040 rewritten from corrected (UNIX time, slant range,
+    azimuth) rows, every other byte as received: (bytes, {"range_clipped": n, "no_item": n}).
+
+    rho = round(range / 1852 m * 256) (clipped to the 16 bits of I040), theta =
+    round(azimuth / 2 pi * 2^16) mod 2^16, time of day = round((t mod 86400 s) * 128)
+    mod 86400 * 128: a decoded value re-encodes to the same bytes."""
+    from radar_bias.io.asterix.blocks import Blocks, padded
+    ends = np.asarray(record_end, np.int64)
+    starts = np.concatenate([[0], ends[:-1]])
+    buf = padded(records)
+    lay = layout(buf, Blocks(np.full(len(ends), CATEGORY, np.uint8), starts - 3, ends,
+                             np.zeros(len(ends), np.int64)), UAP)
+    counts = {"range_clipped": 0, "no_item": 0, "malformed": int(sum(lay.rejects.values()))}
+    if len(lay) != len(ends):
+        raise AsterixError(f"{len(ends) - len(lay)} of {len(ends)} records do not parse")
+    o140, o040 = lay.at("140"), lay.at("040")
+    both = (o140 >= 0) & (o040 >= 0)
+    counts["no_item"] = int(np.count_nonzero(~both))
+    t = np.asarray(time_s, float)
+    tod = np.round(np.mod(t, 86400.0) * 128).astype(np.int64) % TOD_MODULUS
+    rho = np.round(np.asarray(range_m, float) / 1852.0 * 256.0)
+    clipped = (rho < 0) | (rho > 0xFFFF) | ~np.isfinite(rho)
+    counts["range_clipped"] = int(np.count_nonzero(clipped & both))
+    rho = np.clip(np.nan_to_num(rho, nan=0.0), 0, 0xFFFF).astype(np.int64)
+    theta = np.round(np.asarray(azimuth_rad, float) / (2 * np.pi) * 65536.0).astype(np.int64) % 65536
+    out = bytearray(records)
+    patch_polar_time(out, o140[both], o040[both], tod[both], rho[both], theta[both])
+    return bytes(out), counts

@@ -195,10 +195,8 @@ class AsterixDecoder:
         if not np.all(np.isfinite(arrival)) and self.day0 is None:
             raise AsterixError("records without an arrival time (a block file): give the date "
                                "(--date YYYY-MM-DD, or the node's 'date' parameter)")
-        out = []
         sel34 = blocks.category == 34
-        if sel34.any():
-            self._service(buf, blocks.select(sel34), arrival[sel34])
+        r34 = self._service(buf, blocks.select(sel34), np.flatnonzero(sel34)) if sel34.any() else None
         sel21 = blocks.category == 21
         if sel21.any() and self.config.keep_adsb:
             r = cat021.decode(buf, blocks.select(sel21))
@@ -206,9 +204,12 @@ class AsterixDecoder:
             self.category_records[21] = self.category_records.get(21, 0) + len(r)
             self.adsb.append((r, arrival[sel21][r.layout.block] if len(r) else np.zeros(0)))
         sel48 = blocks.category == 48
+        r48 = None
         if sel48.any():
-            out += self._plots(buf, blocks.select(sel48), arrival[sel48])
-        return out
+            r48 = cat048.decode(buf, blocks.select(sel48))
+            self.rejects.merge(r48.layout.rejects)
+            self.category_records[48] = self.category_records.get(48, 0) + len(r48)
+        return self._radars_chunk(buf, r48, np.flatnonzero(sel48), r34, arrival)
 
     def flush(self) -> list:
         """Every plot still held, as batches (end of the stream)."""
@@ -268,83 +269,102 @@ class AsterixDecoder:
         return out
 
     # -----------------------------------------------------------------------------------
-    def _service(self, buf, blocks, arrival):
+    def _service(self, buf, blocks, global_block):
+        """CAT034: positions (I120) and rotation periods at once; the records with their
+        global block index for the per-radar time step."""
         r = cat034.decode(buf, blocks)
         self.rejects.merge(r.layout.rejects)
         self.category_records[34] = self.category_records.get(34, 0) + len(r)
         if not len(r):
-            return
+            return None
         self.service.append(r)
-        arr = arrival[r.layout.block]
-        for k in range(len(r)):          # a few per second and radar: plain Python is enough
-            sac, sic = int(r.sac[k]), int(r.sic[k])
-            if sac < 0:
-                continue
-            st = self._state(sac, sic)
-            if np.isfinite(r.latitude_deg[k]):
-                msg = self.sites.check_position(sac, sic, r.height_m[k], r.latitude_deg[k], r.longitude_deg[k])
-                if msg and msg not in self.warnings:
-                    self.warnings.append(msg)
-            if r.rotation_raw[k] > 0:
-                st.rotation_s.append(r.rotation_raw[k] * cat034.ROTATION_LSB_S)
-            if r.tod_raw[k] < 0 or r.tod_raw[k] >= cat048.TOD_MODULUS:
-                continue
-            t = float(self._absolute([r.tod_raw[k] / 128.0], arr[k:k + 1], st.t_ref)[0]) \
-                if (np.isfinite(arr[k]) or self.day0 is not None) else None
-            if t is None or (st.t_ref is not None and abs(t - st.t_ref) > self.config.max_time_jump_s):
-                continue
-            if r.message_type[k] in (cat034.NORTH_MARKER, cat034.SECTOR_CROSSING):
-                st.uses_cat034 = True
-                st.crossings.append(t)
-                if r.message_type[k] == cat034.NORTH_MARKER:
-                    st.north_s.append(t)
-            if self.config.keep_records:
-                rec = bytes(buf[r.layout.start[k]:r.layout.end[k]])
-                n = 3 + len(rec)
-                st.trailer.append((t, bytes((34, n >> 8, n & 0xFF)) + rec))
+        for k in np.flatnonzero(np.isfinite(r.latitude_deg) & (r.sac >= 0)):
+            msg = self.sites.check_position(r.sac[k], r.sic[k], r.height_m[k], r.latitude_deg[k],
+                                            r.longitude_deg[k])
+            if msg and msg not in self.warnings:
+                self.warnings.append(msg)
+        for k in np.flatnonzero((r.rotation_raw > 0) & (r.sac >= 0)):
+            self._state(int(r.sac[k]), int(r.sic[k])).rotation_s.append(r.rotation_raw[k] * cat034.ROTATION_LSB_S)
+        r.global_block = global_block[r.layout.block]
+        return r
 
-    def _plots(self, buf, blocks, arrival):
-        r = cat048.decode(buf, blocks)
-        self.rejects.merge(r.layout.rejects)
-        self.category_records[48] = self.category_records.get(48, 0) + len(r)
-        if not len(r):
-            return []
-        arr = arrival[r.layout.block]
-        # record-level checks, in this order (each record counted under its first failure)
-        fail = np.zeros(len(r), np.int8)
-        checks = (("no_time", ~r.has_time), ("time_out_of_range", r.tod_raw >= cat048.TOD_MODULUS),
-                  ("no_position", ~r.has_polar), ("no_detection", r.typ == 0))
-        for code, (_, bad) in enumerate(checks, start=1):
-            fail[(fail == 0) & bad] = code
+    def _radars_chunk(self, buf, r, global48, r34, arrival):
+        """Per radar: one time step over its CAT048 and CAT034 records of the chunk in
+        stream order (so that the time of day unwraps along the stream), then plots into
+        the reorder buffer and sector crossings onto its list."""
+        checks = ()
+        fail = np.zeros(0, np.int8)
+        keys48 = np.zeros(0, np.int64)
+        if r is not None and len(r):
+            # record-level checks, in this order (each record counted under its first failure)
+            checks = (("no_time", ~r.has_time), ("time_out_of_range", r.tod_raw >= cat048.TOD_MODULUS),
+                      ("no_position", ~r.has_polar), ("no_detection", r.typ == 0))
+            fail = np.zeros(len(r), np.int8)
+            for code, (_, bad) in enumerate(checks, start=1):
+                fail[(fail == 0) & bad] = code
+            keys48 = r.sac.astype(np.int64) * 256 + r.sic
+            g48 = global48[r.layout.block]
+        keys34 = np.zeros(0, np.int64)
+        if r34 is not None:
+            ok34 = (r34.sac >= 0) & (r34.tod_raw >= 0) & (r34.tod_raw < cat048.TOD_MODULUS)
+            keys34 = np.where(ok34, r34.sac.astype(np.int64) * 256 + r34.sic, -1)
         out = []
-        keys = r.sac.astype(np.int64) * 256 + r.sic
-        for key in np.unique(keys):
-            rows = np.flatnonzero(keys == key)
+        for key in np.unique(np.concatenate([keys48, keys34[keys34 >= 0]])):
             sac, sic = int(key) >> 8, int(key) & 0xFF
             st = self._state(sac, sic)
-            st.records += len(rows)
-            counts = np.bincount(fail[rows], minlength=len(checks) + 1)
-            for code, (reason, _) in enumerate(checks, start=1):
-                st.rejects.add(reason, int(counts[code]))
-                self.rejects.add(reason, int(counts[code]))
-            good = rows[fail[rows] == 0]
-            if not self.sites.known(sac, sic):
-                self.rejects.add("unknown_radar", len(good))
-                st.rejects.add("unknown_radar", len(good))
+            rows = np.flatnonzero(keys48 == key)
+            if len(rows):
+                st.records += len(rows)
+                counts = np.bincount(fail[rows], minlength=len(checks) + 1)
+                for code, (reason, _) in enumerate(checks, start=1):
+                    st.rejects.add(reason, int(counts[code]))
+                    self.rejects.add(reason, int(counts[code]))
+                rows = rows[fail[rows] == 0]
+            srows = np.flatnonzero(keys34 == key)
+            if len(rows) and not self.sites.known(sac, sic):
+                self.rejects.add("unknown_radar", len(rows))
+                st.rejects.add("unknown_radar", len(rows))
+                rows = rows[:0]
+            # merged stream order: (block, position in block); CAT034 first on a tie
+            seq = np.concatenate([g48[rows] * 65536 + r.layout.position[rows] if len(rows) else np.zeros(0, np.int64),
+                                  r34.global_block[srows] * 65536 + r34.layout.position[srows] if len(srows)
+                                  else np.zeros(0, np.int64)])
+            if not len(seq):
                 continue
-            if len(good):
-                self._accept(st, r, good, arr[good], buf)
-            out += self._release(st, final=False)
+            tod = np.concatenate([r.tod_raw[rows] if len(rows) else np.zeros(0), r34.tod_raw[srows]
+                                  if len(srows) else np.zeros(0)]) / 128.0
+            arr = np.concatenate([arrival[g48[rows]] if len(rows) else np.zeros(0),
+                                  arrival[r34.global_block[srows]] if len(srows) else np.zeros(0)])
+            order = np.argsort(seq, kind="stable")
+            t = np.empty(len(seq))
+            t[order] = self._absolute(tod[order], arr[order], st.t_ref)
+            keep = np.empty(len(seq), bool)
+            keep[order] = self._time_checks(st, t[order])
+            n48 = len(rows)
+            bad48 = int(np.count_nonzero(~keep[:n48]))
+            st.rejects.add("time_jump", bad48)
+            self.rejects.add("time_jump", bad48)
+            self._crossings(st, r34, srows[keep[n48:]], t[n48:][keep[n48:]], buf) if len(srows) else None
+            if n48:
+                self._accept(st, r, rows[keep[:n48]], t[:n48][keep[:n48]], buf)
+            if st.pending:
+                out += self._release(st, final=False)
         return out
 
-    def _accept(self, st: RadarState, r, rows, arrival, buf):
+    def _crossings(self, st, r34, rows, t, buf):
+        for k, tk in zip(rows, t):       # a few per second and radar: plain Python is enough
+            if r34.message_type[k] in (cat034.NORTH_MARKER, cat034.SECTOR_CROSSING):
+                st.uses_cat034 = True
+                st.crossings.append(float(tk))
+                if r34.message_type[k] == cat034.NORTH_MARKER:
+                    st.north_s.append(float(tk))
+            if self.config.keep_records:
+                rec = bytes(buf[r34.layout.start[k]:r34.layout.end[k]])
+                n = 3 + len(rec)
+                st.trailer.append((float(tk), bytes((34, n >> 8, n & 0xFF)) + rec))
+
+    def _accept(self, st: RadarState, r, rows, t, buf):
         cfg = self.config
-        t = self._absolute(r.tod_raw[rows] / 128.0, arrival, st.t_ref)
-        keep = self._time_checks(st, t)
-        if not keep.all():
-            st.rejects.add("time_jump", int(np.count_nonzero(~keep)))
-            self.rejects.add("time_jump", int(np.count_nonzero(~keep)))
-            rows, t = rows[keep], t[keep]
         if not len(rows):
             return
         late = t < st.sent_until
