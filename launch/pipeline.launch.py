@@ -59,14 +59,17 @@ def _nodes(context):
                              "wait_subscribers": 2, "exit_when_done": False,
                              "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"]})
     stop = RegisterEventHandler(OnProcessExit(target_action=record, on_exit=[EmitEvent(event=Shutdown())]))
-    nodes = [record, node("estimator"), node("tracker"), node("association"), node("corrector", {"radar_ids": ids})]
     iface = LaunchConfiguration("interface").perform(context)
     ast_in, ast_out = (LaunchConfiguration(n).perform(context) for n in ("asterix_in", "asterix_out"))
+    source = {"source_stage": "asterix_in"} if ast_in else {}
+    nodes = [record, node("estimator"), node("tracker"), node("association", source or None),
+             node("corrector", {"radar_ids": ids, **source})]
     if ast_in:
         group, port = ast_in.rsplit(":", 1)
         nodes.append(node("asterix_in", {"group": group, "port": int(port), "interface": iface,
                                          "sites_file": LaunchConfiguration("sites").perform(context),
-                                         "wait_subscribers": 2, "end_stage": "replay"}))
+                                         "wait_subscribers": 2, "wait_sites_subscribers": 4 + bool(ast_out),
+                                         "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"]}))
     else:
         nodes.append(replay)
     if ast_out:

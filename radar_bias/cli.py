@@ -16,6 +16,7 @@ COMMANDS = {
     "simulate": "simulate",
     "import": "import_asterix",
     "asterix-send": "asterix_send",
+    "report-data": "report_data",
     "estimate": "estimate",
     "evaluate": "evaluate",
     "tune": "tune",

@@ -114,11 +114,20 @@ def test_pipeline_from_asterix_in_to_asterix_out(feed):
         last = store.deserialize_cdr(raw, mt)
     live = {e.radar_id: e for e in last.estimates}
     offline = {e["radar_id"]: e for e in feed["offline"]["estimates"]}
+    status = {}
+    for _, mt, _, raw in iter_raw(out, ["/diagnostics"]):
+        for st in store.deserialize_cdr(raw, mt).status:
+            status[st.name] = {kv.key: kv.value for kv in st.values}
+    ain = status["radar_bias/asterix_in"]
+    assert int(ain["plots"]) == feed["n_plots"], ain
+    assert not [k for k in ain if k.startswith("rejected_")], ain
     sigma = {e["radar_id"]: e["sigma"] for e in feed["offline"]["crlb"]["radars"]}
+    z = {(rid, name): (getattr(live[rid], name) - ref[name]) / sigma[rid][name]
+         for rid, ref in offline.items() for name in BIAS_PARAMETERS}
     for rid, ref in offline.items():
         assert live[rid].valid == ref["valid"]
-        for name in BIAS_PARAMETERS:
-            assert abs(getattr(live[rid], name) - ref[name]) < TOLERANCE_SIGMA * sigma[rid][name], (rid, name)
+    print("live (ASTERIX) - bag estimate, CRLB sigmas:", {k: round(v, 3) for k, v in z.items()})
+    assert max(abs(v) for v in z.values()) < TOLERANCE_SIGMA, {k: round(v, 3) for k, v in z.items()}
 
     # asterix_out's stream decodes to the recorded corrected plots, record by record
     corrected = {}

@@ -203,7 +203,8 @@ def asterix_overrides(args):
     group, port = parse_endpoint(args.asterix_in)
     ids = [e.radar_id for e in SiteTable.load(args.sites).entries.values()]
     params = {"group": group, "port": port, "sites_file": str(Path(args.sites).resolve()),
-              "idle_end_s": float(args.asterix_idle_end_s), "end_stage": "replay", "wait_subscribers": 2}
+              "idle_end_s": float(args.asterix_idle_end_s), "wait_subscribers": 2,
+              "wait_sites_subscribers": 4 + bool(out_params), "wait_timeout_s": 120.0}
     # (an empty string is not a valid -p override: leave the file's value)
     params.update({k: v for k, v in (("interface", args.interface), ("date", args.date)) if v})
     return ids, "asterix_in", params, out_params
@@ -242,7 +243,8 @@ def run(args) -> int:
                    "exit_when_done": False},
     }
     if source_params is not None:
-        overrides["asterix_in"] = source_params
+        overrides["asterix_in"] = dict(source_params, wait_topics=overrides["replay"]["wait_topics"])
+        overrides["association"]["source_stage"] = overrides["corrector"]["source_stage"] = "asterix_in"
     extra_nodes = ()
     if out_params is not None:
         overrides["asterix_out"] = dict(out_params, radar_ids=radar_ids)

@@ -96,6 +96,8 @@ class Association(Node):
         p = {}
         p["sites"] = declare(self, "sites", [], "radars as 'id,lat,lon,h,range_sigma,az_sigma_rad,"
                              "scan_s,alt'; empty = learn them from /radar/sites", read_only=True)
+        p["source_stage"] = declare(self, "source_stage", "replay", "stage whose end-of-stream marker ends "
+                                    "the plot stream (replay, or asterix_in)", read_only=True)
         p["max_batch_plots"] = declare(self, "max_batch_plots", 2000,
                                        "queued plots that trigger a chain step", value_range=(1, 10**7))
         p["max_delay_s"] = declare(self, "max_delay_s", 0.2, "longest a queued plot waits [s, wall]",
@@ -258,7 +260,7 @@ class Association(Node):
                 self.pending_since = now
             if buffer.pending - self.held_after_pop >= self.p["max_batch_plots"]:
                 self.process()
-        if "replay" in self.end.markers and not self.end.sent:   # the last batches: finish now
+        if self.p["source_stage"] in self.end.markers and not self.end.sent:   # the last batches: finish now
             self._check_end()
 
     def on_progress(self, msg):
@@ -294,7 +296,7 @@ class Association(Node):
             return
         self.last_stranded_look = now
         announced = dict(self.announced)
-        for t, n in self.end.markers.get("replay", {}).items():
+        for t, n in self.end.markers.get(self.p["source_stage"], {}).items():
             announced[t] = max(announced.get(t, 0), int(n))
         for i, rid in enumerate(self.radar_ids):
             topic = qos.plots_topic(rid)
@@ -391,7 +393,7 @@ class Association(Node):
         if self.end.sent or self.chain is None:
             return
         topics = {qos.plots_topic(r) for r in self.radar_ids}
-        state = self.end.settle("replay", self.received, topics, list(self.subs.values()))
+        state = self.end.settle(self.p["source_stage"], self.received, topics, list(self.subs.values()))
         if state != "waiting":
             self.process(flush=True)
             self.publish_aircraft(final=True)
@@ -422,8 +424,8 @@ class Association(Node):
             extra[f"received {t}"] = n
         extra["stranded_batches"] = self.stranded
         missing = {}
-        if "replay" in self.end.markers:
-            missing = self.end.missing("replay", self.received,
+        if self.p["source_stage"] in self.end.markers:
+            missing = self.end.missing(self.p["source_stage"], self.received,
                                        {qos.plots_topic(r) for r in self.radar_ids})
             extra["missing_batches"] = sum(missing.values())
         silent = self.intake.silent_radars(self.delayed())

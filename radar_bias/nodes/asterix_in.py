@@ -10,11 +10,13 @@ re-sends corrected); ``/radar/sites`` (latched) from ``sites_file`` and CAT034 I
 again whenever a radar is added. Plots of a radar are sent once the data have moved
 ``reorder_s`` past their sector, or after ``flush_after_s`` of silence (wall clock).
 
-Until every plot topic has ``wait_subscribers`` matched subscribers (or
-``wait_timeout_s`` passed) batches are held, so a pipeline that is still starting loses
-nothing. With ``idle_end_s`` > 0 the node ends the stream after that long without a
+Until the pipeline is wired (every plot topic with ``wait_subscribers`` readers,
+/radar/sites with ``wait_sites_subscribers``, each of ``wait_topics`` with a publisher and a
+subscriber; or ``wait_timeout_s`` passed) batches are held, so a pipeline that is still
+starting loses nothing. With ``idle_end_s`` > 0 the node ends the stream after that long without a
 datagram (once one came): everything held is sent and the end-of-stream marker of stage
-``end_stage`` goes out (``radar-bias pipeline --asterix-in`` uses it like the replay's).
+``end_stage`` goes out (``radar-bias pipeline --asterix-in`` sets the association's and
+the corrector's ``source_stage`` to it, as they wait for the replay's otherwise).
 
 Bad bytes are counted by reason (``rejected_<reason>`` on /diagnostics) and skipped.
 """
@@ -68,6 +70,9 @@ class AsterixIn(Node):
                                  read_only=True),
             "wait_subscribers": d("wait_subscribers", 0, "hold batches until each plot topic has this many "
                                   "subscribers", value_range=(0, 100)),
+            "wait_sites_subscribers": d("wait_sites_subscribers", 0, "... and /radar/sites this many",
+                                        value_range=(0, 100)),
+            "wait_topics": d("wait_topics", [], "... and these topics a publisher and a subscriber", read_only=True),
             "wait_timeout_s": d("wait_timeout_s", 30.0, "longest hold for subscribers [s]", value_range=(0.0, 3600.0)),
             "idle_end_s": d("idle_end_s", 0.0, "end the stream after this long without a datagram "
                             "(0 = never) [s]", value_range=(0.0, 86400.0)),
@@ -87,6 +92,7 @@ class AsterixIn(Node):
         self.pubs, self.rec_pubs, self.counts = {}, {}, {}
         self.published_sites = None
         self.held = []
+        self._wired = False
         self.t_start = time.monotonic()
         self.last_datagram = None
         self.ended = False
@@ -175,10 +181,25 @@ class AsterixIn(Node):
             self.diag.publish()
 
     def _ready(self, now) -> bool:
-        n = self.p["wait_subscribers"]
-        if n <= 0 or now - self.t_start > self.p["wait_timeout_s"]:
+        """Whether the pipeline is wired (as the replay waits before playing): every plot
+        topic with ``wait_subscribers`` readers, /radar/sites with ``wait_sites_subscribers``
+        (a reader that matched it late would drop what came before the sites), every
+        ``wait_topics`` with a publisher and a subscriber; or ``wait_timeout_s`` passed."""
+        if self._wired:
             return True
-        return all(p.get_subscription_count() >= n for p in self.pubs.values())
+        if now - self.t_start > self.p["wait_timeout_s"]:
+            self.get_logger().warning("subscribers missing after wait_timeout_s; publishing anyway")
+            self._wired = True
+            return True
+        n = self.p["wait_subscribers"]
+        if any(p.get_subscription_count() < n for p in self.pubs.values()):
+            return False
+        if self.sites_pub.get_subscription_count() < self.p["wait_sites_subscribers"]:
+            return False
+        if any(self.count_publishers(t) < 1 or self.count_subscribers(t) < 1 for t in self.p["wait_topics"]):
+            return False
+        self._wired = True
+        return True
 
     def _publish(self, b):
         if not self.sites.known(b.sac, b.sic):

@@ -56,6 +56,8 @@ class Corrector(Node):
         self.p = {
             "radar_ids": declare(self, "radar_ids", [], "radars to correct; empty = from /radar/sites",
                                  read_only=True),
+            "source_stage": declare(self, "source_stage", "replay", "stage whose end-of-stream marker ends "
+                                    "the plot stream (replay, or asterix_in)", read_only=True),
             "max_range_m": declare(self, "max_range_m", 1.0e6, "plots beyond this range are rejected [m]",
                                    value_range=(1.0, 1e7)),
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
@@ -227,7 +229,7 @@ class Corrector(Node):
         self.published[self.out_topics[rid]] += 1
 
     def _check_end(self):
-        if not self.end.sent and self.subs and self.end.ready("replay", self.received, set(self.received)):
+        if not self.end.sent and self.subs and self.end.ready(self.p["source_stage"], self.received, set(self.received)):
             self.end.send(dict(self.published), cpu_s=time.process_time(),
                           stream_cpu_s=time.process_time() - (self.cpu_at_first or 0.0))
             self.diag.publish()

@@ -272,6 +272,8 @@ class MultiRadarTracker:
         Returns nu, Hp, and per factor (S^-1, d^2 = nu' S^-1 nu, ln det S).
         """
         dt = t[pj] - self.t_last[ti]
+        if len(self._zero_q) < len(dt):       # more candidate pairs than plots + tracks (dense real data)
+            self._zero_q = np.zeros((2 * len(dt), 3))
         x = self.x[ti]
         zp, hp = self.model.predict_measurement_pos(x[:, :3] + dt[:, None] * x[:, 3:], radar[pj])
         nu = innovation(z[pj], zp)

@@ -315,6 +315,8 @@ class AsterixDecoder:
             rows = np.flatnonzero(keys48 == key)
             if len(rows):
                 st.records += len(rows)
+                typ = r.typ[rows]
+                st.typ_counts += np.bincount(typ[typ >= 0], minlength=8)[:8]
                 counts = np.bincount(fail[rows], minlength=len(checks) + 1)
                 for code, (reason, _) in enumerate(checks, start=1):
                     st.rejects.add(reason, int(counts[code]))
@@ -379,7 +381,6 @@ class AsterixDecoder:
         st.first_s = min(st.first_s, float(t.min()))
         st.last_s = max(st.last_s, float(t.max()))
         typ = r.typ[rows]
-        st.typ_counts += np.bincount(np.clip(typ, 0, 7), minlength=8)
         fl = r.fl_raw[rows] * cat048.FL_LSB
         has_fl = r.fl_raw[rows] > -(1 << 20)
         valid = has_fl & (r.fl_flags[rows] == 0)
@@ -529,7 +530,8 @@ class AsterixDecoder:
 
     # -----------------------------------------------------------------------------------
     def summary(self) -> dict:
-        """Per radar: records, plots, report types, time span, rejects; and the totals."""
+        """Per radar: records, plots, report types (of every CAT048 record, type 0
+        included), time span, rejects; and the totals."""
         radars = {}
         for (sac, sic), st in sorted(self.radars.items()):
             e = self.sites.entry(sac, sic)
