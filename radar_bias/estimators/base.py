@@ -430,17 +430,26 @@ class TrajectorySet:
     def fit(self, segment, t, positions, weights=None, accel_sigma=50.0):
         """Linear least-squares fit of the control points to positions (n, 3) at times t,
         with the acceleration prior; rows with NaN are skipped. Returns ctrl (total, 3)."""
+        from scipy.linalg import cho_solve_banded, cholesky_banded
+        from radar_bias.estimators.normal import prior_band
         ok = np.all(np.isfinite(positions), axis=1)
         idx, w, _ = self.basis(segment[ok], t[ok])
         wt = np.ones(ok.sum()) if weights is None else np.asarray(weights)[ok]
-        n = idx.shape[0]
-        bmat = sp.csr_matrix(((w * np.sqrt(wt)[:, None]).ravel(),
-                              (np.repeat(np.arange(n), idx.shape[1]), idx.ravel())),
-                             shape=(n, self.total))
-        d = self.second_difference() / accel_sigma
-        normal = (bmat.T @ bmat + d.T @ d + sp.identity(self.total) * 1e-12).tocsc()
-        rhs = bmat.T @ (positions[ok] * np.sqrt(wt)[:, None])
-        return spla.splu(normal).solve(np.asarray(rhs))
+        # normal matrix N = B^T W B + D^T D / sigma^2 + 1e-12 I (one for the 3 coordinates),
+        # banded (bandwidth max(degree, 2)), in lower band storage, by a banded Cholesky
+        k = idx.shape[1]
+        bw = max(k - 1, 2)
+        ab = prior_band(self.second_difference() / accel_sigma, self.total, bw)
+        ab[0] += 1e-12
+        for o in range(k):
+            vals = (w[:, o:] * w[:, :k - o]) * wt[:, None]             # w_(l + o) w_l
+            ab[o] += np.bincount(idx[:, :k - o].ravel(), vals.ravel(), minlength=self.total)
+        rhs = np.zeros((self.total, 3))
+        pw = positions[ok] * wt[:, None]
+        for c in range(3):
+            rhs[:, c] = np.bincount(idx.ravel(), (w * pw[:, c:c + 1]).ravel(), minlength=self.total)
+        return cho_solve_banded((cholesky_banded(ab, lower=True, check_finite=False), True), rhs,
+                                check_finite=False)
 
 
 # --------------------------------------------------------------------------- the joint problem
@@ -471,7 +480,8 @@ class TrackBiasProblem:
 
     To first order f_r, f_az of a plot without altitude is the (weighted) distance from the
     track point to the plot's arc. ``solve`` is Gauss-Newton with the control points
-    eliminated by a sparse factorisation (Schur complement onto the biases), with a weak
+    eliminated by a banded Cholesky factorisation of their block (Schur complement onto the
+    biases; ``linearise`` and ``estimators.normal``), with a weak
     Gaussian prior on the biases (``bias_prior_sigma``) that keeps undetermined directions
     at zero; the reported information excludes that prior.
     """
@@ -558,8 +568,9 @@ class TrackBiasProblem:
         return mean[self.segment]
 
     # --- residuals and Jacobian
-    def evaluate(self, x, jacobian=True):
-        """Weighted residuals f (3n + prior rows) and, if asked, (J_traj csr, J_bias csr)."""
+    def residuals(self, x):
+        """Whitened residuals of the plots (n, 3) and of the prior rows, with what the
+        Jacobian needs: (f, f_prior, pieces)."""
         ctrl = x[:self.n_traj].reshape(-1, 3)
         b = self.bias_rows_matrix(x[self.n_traj:])
         bp = b[self.slot]
@@ -578,38 +589,43 @@ class TrackBiasProblem:
         f[:, 2] = np.where(self.has_alt, h - self.z_alt, 0.0)
         f /= self.sigma
         f_prior = self.accel_rows @ x[:self.n_traj]
-        fvec = np.concatenate([f.ravel(), f_prior])
-        if not jacobian:
-            return fvec
-        hp = polar_jacobian(q) @ self.geometry.rotation[radar]
+        return f, f_prior, (idx, w, vel, radar, rng, q, up, bp)
+
+    def linearise(self, x):
+        """(f (n, 3), f_prior, PlotJacobian): the residuals and their Jacobian as per-plot
+        blocks (``estimators.normal``), from which the normal equations are accumulated
+        with the track block banded."""
+        from radar_bias.estimators.normal import PlotJacobian, band_width, prior_band
+        f, f_prior, (idx, w, vel, radar, rng, q, up, bp) = self.residuals(x)
+        hp = np.matmul(polar_jacobian(q), self.geometry.rotation[radar])
         h_pos = np.empty((self.n, 3, 3))
         h_pos[:, 0] = (1.0 + bp[:, 1])[:, None] * hp[:, 0]
         h_pos[:, 1] = hp[:, 1]
         h_pos[:, 2] = up * self.has_alt[:, None]
-        h_pos /= self.sigma[:, :, None]
-        # trajectory block: row (3i + m), column 3*idx_k + c, value h_pos[i, m, c] * w[i, k]
-        kk = w.shape[1]
-        vals = np.einsum("nmc,nk->nmkc", h_pos, w)
-        cols = (3 * idx)[:, None, :, None] + np.arange(3)[None, None, None, :]
-        cols = np.broadcast_to(cols, vals.shape)
-        rows = np.broadcast_to((3 * np.arange(self.n))[:, None, None, None]
-                               + np.arange(3)[None, :, None, None], vals.shape)
-        j_traj = sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())),
-                               shape=(3 * self.n, self.n_traj))
-        j_traj = sp.vstack([j_traj, self.accel_rows], format="csr")
-        # bias block
         h_b = np.zeros((self.n, 3, 4))
         h_b[:, 0, 0] = 1.0
         h_b[:, 0, 1] = rng
         h_b[:, 1, 2] = 1.0
-        h_b[:, :, 3] = -np.einsum("nmi,ni->nm", h_pos * self.sigma[:, :, None], vel)
+        h_b[:, :, 3] = -np.einsum("nmi,ni->nm", h_pos, vel)
+        h_pos /= self.sigma[:, :, None]
         h_b = h_b[:, :, self.estimated] / self.sigma[:, :, None]
-        bcols = (self.slot * self.n_est)[:, None, None] + np.arange(self.n_est)[None, None, :]
-        brow = np.broadcast_to((3 * np.arange(self.n))[:, None, None]
-                               + np.arange(3)[None, :, None], h_b.shape)
-        j_bias = sp.csr_matrix((h_b.ravel(), (brow.ravel(), np.broadcast_to(bcols, h_b.shape).ravel())),
-                               shape=(3 * self.n + self.accel_rows.shape[0], self.n_bias))
-        return fvec, j_traj, j_bias
+        col = (self.slot * self.n_est)[:, None] + np.arange(self.n_est)
+        if getattr(self, "_prior_band", None) is None:     # depends on the segments only
+            bw = band_width(self.traj.degree)
+            self._prior_band = (bw, prior_band(self.accel_rows, self.n_traj, bw))
+        bw, pband = self._prior_band
+        jac = PlotJacobian(idx[:, 0], w, h_pos, h_b, col, self.n_traj, self.n_bias,
+                           self.accel_rows, pband, bw)
+        return f, f_prior, jac
+
+    def evaluate(self, x, jacobian=True):
+        """Weighted residuals f (3n + prior rows) and, if asked, (J_traj csr, J_bias csr)."""
+        if not jacobian:
+            f, f_prior, _ = self.residuals(x)
+            return np.concatenate([f.ravel(), f_prior])
+        f, f_prior, jac = self.linearise(x)
+        j_traj, j_bias = jac.to_sparse()
+        return np.concatenate([f.ravel(), f_prior]), j_traj, j_bias
 
     def jacobian_full(self, x) -> sp.csr_matrix:
         _, jt, jb = self.evaluate(x)
@@ -622,10 +638,14 @@ class TrackBiasProblem:
         With N = [[A, B], [B^T, C]] = J^T J and gradient (g_t, g_b) = J^T f:
             S   = C - B^T A^-1 B               (bias information, trajectories eliminated)
             g_S = g_b - B^T A^-1 g_t           (reduced gradient)
-        Returns (S, g_S, factor of A, A^-1 B, g_t, B).
+        Returns (S, g_S, factor of A, A^-1 B, g_t, B). Without the sparse Jacobian
+        (``jt`` None) the blocks are accumulated from the per-plot Jacobian with A banded
+        (``linearise``, ``estimators.normal``): the same numbers, faster.
         """
         if jt is None:
-            f, jt, jb = self.evaluate(x)
+            from radar_bias.estimators.normal import reduced_normal
+            f_plots, f_prior, jac = self.linearise(x)
+            return reduced_normal(jac, f_plots, f_prior)
         a = (jt.T @ jt).tocsc()
         a = a + sp.identity(a.shape[0], format="csc") * (1e-12 * a.diagonal().max())
         bmat = np.asarray((jt.T @ jb).todense())
@@ -657,11 +677,10 @@ class TrackBiasProblem:
         cost = self.cost(x)
         it = 0
         for it in range(1, max_iterations + 1):
-            f, jt, jb = self.evaluate(x)
-            s, g_s, lu, ainv_b, g_t, _ = self.reduced_normal(x, f, jt, jb)
+            s, g_s, lu, ainv_b, g_t, bmat = self.reduced_normal(x)
             xb = x[self.n_traj:]
             db = np.linalg.solve(s + p0, -(g_s + p0 @ xb)) if self.n_bias else db_empty()
-            dt = -lu.solve(g_t + (bmat_times(jt, jb, db)))
+            dt = -lu.solve(g_t + bmat @ db)
             step = np.concatenate([dt, db])
             lam = 1.0
             for _ in range(8):
@@ -678,8 +697,8 @@ class TrackBiasProblem:
             # a cost decrease far below 1 (chi^2 / 2 units) moves no estimate by a sigma
             if old - cost <= tolerance:
                 break
-        f, jt, jb = self.evaluate(x)
-        s, *_ = self.reduced_normal(x, f, jt, jb)
+        s, *_ = self.reduced_normal(x)
+        f = self.evaluate(x, jacobian=False)
         xb = x[self.n_traj:]
         eta = s @ xb + p0 @ xb
         return x, {"information": s, "eta": eta, "iterations": it, "cost": cost,
@@ -687,12 +706,12 @@ class TrackBiasProblem:
 
     def solve_trajectory(self, x, iterations=2):
         """Gauss-Newton on the control points only, biases held at x's values."""
+        from radar_bias.estimators.normal import BandedCholesky, track_normal_equations
         x = np.array(x, dtype=float)
         for _ in range(iterations):
-            f, jt, _ = self.evaluate(x)
-            a = (jt.T @ jt).tocsc()
-            a = a + sp.identity(a.shape[0], format="csc") * (1e-12 * a.diagonal().max())
-            x[:self.n_traj] -= spla.splu(a, permc_spec="COLAMD").solve(jt.T @ f)
+            f_plots, f_prior, jac = self.linearise(x)
+            ab, g_t = track_normal_equations(jac, f_plots, f_prior)
+            x[:self.n_traj] -= BandedCholesky(ab).solve(g_t)
         return x
 
     def _active_rows(self):

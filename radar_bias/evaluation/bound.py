@@ -59,17 +59,39 @@ class BoundResult:
                            for i, rid in enumerate(self.radar_ids)]}
 
 
+def segment_groups(segment, max_plots: int):
+    """Row indices of the plots of consecutive groups of whole segments (labels >= 0), each
+    group about ``max_plots`` plots (a longer segment is a group of its own)."""
+    rows = np.flatnonzero(segment >= 0)
+    if rows.size == 0:
+        return []
+    order = rows[np.argsort(segment[rows], kind="stable")]
+    counts = np.bincount(segment[order])
+    counts = counts[counts > 0]
+    ends = np.cumsum(counts)
+    groups, start, last_end = [], 0, 0
+    while last_end < order.size:
+        # the last segment end within max_plots of the group start (at least one segment)
+        k = int(np.searchsorted(ends, last_end + max_plots, side="right")) - 1
+        k = max(k, int(np.searchsorted(ends, last_end, side="right")))
+        stop = int(ends[k])
+        groups.append(order[last_end:stop])
+        last_end = stop
+    return groups
+
+
 def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: float = 10.0,
          spline_degree: int = 3, estimate_gain: bool = True, estimate_time: bool = True,
          altitude_sigma_m: float = 8.0, max_gap_s: float = 60.0, accel_sigma_mps2: float = 50.0,
          frame: LocalFrame | None = None, positions: np.ndarray | None = None,
-         biases: list[RadarBias] | None = None) -> BoundResult:
+         biases: list[RadarBias] | None = None, chunk_plots: int = 20_000) -> BoundResult:
     """CRLB of the bias parameters (see the module docstring for the model).
 
     ``positions`` (n, 3): true positions of the plots in ``frame`` (ENU), e.g. from the
     simulator; NaN rows are ignored. Without them the tracks are fitted to the plots after
     removing ``biases`` (true or estimated; zeros when None). ``biases`` also sets the point
-    at which gain and time-offset derivatives are evaluated.
+    at which gain and time-offset derivatives are evaluated. ``chunk_plots``: the problem
+    is built and reduced over groups of whole track segments of about this many plots.
     """
     from radar_bias.estimators.base import (EstimatorConfig, SiteFrames, TrackBiasProblem,
                                             TrajectoryModelConfig, bias_matrix,
@@ -93,19 +115,28 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
     used = np.zeros(m, dtype=np.int64)
     if np.any(segment >= 0):
         geo = SiteFrames(sites, frame)
-        prob = TrackBiasProblem(geo, plots, segment, est, model, fixed_biases=b_all)
-        if positions is not None:
-            pos = np.asarray(positions, float)[segment >= 0]
-            t_true = prob.plots.time_s - b_all[prob.plots.radar, 3]
-            ctrl = prob.traj.fit(prob.segment, t_true, pos, accel_sigma=accel_sigma_mps2)
-            x = np.concatenate([ctrl.ravel(), prob.bias_vector(b_all)])
-        else:
-            x = prob.solve_trajectory(prob.initial_state(b_all), iterations=3)
-        f, jt, jb = prob.evaluate(x)
-        s, *_ = prob.reduced_normal(x, f, jt, jb)
-        gidx = (prob.radar_slots[:, None] * n_e + np.arange(n_e)).ravel()
-        s_full[np.ix_(gidx, gidx)] = s
-        used[prob.radar_slots] = np.bincount(prob.slot, minlength=prob.radar_slots.size)
+        # Track segments are independent given the biases (the track block of the normal
+        # equations is block diagonal), so S is the sum of S over groups of whole segments:
+        # computed group by group, memory is bounded by the group, not by the bag.
+        for rows in segment_groups(segment, max_plots=chunk_plots):
+            part = np.full(len(segment), -1, np.int64)
+            part[rows] = segment[rows]
+            prob = TrackBiasProblem(geo, plots, part, est, model, fixed_biases=b_all)
+            if positions is not None:
+                pos = np.asarray(positions, float)[part >= 0]
+                t_true = prob.plots.time_s - b_all[prob.plots.radar, 3]
+                ctrl = prob.traj.fit(prob.segment, t_true, pos, accel_sigma=accel_sigma_mps2)
+                x = np.concatenate([ctrl.ravel(), prob.bias_vector(b_all)])
+            else:
+                # one Gauss-Newton step from the linear fit of the converted plots: the
+                # bound moves by < 2e-5 relative with more (default.yaml: 1.7e-5 after 1
+                # step against 3, 9e-2 with none)
+                x = prob.solve_trajectory(prob.initial_state(b_all), iterations=1)
+            s, *_ = prob.reduced_normal(x)       # banded track block (estimators.normal)
+            gidx = (prob.radar_slots[:, None] * n_e + np.arange(n_e)).ravel()
+            s_full[np.ix_(gidx, gidx)] += s
+            used[prob.radar_slots] += np.bincount(prob.slot, minlength=prob.radar_slots.size)
+            del prob
     out, cinfo = biases_from_information(sites, np.arange(m), est, s_full,
                                          estimate=np.zeros(m * n_e), config=cfg, plots_used=used)
     # observable = determined by the estimators' criterion (sigma within the EUROCONTROL

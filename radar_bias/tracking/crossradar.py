@@ -121,7 +121,9 @@ def associate_tracks(data, config) -> np.ndarray:
 
     cost_of = {}
     if len(s_track) > 1:
-        max_r = np.max(np.linalg.norm(s_pos[:, None, :2] - site_enu[None, :, :2], axis=-1)) if len(s_pos) else 0.0
+        # farthest sample from any site (one pass per site: no samples x sites temporary)
+        max_r = max(float(np.max(np.hypot(s_pos[:, 0] - se[0], s_pos[:, 1] - se[1]))) for se in site_enu) \
+            if len(s_pos) else 0.0
         v_max = config.max_speed_mps
         per_radar_max = (config.max_range_offset_m + (config.max_range_gain + config.max_azimuth_offset_rad) * max_r
                          + config.max_time_offset_s * v_max + 4.0 * np.sqrt(np.max(rsig ** 2 + (max_r * asig) ** 2)))

@@ -1,0 +1,200 @@
+"""Normal equations of the track-bias problem from per-plot Jacobian blocks, with the track
+block kept banded.
+
+In ``TrackBiasProblem`` every plot i touches K = degree + 1 consecutive control points of
+its own track segment (``TrajectorySet.basis``: indices base_i .. base_i + K - 1, weights
+w_ik) and a few bias columns (its radar's estimated parameters and the shared altitude
+nuisance). Its three whitened residual rows (range, azimuth, height) have the Jacobian
+
+    d f_i / d c_(base_i + k)  = w_ik H_i          (H_i: 3 x 3, the whitened position Jacobian)
+    d f_i / d b_(col_ie)      = G_i[:, e]         (G_i: 3 x L, the whitened bias Jacobian)
+
+and the trajectory prior adds rows D c / sigma_a (second differences, within segments).
+With the unknowns of the track block ordered u = 3 (control index) + coordinate, the
+normal-equation blocks are sums of small per-plot products:
+
+    A   = J_t^T J_t = sum_i (w_i w_i^T) (x) (H_i^T H_i)  +  D^T D / sigma_a^2 (x) I_3
+    B   = J_t^T J_b:   B[3 (base_i + k) + c, col_ie] += w_ik (H_i^T G_i)[c, e]
+    C   = J_b^T J_b:   C[col_ie, col_if]             += (G_i^T G_i)[e, f]
+    g_t = J_t^T f:     g_t[3 (base_i + k) + c]        += w_ik (H_i^T f_i)[c]   (+ prior part)
+    g_b = J_b^T f:     g_b[col_ie]                    += (G_i^T f_i)[e]
+
+A is symmetric positive definite and banded: its bandwidth is 3 K - 1 (plots; 11 for the
+cubic B-spline) or 6 (the second-difference prior), whichever is larger, and segments do not
+couple. It is accumulated directly in LAPACK's lower band storage (one ``np.bincount``) and
+factored by a banded Cholesky (``scipy.linalg.cholesky_banded``: O(n bw^2)), instead of
+forming J_t as a sparse matrix, multiplying it by its transpose and running a general
+sparse LU. The results are the same numbers up to rounding.
+
+``PlotJacobian`` holds the blocks; ``normal_equations`` returns (A in band storage, B, C,
+g_t, g_b); ``BandedCholesky`` solves with A; ``reduced_normal`` eliminates the track block
+(Schur complement onto the biases), as ``TrackBiasProblem.reduced_normal`` documents.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import cho_solve_banded, cholesky_banded
+
+
+@dataclass
+class PlotJacobian:
+    """Per-plot Jacobian blocks of one linearisation (module docstring).
+
+    base: (n,) first control index of each plot; w: (n, K) basis weights; h: (n, 3, 3)
+    whitened position Jacobian (rows range, azimuth, height; columns e, n, u); g: (n, 3, L)
+    whitened bias Jacobian values at columns ``col`` (n, L) of the bias vector (a value of 0
+    where a plot has no such column); n_traj, n_bias: sizes of the two blocks of unknowns;
+    prior: the trajectory-prior rows (sparse, r x n_traj), already divided by sigma_a;
+    prior_band: D^T D (x) I_3 in lower band storage (bandwidth ``bandwidth``), cached per
+    problem since it depends on the segments only.
+    """
+
+    base: np.ndarray
+    w: np.ndarray
+    h: np.ndarray
+    g: np.ndarray
+    col: np.ndarray
+    n_traj: int
+    n_bias: int
+    prior: sp.csr_matrix
+    prior_band: np.ndarray
+    bandwidth: int
+
+    @property
+    def n(self) -> int:
+        return int(self.base.shape[0])
+
+    def rows(self) -> np.ndarray:
+        """(n, K, 3) track-block unknown index of every (plot, basis function, coordinate)."""
+        k = self.w.shape[1]
+        return 3 * (self.base[:, None, None] + np.arange(k)[None, :, None]) + np.arange(3)
+
+    def traj_times(self, v) -> np.ndarray:
+        """J_t v for a track-block vector v: (3 n + prior rows,)."""
+        ctrl = np.asarray(v, float).reshape(-1, 3)
+        k = self.w.shape[1]
+        c = ctrl[self.base[:, None] + np.arange(k)]                 # (n, K, 3)
+        disp = np.einsum("nk,nkc->nc", self.w, c)
+        return np.concatenate([np.einsum("nmc,nc->nm", self.h, disp).ravel(), self.prior @ v])
+
+    def bias_times(self, db) -> np.ndarray:
+        """J_b db (3 n + prior rows,)."""
+        vals = np.einsum("nml,nl->nm", self.g, np.asarray(db, float)[self.col])
+        return np.concatenate([vals.ravel(), np.zeros(self.prior.shape[0])])
+
+    def to_sparse(self):
+        """(J_t, J_b) as CSR matrices over the 3 n plot rows + the prior rows."""
+        n, k = self.w.shape
+        vals = np.einsum("nmc,nk->nmkc", self.h, self.w)
+        cols = np.broadcast_to((3 * (self.base[:, None] + np.arange(k)))[:, None, :, None]
+                               + np.arange(3)[None, None, None, :], vals.shape)
+        rows = np.broadcast_to((3 * np.arange(n))[:, None, None, None]
+                               + np.arange(3)[None, :, None, None], vals.shape)
+        jt = sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * n, self.n_traj))
+        jt = sp.vstack([jt, self.prior], format="csr")
+        brow = np.broadcast_to((3 * np.arange(n))[:, None, None] + np.arange(3)[None, :, None], self.g.shape)
+        bcol = np.broadcast_to(self.col[:, None, :], self.g.shape)
+        jb = sp.csr_matrix((self.g.ravel(), (brow.ravel(), bcol.ravel())),
+                           shape=(3 * n + self.prior.shape[0], self.n_bias))
+        return jt, jb
+
+
+def prior_band(prior: sp.csr_matrix, n_traj: int, bandwidth: int) -> np.ndarray:
+    """P^T P of the prior rows in lower band storage: ab[i - j, j] = (P^T P)[i, j], i >= j."""
+    ab = np.zeros((bandwidth + 1, n_traj))
+    if prior.shape[0]:
+        ptp = (prior.T @ prior).tocoo()
+        low = ptp.row >= ptp.col
+        off = ptp.row[low] - ptp.col[low]
+        if off.size and off.max() > bandwidth:
+            raise ValueError("prior wider than the band")
+        np.add.at(ab, (off, ptp.col[low]), ptp.data[low])
+    return ab
+
+
+def band_width(degree: int) -> int:
+    """Lower bandwidth of A: 3 (degree + 1) - 1 from the plots, 6 from the prior."""
+    return max(3 * (int(degree) + 1) - 1, 6)
+
+
+def track_normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray):
+    """(A in lower band storage, g_t): the track block alone (biases held fixed)."""
+    return normal_equations(jac, f_plots, f_prior, biases=False)
+
+
+def normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray,
+                     biases: bool = True):
+    """(A in lower band storage (bw + 1, n_traj), B (n_traj, n_bias), C, g_t, g_b) for the
+    whitened residuals f (plots (n, 3) and prior rows); see the module docstring.
+
+    A: each plot's 3K x 3K block E = (w w^T) (x) (H^T H) (row 3k + c, column 3l + d) is
+    formed by broadcasting, and its o-th subdiagonal (a strided view) added to band row o
+    at columns 3 base + s: one ``np.bincount`` per band row, no gathers.
+    """
+    n, k = jac.w.shape
+    nt, nb, bw = jac.n_traj, jac.n_bias, jac.bandwidth
+    h, g, w = jac.h, jac.g, jac.w
+    f_plots = np.asarray(f_plots, float).reshape(n, 3)
+    kk = 3 * k
+    m = np.matmul(np.swapaxes(h, 1, 2), h)                             # H^T H (n, 3, 3)
+    ww = w[:, :, None] * w[:, None, :]                                  # (n, K, K)
+    e = (ww[:, :, None, :, None] * m[:, None, :, None, :]).reshape(n, kk, kk)
+    base3 = 3 * jac.base
+    ab = jac.prior_band.copy()
+    for o in range(min(kk, bw + 1)):
+        diag = np.diagonal(e, offset=-o, axis1=1, axis2=2)             # E[s + o, s], (n, kk - o)
+        cols = base3[:, None] + np.arange(kk - o)
+        ab[o] += np.bincount(cols.ravel(), diag.ravel(), minlength=nt)
+    rows = jac.rows()                                                  # (n, K, 3)
+    hf = np.matmul(np.swapaxes(h, 1, 2), f_plots[:, :, None])[:, :, 0]   # H^T f (n, 3)
+    g_t = np.bincount(rows.ravel(), (w[:, :, None] * hf[:, None, :]).ravel(), minlength=nt)
+    if jac.prior.shape[0]:
+        g_t += jac.prior.T @ f_prior
+    if not biases:
+        return ab, g_t
+    # B: w_k (H^T G)[c, e] at (3 (base + k) + c, col_e)
+    q = np.matmul(np.swapaxes(h, 1, 2), g)                             # (n, 3, L)
+    b_vals = w[:, :, None, None] * q[:, None, :, :]                    # (n, K, 3, L)
+    b_flat = rows[..., None] * nb + jac.col[:, None, None, :]
+    bmat = np.bincount(b_flat.ravel(), b_vals.ravel(), minlength=nt * nb).reshape(nt, nb)
+    # C: G^T G at (col_e, col_f)
+    gg = np.matmul(np.swapaxes(g, 1, 2), g)
+    c_flat = jac.col[:, :, None] * nb + jac.col[:, None, :]
+    cmat = np.bincount(c_flat.ravel(), gg.ravel(), minlength=nb * nb).reshape(nb, nb)
+    gf = np.matmul(np.swapaxes(g, 1, 2), f_plots[:, :, None])[:, :, 0]   # G^T f (n, L)
+    g_b = np.bincount(jac.col.ravel(), gf.ravel(), minlength=nb)
+    return ab, bmat, cmat, g_t, g_b
+
+
+class BandedCholesky:
+    """Cholesky factor of a symmetric positive definite banded matrix given in lower band
+    storage (with a relative ``ridge`` added to the diagonal, as the sparse LU it replaces
+    had); ``solve(rhs)`` for a vector or the columns of a matrix."""
+
+    def __init__(self, ab: np.ndarray, ridge: float = 1e-12):
+        ab = np.array(ab, dtype=float)
+        top = float(ab[0].max()) if ab.size else 0.0
+        ab[0] += ridge * top
+        self.shape = (ab.shape[1], ab.shape[1])
+        self.factor = cholesky_banded(ab, lower=True, check_finite=False) if ab.shape[1] else ab
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs, float)
+        if rhs.size == 0 or self.shape[0] == 0:
+            return np.zeros_like(rhs)
+        return cho_solve_banded((self.factor, True), rhs, check_finite=False)
+
+
+def reduced_normal(jac: PlotJacobian, f_plots, f_prior):
+    """Schur complement onto the biases (``TrackBiasProblem.reduced_normal``):
+    returns (S, g_S, factor of A, A^-1 B, g_t, B)."""
+    ab, bmat, cmat, g_t, g_b = normal_equations(jac, f_plots, f_prior)
+    chol = BandedCholesky(ab)
+    ainv_b = chol.solve(bmat) if bmat.size else bmat
+    s = cmat - bmat.T @ ainv_b
+    s = 0.5 * (s + s.T)
+    g_s = g_b - ainv_b.T @ g_t
+    return s, g_s, chol, ainv_b, g_t, bmat
