@@ -518,3 +518,22 @@ def test_simulated_feed_imports_to_the_bag_it_came_from(small_bag, tmp_path):
         h = np.concatenate([b.altitude_m for b in mine])
         np.testing.assert_array_equal(np.isnan(h), np.isnan(ref.altitude_m))
         assert np.nanmax(np.abs(h - ref.altitude_m), initial=0.0) <= 30.48 / 8 + 1e-6
+
+
+def test_pcap_link_types_linux_cooked_and_vlan(tmp_path):
+    """UDP payloads out of Linux cooked (SLL, SLL2) and 802.1Q-tagged Ethernet frames."""
+    import struct
+    payload = B.write_block(48, synthetic_records(3, seed=1)[1])
+    ip_udp = (struct.pack(">BBHHHBBH4s4s", 0x45, 0, 28 + len(payload), 1, 0x4000, 32, 17, 0,
+                          bytes([10, 0, 0, 1]), bytes([232, 1, 1, 31]))
+              + struct.pack(">HHHH", 5000, 21131, 8 + len(payload), 0) + payload)
+    frames = {113: b"\x00\x00\x00\x01\x00\x06" + b"\x02" * 8 + b"\x08\x00" + ip_udp,          # SLL
+              276: b"\x08\x00\x00\x00" + b"\x00\x00\x00\x02" + b"\x00\x01\x06\x00" + b"\x02" * 8 + ip_udp,
+              1: b"\x01\x00\x5e\x01\x01\x1f" + b"\x02" * 6 + b"\x81\x00\x00\x07\x08\x00" + ip_udp}
+    for link, frame in frames.items():
+        path = tmp_path / f"l{link}.pcap"
+        path.write_bytes(struct.pack("<IHHiIII", 0xA1B2C3D4, 2, 4, 0, 0, 65535, link)
+                         + struct.pack("<IIII", 1715673600, 250000, len(frame), len(frame)) + frame)
+        cap = read_capture(path)
+        assert list(cap.payloads()) == [payload], link
+        assert cap.ports == [("232.1.1.31", 21131)] and cap.time_s[0] == 1715673600.25

@@ -151,8 +151,6 @@ class AsterixIn(Node):
             self.last_datagram = now
             self.diag.count("datagrams", len(got))
             self.diag.count("bytes", sum(len(p) for p, _ in got))
-            if self.p["date"]:
-                got = [(p, None) for p, _ in got]        # the date is given: no arrival clock
             try:
                 batches = self.decoder.feed(got)
             except AsterixError as exc:                  # a caller's mistake, not bad bytes

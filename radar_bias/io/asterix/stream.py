@@ -10,9 +10,11 @@ per radar and chunk.
 
 Time. I140 is the time of day (UTC, 1/128 s); the date comes from the datagram's arrival
 time (pcap stamp or the receiving clock: the day that puts the record within 12 h of its
-arrival) or, for a block file, from ``config.date``. Records of a radar are then unwrapped
-in arrival order (each within 12 h of the one before: a midnight rollover goes to the next
-day, a late record from before midnight stays on its day). Each plot's time is its own
+arrival) or from ``config.date`` (block files; a given date wins over the arrival clock,
+which then serves only to recognise duplicated datagrams). Records of a radar are then unwrapped
+in arrival order (each within 12 h of a local reference, the circular mean of the records
+around it: a midnight rollover goes to the next day, a late record from before midnight
+stays on its day, and corrupt times cannot move the others to another day). Each plot's time is its own
 I140, never its arrival. A record whose time is more than ``max_time_jump_s`` from the
 radar's last accepted time is rejected (``time_jump``), unless ``rebase_records``
 consecutive records agree on the new time: the radar's clock really moved, and from the
@@ -192,7 +194,7 @@ class AsterixDecoder:
         known = np.isin(blocks.category, (48, 34) + ((21,) if self.config.keep_adsb else ()))
         self.rejects.add("unknown_category", int(np.count_nonzero(~known)))
         arrival = arrival_of[blocks.datagram] if len(blocks) else np.zeros(0)
-        if not np.all(np.isfinite(arrival)) and self.day0 is None:
+        if self.day0 is None and not np.all(np.isfinite(arrival)):
             raise AsterixError("records without an arrival time (a block file): give the date "
                                "(--date YYYY-MM-DD, or the node's 'date' parameter)")
         sel34 = blocks.category == 34
@@ -253,19 +255,20 @@ class AsterixDecoder:
         from ``ref`` (the radar's last time) or from the configured date."""
         tod_s = np.asarray(tod_s, float)
         out = np.empty_like(tod_s)
-        have = np.isfinite(arrival)
+        # a given date wins over the arrival clock (a recording replayed today)
+        have = np.isfinite(arrival) & (self.day0 is None)
         if have.any():
             a = arrival[have]
             t = np.floor(a / DAY) * DAY + tod_s[have]
             out[have] = t + DAY * np.round((a - t) / DAY)
         if (~have).any():
-            tod = tod_s[~have]
-            if ref is None:
-                start = self.day0 + tod[0]
-            else:
-                start = ref + ((self.day0 + tod[0] - ref + DAY / 2) % DAY) - DAY / 2
-            rel = np.unwrap(tod, period=DAY)
-            out[~have] = start + (rel - rel[0])
+            rel = _unwrap_robust(tod_s[~have])
+            # the whole chain on the day where its median is nearest the radar's last time
+            # (or, first, on the given date)
+            mid = float(np.median(rel))
+            target = ref if ref is not None else self.day0 + (mid % DAY)
+            shift = self.day0 + DAY * np.round((target - self.day0 - mid) / DAY)
+            out[~have] = shift + rel
         return out
 
     # -----------------------------------------------------------------------------------
@@ -546,6 +549,28 @@ class AsterixDecoder:
             }
         return {"datagrams": self.datagrams, "blocks": self.blocks, "records": dict(self.category_records),
                 "rejected": dict(self.rejects), "radars": radars, "warnings": list(self.warnings + self.sites.warnings)}
+
+
+def _unwrap_robust(tod, window: int = 31) -> np.ndarray:
+    """Times of day (s) of one radar in stream order, unwrapped across midnights.
+
+    Each record goes to the day that puts it nearest a local reference: the circular mean
+    of the ``window`` records around it (unit vectors of the time of day as an angle),
+    unwrapped along the stream. A plain chained unwrap (each record within 12 h of the one
+    before) is moved a whole day by two corrupt times in a row; the windowed mean moves by
+    at most ~1/window of a turn per corrupt record, so it never jumps."""
+    tod = np.asarray(tod, float)
+    n = len(tod)
+    if n == 0:
+        return tod
+    ang = tod * (2 * np.pi / DAY)
+    half = window // 2
+    cs = np.concatenate([[0.0], np.cumsum(np.cos(ang))])
+    sn = np.concatenate([[0.0], np.cumsum(np.sin(ang))])
+    lo = np.clip(np.arange(n) - half, 0, n)
+    hi = np.clip(np.arange(n) + half + 1, 0, n)
+    ref = np.unwrap(np.arctan2(sn[hi] - sn[lo], cs[hi] - cs[lo])) * (DAY / (2 * np.pi))
+    return tod + DAY * np.round((ref - tod) / DAY)
 
 
 def default_site_id(sites: SiteTable, st: RadarState) -> str:
