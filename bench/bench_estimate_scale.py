@@ -8,12 +8,14 @@ stages of ``radar-bias estimate`` one after the other and reports, per stage, wa
 seconds and the peak resident memory of that stage (the kernel's high-water mark, reset
 before each stage through /proc/self/clear_refs):
 
-* ``read_bag``: ``sim.scenario_bag.read_scenario_bag`` (rosbags deserialisation);
+* ``read_bag``: ``sim.scenario_bag.read_scenario_bag(truth=False)``, as the command reads;
 * ``tracking``: ``tracking.chain.track_plots`` (association, filtering, cross-radar);
 * ``estimator``: the method's ``estimate``;
 * ``crlb``: ``evaluation.evaluation.bound_for``.
 
-plus the whole child's peak RSS, plots, bytes of peak RSS per plot, and the accuracy
+with CPU seconds too (the machine is shared: wall time depends on its load, CPU time much
+less), plus the whole child's peak RSS (the largest stage peak), plots, bytes of peak RSS
+per plot, and the accuracy
 against the bag's truth (max |error| / CRLB sigma over the valid radars, max range-offset
 error). Then the real command ``radar-bias estimate BAG --method M`` once per method and
 scenario, in its own process, wall seconds and peak RSS (getrusage of the child).
@@ -72,15 +74,15 @@ def child(bag: str, method: str) -> dict:
     def stage(name, fn):
         _reset_peak()
         rss0 = _status_kib("VmRSS")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        stages[name] = {"seconds": time.perf_counter() - t0,
+        stages[name] = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
                         "peak_rss_mib": _status_kib("VmHWM") / 1024.0,
                         "rss_before_mib": rss0 / 1024.0, "rss_after_mib": _status_kib("VmRSS") / 1024.0}
         return out
 
     t_all = time.perf_counter()
-    bag_data = stage("read_bag", lambda: read_scenario_bag(bag))
+    bag_data = stage("read_bag", lambda: read_scenario_bag(bag, truth=False))
     sites = bag_data.sites
     tracked = stage("tracking", lambda: track_plots(sites, bag_data.plots, tracking_config(None)))
     estimator = make_method(method)
@@ -88,13 +90,16 @@ def child(bag: str, method: str) -> dict:
     result = stage("estimator", lambda: estimator.estimate(data))
     bound = stage("crlb", lambda: bound_for(sites, tracked, estimator.config, result.biases))
     total = time.perf_counter() - t_all
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    # the high-water mark was reset before each stage, so the process peak is the largest
+    # stage peak (ru_maxrss follows the same counter)
+    peak = max(st["peak_rss_mib"] for st in stages.values())
     rows = comparison_rows(result.biases, bound, bag_data.truth_biases)
     ratios = [abs(r["ratio"]) for r in rows if "ratio" in r and np.isfinite(r.get("ratio", np.nan))]
     range_err = [abs(r["error"]) for r in rows if r["parameter"] == "range_offset_m" and r["valid"]
                  and "error" in r]
     n = len(bag_data.plots)
     return {"plots": n, "radars": len(sites), "stages": stages, "seconds": total,
+            "cpu_seconds": sum(st["cpu_seconds"] for st in stages.values()),
             "peak_rss_mib": peak, "bytes_per_plot": peak * 2 ** 20 / max(n, 1),
             "stage_peak_resettable": resettable,
             "valid_radars": int(sum(b.valid for b in result.biases)),
@@ -112,8 +117,9 @@ def _measured_peak(cmd) -> dict:
     (getrusage of the wrapper's only child)."""
     wrapper = ("import resource, subprocess, sys, time, json; t0 = time.perf_counter(); "
                "p = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
+               "u = resource.getrusage(resource.RUSAGE_CHILDREN); "
                "print(json.dumps({'seconds': time.perf_counter() - t0, 'returncode': p.returncode, "
-               "'peak_rss_mib': resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0, "
+               "'cpu_seconds': u.ru_utime + u.ru_stime, 'peak_rss_mib': u.ru_maxrss / 1024.0, "
                "'stdout': p.stdout[-3000:], 'stderr': p.stderr[-2000:]}))")
     proc = subprocess.run([sys.executable, "-c", wrapper, *cmd], capture_output=True, text=True)
     return json.loads(proc.stdout)
@@ -141,7 +147,7 @@ def main(argv=None):
         if not bag.exists():
             sim = _measured_peak(["radar-bias", "simulate", str(ROOT / "config" / "scenarios" / f"{name}.yaml"),
                                   "--out", str(bag)])
-            entry["simulate"] = {k: sim[k] for k in ("seconds", "peak_rss_mib", "returncode")}
+            entry["simulate"] = {k: sim[k] for k in ("seconds", "cpu_seconds", "peak_rss_mib", "returncode")}
             entry["simulate"]["output"] = sim["stdout"].strip()
         entry["bag_mib"] = sum(f.stat().st_size for f in bag.iterdir()) / 2 ** 20
         for method in args.methods.split(","):
@@ -153,7 +159,7 @@ def main(argv=None):
             entry[method] = {"stages": json.loads(proc.stdout.strip().splitlines()[-1])}
             if not args.no_command:
                 cmd = _measured_peak(["radar-bias", "estimate", str(bag), "--method", method])
-                entry[method]["command"] = {k: cmd[k] for k in ("seconds", "peak_rss_mib", "returncode")}
+                entry[method]["command"] = {k: cmd[k] for k in ("seconds", "cpu_seconds", "peak_rss_mib", "returncode")}
                 if cmd["returncode"] != 0:
                     entry[method]["command"]["stderr"] = cmd["stderr"]
             print(f"# {name} {method} done", file=sys.stderr, flush=True)
@@ -165,6 +171,7 @@ def main(argv=None):
             b, g = base.get(method, {}).get("stages"), big.get(method, {}).get("stages")
             if b and g:
                 ratios[method] = {"plots": g["plots"] / b["plots"], "seconds": g["seconds"] / b["seconds"],
+                                  "cpu_seconds": g["cpu_seconds"] / b["cpu_seconds"],
                                   "peak_rss": g["peak_rss_mib"] / b["peak_rss_mib"],
                                   "bytes_per_plot": g["bytes_per_plot"] / b["bytes_per_plot"]}
         report[f"ratio_{names[-1]}_over_{names[0]}"] = ratios

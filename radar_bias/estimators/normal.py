@@ -120,6 +120,21 @@ def band_width(degree: int) -> int:
     return max(3 * (int(degree) + 1) - 1, 6)
 
 
+_ENTRIES = {}
+
+
+def _band_entries(k: int, nt: int):
+    """For the lower triangle (r >= s) of a plot's 3K x 3K block: the column of (w w^T)
+    flattened (k l) and of H^T H flattened (c d) whose product it is, and its place in the
+    flattened band storage relative to 3 base: (r - s) nt + s."""
+    key = k
+    if key not in _ENTRIES:
+        r, s = np.tril_indices(3 * k)
+        _ENTRIES[key] = ((r // 3) * k + s // 3, (r % 3) * 3 + s % 3, r - s, s)
+    take_w, take_m, off, s = _ENTRIES[key]
+    return take_w, take_m, off * nt + s
+
+
 def track_normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray):
     """(A in lower band storage, g_t): the track block alone (biases held fixed)."""
     return normal_equations(jac, f_plots, f_prior, biases=False)
@@ -130,24 +145,22 @@ def normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray
     """(A in lower band storage (bw + 1, n_traj), B (n_traj, n_bias), C, g_t, g_b) for the
     whitened residuals f (plots (n, 3) and prior rows); see the module docstring.
 
-    A: each plot's 3K x 3K block E = (w w^T) (x) (H^T H) (row 3k + c, column 3l + d) is
-    formed by broadcasting, and its o-th subdiagonal (a strided view) added to band row o
-    at columns 3 base + s: one ``np.bincount`` per band row, no gathers.
+    A: the lower triangle of each plot's 3K x 3K block (w w^T) (x) (H^T H), entry
+    (r = 3k + c, s = 3l + d), r >= s, is the product of (w w^T)[k, l] and (H^T H)[c, d]
+    (two ``np.take`` over fixed column lists) and lands in band row r - s at column
+    3 base + s: one ``np.bincount`` with a fixed offset per entry.
     """
     n, k = jac.w.shape
     nt, nb, bw = jac.n_traj, jac.n_bias, jac.bandwidth
     h, g, w = jac.h, jac.g, jac.w
     f_plots = np.asarray(f_plots, float).reshape(n, 3)
-    kk = 3 * k
-    m = np.matmul(np.swapaxes(h, 1, 2), h)                             # H^T H (n, 3, 3)
-    ww = w[:, :, None] * w[:, None, :]                                  # (n, K, K)
-    e = (ww[:, :, None, :, None] * m[:, None, :, None, :]).reshape(n, kk, kk)
-    base3 = 3 * jac.base
-    ab = jac.prior_band.copy()
-    for o in range(min(kk, bw + 1)):
-        diag = np.diagonal(e, offset=-o, axis1=1, axis2=2)             # E[s + o, s], (n, kk - o)
-        cols = base3[:, None] + np.arange(kk - o)
-        ab[o] += np.bincount(cols.ravel(), diag.ravel(), minlength=nt)
+    take_w, take_m, offset = _band_entries(k, nt)
+    ww = (w[:, :, None] * w[:, None, :]).reshape(n, k * k)
+    m = np.matmul(np.swapaxes(h, 1, 2), h).reshape(n, 9)                 # H^T H
+    vals = np.take(ww, take_w, axis=1) * np.take(m, take_m, axis=1)
+    flat = (3 * jac.base)[:, None] + offset[None, :]
+    ab = np.bincount(flat.ravel(), vals.ravel(), minlength=(bw + 1) * nt).reshape(bw + 1, nt)
+    ab += jac.prior_band
     rows = jac.rows()                                                  # (n, K, 3)
     hf = np.matmul(np.swapaxes(h, 1, 2), f_plots[:, :, None])[:, :, 0]   # H^T f (n, 3)
     g_t = np.bincount(rows.ravel(), (w[:, :, None] * hf[:, None, :]).ravel(), minlength=nt)

@@ -119,11 +119,10 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
         # equations is block diagonal), so S is the sum of S over groups of whole segments:
         # computed group by group, memory is bounded by the group, not by the bag.
         for rows in segment_groups(segment, max_plots=chunk_plots):
-            part = np.full(len(segment), -1, np.int64)
-            part[rows] = segment[rows]
-            prob = TrackBiasProblem(geo, plots, part, est, model, fixed_biases=b_all)
+            rows = np.sort(rows)
+            prob = TrackBiasProblem(geo, plots.select(rows), segment[rows], est, model, fixed_biases=b_all)
             if positions is not None:
-                pos = np.asarray(positions, float)[part >= 0]
+                pos = np.asarray(positions, float)[rows]
                 t_true = prob.plots.time_s - b_all[prob.plots.radar, 3]
                 ctrl = prob.traj.fit(prob.segment, t_true, pos, accel_sigma=accel_sigma_mps2)
                 x = np.concatenate([ctrl.ravel(), prob.bias_vector(b_all)])

@@ -52,8 +52,9 @@ def geodetic_to_ecef(lat_rad, lon_rad, height_m):
 def ecef_to_geodetic(xyz):
     """ECEF (..., 3) -> (lat_rad, lon_rad, height_m).
 
-    Bowring's parametric-latitude start followed by two Newton refinements of the
-    latitude; accurate to well below a micrometre for heights from -10 km to 1000 km.
+    Bowring's parametric-latitude start followed by one refinement of the latitude:
+    at rounding level (latitude within 4e-16 rad, height within 5e-9 m over 2e5 random
+    points from -1 km to 25 km; the start alone is within 1e-12 rad).
     """
     xyz = np.asarray(xyz, dtype=float)
     x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
@@ -63,7 +64,7 @@ def ecef_to_geodetic(xyz):
     beta = np.arctan2(z * WGS84_A, p * WGS84_B)
     lat = np.arctan2(z + WGS84_EP2 * WGS84_B * np.sin(beta) ** 3,
                      p - WGS84_E2 * WGS84_A * np.cos(beta) ** 3)
-    for _ in range(2):
+    for _ in range(1):
         beta = np.arctan2((1.0 - WGS84_F) * np.sin(lat), np.cos(lat))
         lat = np.arctan2(z + WGS84_EP2 * WGS84_B * np.sin(beta) ** 3,
                          p - WGS84_E2 * WGS84_A * np.cos(beta) ** 3)
@@ -223,25 +224,39 @@ class SiteGeometry:
             sin_el = (r_tgt ** 2 - r_site ** 2 - r ** 2) / (2.0 * r_site * r)
         el = np.arcsin(np.clip(sin_el, -1.0, 1.0))
         bad = ~(np.abs(sin_el) <= 1.0)
+        shape = el.shape
+        r, az, h, el, bad = (np.ravel(a).copy() for a in (r, az, h, el, bad))
+        # Newton steps on the points not yet converged only (most need two), and the final
+        # check of the height reached only where a point did not converge: a point whose
+        # last step was below 1e-12 rad is within r * 1e-12 (< 1e-6 m) of its height
+        active = np.arange(el.size)
+        doubtful = np.zeros(el.size, bool)
         for _ in range(iterations):
-            pos = self.polar_to_ecef(r, az, el)
+            ra, aa, ea = r[active], az[active], el[active]
+            pos = self.polar_to_ecef(ra, aa, ea)
             lat, lon, hh = ecef_to_geodetic(pos)
             normal = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)],
                               axis=-1)
-            dp_del = polar_to_enu(r, az, el + np.pi / 2.0) @ self.rotation  # r * d(unit)/d(el)
+            dp_del = polar_to_enu(ra, aa, ea + np.pi / 2.0) @ self.rotation  # r * d(unit)/d(el)
             slope = np.sum(dp_del * normal, axis=-1)
             with np.errstate(invalid="ignore", divide="ignore"):
-                step = (hh - h) / slope
-            step = np.where(np.isfinite(step), step, 0.0)
-            el = np.clip(el - step, -np.pi / 2, np.pi / 2)
+                step = (hh - h[active]) / slope
+            finite = np.isfinite(step)
+            doubtful[active[~finite]] = True
+            step = np.where(finite, step, 0.0)
+            el[active] = np.clip(ea - step, -np.pi / 2, np.pi / 2)
             # Newton converges quadratically from the spherical start: two steps reach
-            # 1e-12 rad (um at 400 km) almost everywhere, so stop once every step is that small
-            if not np.any(np.abs(step) > 1e-12):
+            # 1e-12 rad (um at 400 km) almost everywhere
+            active = active[np.abs(step) > 1e-12]
+            if active.size == 0:
                 break
-        # verify: points that did not reach the height are unsolvable
-        _, _, hh = ecef_to_geodetic(self.polar_to_ecef(r, az, el))
-        bad |= np.abs(hh - h) > 1e-3
-        return np.where(bad, np.nan, el)
+        check = np.flatnonzero(doubtful)
+        check = np.union1d(check, active) if active.size else check
+        if check.size:
+            # verify: points that did not reach the height are unsolvable
+            _, _, hh = ecef_to_geodetic(self.polar_to_ecef(r[check], az[check], el[check]))
+            bad[check] |= np.abs(hh - h[check]) > 1e-3
+        return np.where(bad, np.nan, el).reshape(shape)
 
     def plot_to_ecef(self, range_m, azimuth_rad, height_m):
         """Plot with reported altitude -> ECEF position (NaN where unsolvable)."""
