@@ -194,3 +194,26 @@ def test_association_rejects_bad_bytes_and_queues_the_columns(ros):
                 np.testing.assert_array_equal(got[k], want[k])
     finally:
         node.destroy_node()
+
+
+def test_encode_plot_batch_equals_the_serialised_message():
+    """encode_plot_batch gives the bytes rosbags' serialiser gives, for every alignment of
+    the strings and array lengths (empty arrays included), and PlotBatchView reads them."""
+    from radar_bias.io import bag as bagio
+    from radar_bias.io.cdr import PlotBatchView, encode_plot_batch
+    store = bagio.typestore()
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 2, 3, 5, 17):
+        for rid in ("A", "AB", "ABC", "NORTH_PSR", "X1234567"):
+            for fid in ("", rid, "xy"):
+                cols = [rng.uniform(1.7e9, 1.8e9, n)] + [rng.normal(size=n) for _ in range(3)]
+                u = [rng.integers(0, 2 ** 24, n).astype(np.uint32), rng.integers(0, 9, n).astype(np.uint32)]
+                msg = bagio.plot_batch_msg(rid, *cols, *u, stamp_s=1.7e9 + 0.123456789, store=store)
+                msg.header.frame_id = fid
+                ref = bagio.serialize(msg, bagio.PLOT_BATCH, store)
+                got = encode_plot_batch(rid, msg.header.stamp.sec, msg.header.stamp.nanosec, fid,
+                                        np.array(cols).reshape(4, n), np.array(u).reshape(2, n))
+                assert got == ref, (n, rid, fid)
+                view = PlotBatchView(got)
+                assert view.radar_id == rid and view.n == n
+                assert np.array_equal(view.floats(), np.array(cols).reshape(4, n))

@@ -249,6 +249,8 @@ def write_scenario_bag(path, scenario, storage: str = "sqlite3", seed: int | Non
                (meta_stamp, 1, TRUTH_BIAS_TOPIC, BIAS_ARRAY,
                 serialize(biases_to_msg(scenario.true_biases, "truth", meta_stamp, store),
                           BIAS_ARRAY, store))]
+    from radar_bias.io.cdr import encode_plot_batch
+
     for i, site in enumerate(scenario.sites):
         rows = plots.radar == i
         true_r, true_az, true_h = truth_geometry(scenario, i, rows)
@@ -258,16 +260,24 @@ def write_scenario_bag(path, scenario, storage: str = "sqlite3", seed: int | Non
         true_track = np.where(is_target, truth_id + 1, 0)
         true_t = scenario.true_time_s[rows]
         base = np.flatnonzero(rows)[0] if rows.any() else 0
+        # each sector's message written straight from slices of the radar's columns
+        # (io.cdr.encode_plot_batch: the bytes a serialised message object would have)
+        rid = site.radar_id
+        f_plot = np.stack([plots.time_s[rows], plots.range_m[rows], plots.azimuth_rad[rows],
+                           plots.altitude_m[rows]])
+        u_plot = np.stack([plots.target_address[rows], plots.track_number[rows]]).astype(np.uint32)
+        f_true = np.stack([true_t, true_r, true_az, true_h])
+        u_true = np.stack([true_addr, true_track]).astype(np.uint32)
+        topic, truth_topic = plots_topic(rid), truth_plots_topic(rid)
         for a, b in scenario.sector_slices(i):
-            part = plots.select(slice(a, b))
-            stamp = float(part.time_s.max())
-            pending.append((stamp, 2 + 2 * i, plots_topic(site.radar_id), PLOT_BATCH,
-                            serialize(plots_to_msg(part, site, stamp, store), PLOT_BATCH, store)))
             s = slice(a - base, b - base)
-            truth_msg = plot_batch_msg(site.radar_id, true_t[s], true_r[s], true_az[s], true_h[s],
-                                       true_addr[s], true_track[s], stamp, store)
-            pending.append((stamp, 3 + 2 * i, truth_plots_topic(site.radar_id), PLOT_BATCH,
-                            serialize(truth_msg, PLOT_BATCH, store)))
+            stamp = float(f_plot[0, s].max())
+            ns = int(round(stamp * 1e9))
+            sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
+            pending.append((stamp, 2 + 2 * i, topic, PLOT_BATCH,
+                            encode_plot_batch(rid, sec, nsec, rid, f_plot[:, s], u_plot[:, s])))
+            pending.append((stamp, 3 + 2 * i, truth_topic, PLOT_BATCH,
+                            encode_plot_batch(rid, sec, nsec, rid, f_true[:, s], u_true[:, s])))
     pending.sort(key=lambda m: (m[0], m[1]))
 
     counts = {}

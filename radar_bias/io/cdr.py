@@ -21,6 +21,8 @@ n) and, when they agree (``view.n`` is then the common length), ``floats()`` / `
 give each group as one strided (rows, n) array; only a batch of unequal lengths takes the
 field-by-field walk (``view.n`` is None). This matters because a batch holds ~5 plots:
 the per-message Python calls, not the data, are the cost.
+``encode_plot_batch`` writes a batch's CDR bytes straight from its arrays (the same bytes as
+a serialised message object, which costs ~10x more for a few plots).
 ``view.with_columns(**arrays)`` returns new bytes with some float64 columns replaced by
 arrays of the same length: the layout, header and untouched columns are copied as they
 are, so a corrected batch costs one bytes copy (``float_copy()``: the same through one
@@ -211,3 +213,37 @@ class PlotBatchView:
             raise ValueError("arrays of unequal length")
         out = bytearray(self.raw)
         return out, np.ndarray((4, n), np.float64, out, self._f, (8 * n + 8, 8))
+
+
+_HEADER_CDR_LE = b"\x00\x01\x00\x00"
+
+
+def encode_plot_batch(radar_id: str, sec: int, nanosec: int, frame_id: str, floats, uints) -> bytes:
+    """CDR bytes of a PlotBatch (module docstring for the layout) from its header fields,
+    ``floats`` (4, n) = time_s, range_m, azimuth_rad, altitude_m and ``uints`` (2, n) =
+    target_address, track_number: byte for byte what serialising the message object gives.
+    The six counts and their padding come from the cached layout the reader uses; the
+    arrays are written through two strided views of the output."""
+    floats = np.asarray(floats, dtype="<f8")
+    uints = np.asarray(uints, dtype="<u4")
+    n = floats.shape[1]
+    if floats.shape != (4, n) or uints.shape != (2, n):
+        raise ValueError("floats must be (4, n) and uints (2, n)")
+    f_id = frame_id.encode("utf-8") + b"\x00"
+    r_id = radar_id.encode("utf-8") + b"\x00"
+    r_at = 16 + len(f_id)
+    r_at += -r_at % 4
+    q = r_at + 4 + len(r_id)
+    q += -q % 4                                       # time_s count
+    lay = _LAYOUTS.get((q & 7, n)) or _layout(q & 7, n)
+    out = bytearray(q + lay.end)
+    out[0:4] = _HEADER_CDR_LE
+    _HEAD.pack_into(out, 4, int(sec), int(nanosec), len(f_id))
+    out[16:16 + len(f_id)] = f_id
+    _U32.pack_into(out, r_at, len(r_id))
+    out[r_at + 4:r_at + 4 + len(r_id)] = r_id
+    lay.counts.pack_into(out, q, *lay.expect)        # counts and zero padding (before the data)
+    if n:
+        np.ndarray((4, n), "<f8", out, q + lay.floats, (8 * n + 8, 8))[...] = floats
+        np.ndarray((2, n), "<u4", out, q + lay.uints, (4 * n + 4, 4))[...] = uints
+    return bytes(out)

@@ -136,7 +136,9 @@ def beam_crossings(radar: RadarConfig, geometry: SiteGeometry, traffic: TrafficS
     n = len(traffic)
     if n < 2:
         return np.zeros(0, int), np.zeros(0), np.zeros(0)
-    _, az, _ = geometry.ecef_to_polar(traffic.ecef)
+    enu = geometry.frame.ecef_to_enu(traffic.ecef)
+    az = np.mod(np.arctan2(enu[:, 0], enu[:, 1]), TWO_PI)   # the azimuth only (enu_to_polar's)
+    del enu
     # unwrap azimuth within each segment
     step = np.r_[0.0, wrap_angle(np.diff(az))]
     starts = traffic.segment_starts()
