@@ -14,6 +14,7 @@ NODES = {
     "record": "radar_bias.nodes.record:main",
     "asterix_in": "radar_bias.nodes.asterix_in:main",
     "asterix_out": "radar_bias.nodes.asterix_out:main",
+    "watchdog": "radar_bias.nodes.watchdog:main",
     "demo_talker": "radar_bias.nodes.demo_talker:main",
     "demo_listener": "radar_bias.nodes.demo_listener:main",
 }

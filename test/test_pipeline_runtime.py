@@ -1,7 +1,9 @@
 """The live pipeline at run time (separate processes): switching the estimator's method
 while a replay runs, a bad parameter rejected with its reason (old value kept), and a
-restarted estimator restoring its last valid estimates from the state file; a node crash
-and Ctrl-C stop every node (no orphans) and the crash is reported with the node's name."""
+restarted estimator restoring its last valid estimates from the state file; without
+supervision (--no-supervision) a node crash, and Ctrl-C always, stop every node (no
+orphans) and the crash is reported with the node's name (supervised restarts:
+test_supervised_pipeline.py, test_chaos.py)."""
 from __future__ import annotations
 
 import os
@@ -140,7 +142,7 @@ def _alive(pid):
 def test_node_crash_and_ctrl_c_leave_no_orphans(short_bag, tmp_path, how):
     out = tmp_path / "rec"
     cmd = [sys.executable, "-m", "radar_bias.cli", "pipeline", "--replay", str(short_bag),
-           "--record", str(out), "--rate", "1", "--timeout", "120"]
+           "--record", str(out), "--rate", "1", "--timeout", "120"] + (["--no-supervision"] if how == "crash" else [])
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
     pids_file = Path(str(out) + ".logs") / "pids.json"

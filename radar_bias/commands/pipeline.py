@@ -14,9 +14,25 @@ time, 0 = as fast as possible). Each stage passes an end-of-stream marker on
 /pipeline/end once it has processed everything of its upstream (runtime.EndOfStream); the
 estimator's comes after its final estimate, and the recorder exits once it has written
 everything announced. Then the other nodes get SIGINT (then SIGTERM, then SIGKILL) and
-the command prints the final estimates. A node that exits early is reported with its name
-and exit code, and everything else is stopped; Ctrl-C stops every node. Node logs:
-``OUT.logs/<node>.log`` (and ``OUT.logs/pids.json``).
+the command prints the final estimates. Ctrl-C stops every node. Node logs:
+``OUT.logs/<node>.log`` (every start of the node appended, with a header line) and
+``OUT.logs/pids.json`` (rewritten at every start).
+
+Supervision (``monitoring.supervision``; this command only wires it to processes and DDS).
+A processing node (association, tracker, estimator, corrector) that exits is restarted
+with backoff; one that fails more than ``--restart-attempts`` times within
+``--restart-window`` seconds keeps failing, and only then the pipeline stops, naming it and
+showing its log. The replay and the recorder are not restarted (their exit ends the run).
+A watchdog reads every node's /diagnostics heartbeat: a node silent for
+``--watchdog-silence`` s, or whose input waits while its progress has not moved for
+``--watchdog-stall`` s, is reported at ERROR and killed (then restarted). The command's own
+node ``supervisor`` publishes on /diagnostics (``radar_bias/supervisor``) the restarts of
+every node, the watchdog's last finding and the nodes given up on; the recorder records it.
+A restarted node gets ``RADAR_BIAS_INCARNATION`` (its restart count). The estimator restores
+its state file on restart (``--state-file``, default ``OUT.logs/estimator-state.json``), and
+the corrector starts from the same file, so that corrected output goes on with the last
+valid estimate while the estimator is down; the association and the tracker rebuild from
+the stream.
 
 Environment: each run uses its own ``ROS_DOMAIN_ID`` unless the caller set one, and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, so that runs on one machine do
@@ -79,6 +95,18 @@ def add_parser(subparsers):
     p.add_argument("--state-file", default=None, help="estimator state file")
     p.add_argument("--timeout", type=float, default=0.0, help="give up after this many s (0 = never)")
     p.add_argument("--storage", default="sqlite3", choices=("sqlite3", "mcap"))
+    p.add_argument("--restart-attempts", type=int, default=5,
+                   help="restarts of a node tolerated within --restart-window (default 5)")
+    p.add_argument("--restart-window", type=float, default=120.0,
+                   help="seconds over which restarts are counted (default 120)")
+    p.add_argument("--restart-backoff", type=float, default=0.5,
+                   help="first restart delay, doubled per failure in the window, at most 10 s")
+    p.add_argument("--watchdog-silence", type=float, default=20.0,
+                   help="a node without a /diagnostics heartbeat this long is restarted [s]")
+    p.add_argument("--watchdog-stall", type=float, default=60.0,
+                   help="a node whose input waits without progress this long is restarted [s]")
+    p.add_argument("--no-supervision", action="store_true",
+                   help="stop the pipeline at the first node exit (no restart, no watchdog)")
     p.set_defaults(func=run)
     return p
 
@@ -134,18 +162,10 @@ def node_command(name: str, params_file: str | None, overrides: dict) -> list[st
     return cmd
 
 
-def _die_with_parent():
-    """In the child: get SIGTERM when the supervisor dies, even by SIGKILL (Linux), so that
-    no node outlives the pipeline command."""
-    try:
-        import ctypes
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 class Supervisor:
-    """Node processes in their own process groups; everything is stopped on ``stop``."""
+    """Unsupervised node processes (the benchmarks' runner): each in its own process group,
+    none restarted; everything is stopped on ``stop``. ``radar-bias pipeline`` itself uses
+    ``monitoring.supervision.ProcessSupervisor``."""
 
     def __init__(self, env, log_dir: Path):
         self.env, self.log_dir = env, log_dir
@@ -155,6 +175,7 @@ class Supervisor:
     def start(self, name, cmd):
         log = open(self.log_dir / f"{name}.log", "w")
         self.logs[name] = log
+        from radar_bias.monitoring.supervision import _die_with_parent
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
                                             start_new_session=True, preexec_fn=_die_with_parent)
 
@@ -210,7 +231,12 @@ def asterix_overrides(args):
     return ids, "asterix_in", params, out_params
 
 
+PROCESSING = ("estimator", "tracker", "association", "corrector")
+
+
 def run(args) -> int:
+    from radar_bias.monitoring.supervision import (NodeSpec, ProcessSupervisor, RestartPolicy, Watchdog,
+                                                   WatchdogConfig)
     out = Path(args.record)
     if out.exists():
         print(f"pipeline: {out} exists", file=sys.stderr)
@@ -221,6 +247,9 @@ def run(args) -> int:
     try:
         ast_ids, source, source_params, out_params = asterix_overrides(args)
         radar_ids = ast_ids if ast_ids is not None else bag_radar_ids(args.replay)
+        policy = RestartPolicy(attempts=args.restart_attempts, window_s=args.restart_window,
+                               backoff_initial_s=args.restart_backoff).validate()
+        watchdog = Watchdog(WatchdogConfig(silence_s=args.watchdog_silence, stall_s=args.watchdog_stall))
     except (ValueError, OSError) as exc:
         print(f"pipeline: {exc}", file=sys.stderr)
         return 2
@@ -232,12 +261,14 @@ def run(args) -> int:
     log_dir.mkdir(parents=True)
     corrected = [f"/radar/{r}/plots_corrected" for r in radar_ids]
     topics = ["/bias/estimates", *corrected, "/diagnostics"]
+    # the estimator restores this file on a restart, the corrector starts from it
+    state_file = args.state_file or str(log_dir / "estimator-state.json")
+    supervised = not args.no_supervision
     overrides = {
         "record": {"output": str(out), "topics": topics, "end_stages": ["estimator", "corrector"],
-                   "status_stages": [n for n in NODES_BEFORE_REPLAY + ("replay",) if n != "record"],
                    "storage": args.storage},
-        "estimator": {},
-        "tracker": {}, "association": {}, "corrector": {"radar_ids": radar_ids},
+        "estimator": {"state_file": state_file},
+        "tracker": {}, "association": {}, "corrector": {"radar_ids": radar_ids, "state_file": state_file},
         "replay": {"bag": args.replay, "rate": float(args.rate), "wait_subscribers": 2,
                    "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"],
                    "exit_when_done": False},
@@ -250,12 +281,13 @@ def run(args) -> int:
         overrides["asterix_out"] = dict(out_params, radar_ids=radar_ids)
         extra_nodes = ("asterix_out",)
     overrides["record"]["status_stages"] = [n for n in NODES_BEFORE_REPLAY + extra_nodes + (source,)
-                                            if n != "record"]
+                                            if n != "record"] + (["supervisor"] if supervised else [])
     if args.method:
         overrides["estimator"]["method"] = args.method
-    if args.state_file:
-        overrides["estimator"]["state_file"] = args.state_file
-    sup = Supervisor(env, log_dir)
+    order = NODES_BEFORE_REPLAY + extra_nodes + (source,)
+    specs = [NodeSpec(n, node_command(n, params, overrides[n]), restart=supervised and n in PROCESSING,
+                      watch=supervised and n in PROCESSING) for n in order]
+    sup = ProcessSupervisor(specs, env, log_dir, policy, watchdog if supervised else None)
     print(f"pipeline: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} "
           f"ROS_AUTOMATIC_DISCOVERY_RANGE={env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, logs in {log_dir}",
           flush=True)
@@ -265,41 +297,47 @@ def run(args) -> int:
     code = 0
     t0 = time.monotonic()
     progress = ReplayProgress(log_dir / "replay.log", bag_duration_s(args.replay) if args.replay else 0.0)
+    listener = _Listener(env, watchdog, sup) if supervised else None
     try:
-        for name in NODES_BEFORE_REPLAY + extra_nodes + (source,):
-            sup.start(name, node_command(name, params, overrides[name]))
-        (log_dir / "pids.json").write_text(json.dumps({n: p.pid for n, p in sup.procs.items()}))
+        sup.start_all(order)
+        _write_pids(log_dir, sup)
         while True:
             if interrupted:
                 print("pipeline: interrupted; stopping every node", file=sys.stderr)
                 code = 130
                 break
-            done = sup.exited()
-            if "record" in done and done["record"] == 0:
+            if listener is not None:
+                listener.spin(0.1)
+            else:
+                time.sleep(0.1)
+            if sup.exited("record") == 0:
                 break
-            if done.get("record") == 3:       # the recorder closed on a stream with losses
+            if sup.exited("record") == 3:     # the recorder closed on a stream with losses
                 code = 3
                 _report_incomplete(log_dir)
                 break
-            crashed = {n: c for n, c in done.items()}
-            if crashed:
-                for n, c in crashed.items():
-                    print(f"pipeline: node {n} exited with code {c} (log {log_dir / (n + '.log')})",
-                          file=sys.stderr)
-                    _tail(log_dir / f"{n}.log")
-                code = 1
+            code = _handle(sup.poll(), sup, log_dir)
+            if code:
                 break
+            for name, reason in (watchdog.check(time.monotonic()) if supervised else []):
+                print(f"pipeline: ERROR watchdog: node {name} {reason}; restarting it", file=sys.stderr)
+                listener.node.note(name, reason)
+                sup.kill(name, reason)
             progress.show(time.monotonic() - t0)
             if args.timeout and time.monotonic() - t0 > args.timeout:
                 print(f"pipeline: timeout after {args.timeout} s", file=sys.stderr)
                 code = 124
                 break
-            time.sleep(0.1)
     finally:
-        sup.stop()
+        sup.stop(order=order)
+        if listener is not None:
+            listener.close()
         signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
     progress.close()
+    restarts = {n: c for n, c in sup.restarts().items() if c}
+    if restarts:
+        print("pipeline: restarts: " + ", ".join(f"{n} {c}" for n, c in restarts.items()))
     if code in (0, 3):
         print(f"pipeline: {'done' if code == 0 else 'INCOMPLETE'} in {time.monotonic() - t0:.1f} s, "
               f"recorded {out}")
@@ -317,6 +355,68 @@ def _report_incomplete(log_dir: Path):
     for line in lines:
         if "[ERROR]" in line:
             print(f"    {line}", file=sys.stderr)
+
+
+def _handle(events, sup, log_dir) -> int:
+    """Print the supervisor's events; the exit code of the command if the run must end."""
+    code = 0
+    for e in events:
+        log = log_dir / f"{e.node}.log"
+        if e.kind == "exited":
+            print(f"pipeline: node {e.node} exited with code {e.code} (log {log})", file=sys.stderr)
+        elif e.kind == "restarted":
+            print(f"pipeline: node {e.node} restarted ({e.detail}; restart {sup.restarts()[e.node]})",
+                  file=sys.stderr)
+            _write_pids(log_dir, sup)
+        elif e.kind == "gave_up":
+            why = "" if e.detail == "not restartable" else f" ({e.detail})"
+            print(f"pipeline: node {e.node} exited with code {e.code}{why}: stopping the pipeline "
+                  f"(log {log})", file=sys.stderr)
+            _tail(log)
+            code = 1
+    return code
+
+
+def _write_pids(log_dir, sup):
+    doc = {n: sup.pid(n) for n in sup.nodes}
+    tmp = log_dir / ".pids.json"
+    tmp.write_text(json.dumps(doc))
+    os.replace(tmp, log_dir / "pids.json")
+
+
+class _Listener:
+    """rclpy in this process, on the nodes' domain: the supervisor node (ros.heartbeat)."""
+
+    def __init__(self, env, watchdog, sup):
+        for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE"):
+            if k in env:
+                os.environ[k] = env[k]
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+        from radar_bias.ros.heartbeat import SupervisorNode
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = SupervisorNode(watchdog, sup, context=self.context)
+        from rclpy.executors import SingleThreadedExecutor   # a few messages a second: any executor
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin(self, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self.executor.spin_once(timeout_sec=left)
+
+    def close(self):
+        import rclpy
+        try:
+            self.node.diag.publish()
+            self.executor.remove_node(self.node)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
 
 
 def bag_duration_s(bag) -> float:

@@ -68,6 +68,14 @@ def batch_columns(view: PlotBatchView) -> dict:
             "target_address": u[0], "track_number": u[1]}
 
 
+def map_frame_id(sequence: int) -> str:
+    """'aircraft_map/<n>' (first process) or 'aircraft_map/i<k>/<n>' (k-th restart): the tracker
+    merges the maps of a new process with what it knows instead of replacing them."""
+    from radar_bias.ros.diagnostics import incarnation
+    k = incarnation()
+    return f"aircraft_map/{sequence}" if k == 0 else f"aircraft_map/i{k}/{sequence}"
+
+
 def sites_from_strings(items) -> list[RadarSite]:
     """Parse the ``sites`` parameter (module docstring); raises ValueError with the reason."""
     out = []
@@ -124,6 +132,9 @@ class Association(Node):
                                      value_range=(0.1, 86400.0))
         p["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 1.0,
                                             "diagnostics period [s]", value_range=(0.05, 3600.0))
+        p["resend_s"] = declare(self, "resend_s", 600.0, "/tracks/plots of this much data are sent "
+                                "again to a reader that joins (a restarted tracker) [s, data time]",
+                                value_range=(0.0, 86400.0), read_only=True)
         self.p = p
         self.tracking = declare_config(self, TrackingConfig, docs=TRACKING_DOC,
                                        read_only=TRACKING_READ_ONLY)
@@ -140,8 +151,11 @@ class Association(Node):
         self.process_seconds = 0.0
         self.cross_seconds = 0.0
         self.diag = Diagnostics(self, p["diagnostics_period_s"], self._status,
-                                rate_keys=("batches", "plots", "tracked_plots"))
-        self.tracks_pub = self.create_publisher(TrackPlots, qos.TRACK_PLOTS_TOPIC, qos.STREAM)
+                                rate_keys=("batches", "plots", "tracked_plots"), heartbeat=self._heartbeat)
+        from radar_bias.ros.resend import ResendingPublisher
+        # a restarted tracker gets the last resend_s of track plots again (it rebuilds from them)
+        self.tracks_pub = ResendingPublisher(self, TrackPlots, qos.TRACK_PLOTS_TOPIC, qos.STREAM,
+                                             resend_s=p["resend_s"])
         self.aircraft_pub = self.create_publisher(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, qos.LATCHED)
         self.end = EndOfStream(self, "association", on_marker=self._check_end,
                                timeout_s=p["end_timeout_s"])
@@ -203,9 +217,20 @@ class Association(Node):
             self.diag.count("sites_changed_ignored")
             self.get_logger().error("/radar/sites changed; keeping the radars of the running chain")
 
+    def _heartbeat(self):
+        """(progress, input waiting) for the watchdog: batches taken and plots tracked; input
+        waits at the end of stream, or while batches the replay announced are missing."""
+        c = self.diag.counters
+        waiting = self.end.pending(self.p["source_stage"]) or (self.intake is not None and bool(self.delayed().any()))
+        return c.get("batches", 0) + c.get("tracked_plots", 0), waiting
+
     def _start(self, sites, source):
+        from radar_bias.ros.diagnostics import incarnation
         from radar_bias.tracking.stream import StreamingChain
         self.chain = StreamingChain(sites, self.config)
+        # a restarted association must not reuse the track ids (and aircraft labels, which
+        # are track ids) of its earlier processes: the tracker and estimator still hold them
+        self.chain.tracker.ids.next_id = incarnation() << 40
         self.intake = PlotIntake(sites, silence_scans=self.p["silence_scans"])
         self.buffer = ReorderBuffer(len(sites), self.p["reorder_hold_s"])
         self.radar_ids = [s.radar_id for s in sites]
@@ -242,8 +267,17 @@ class Association(Node):
             self.get_logger().error(f"{topic}: batch carries radar_id {view.radar_id!r}; rejected")
             return
         n_gaps = len(intake.gaps)
+        n_jumps = len(intake.clock.events)
         now = time.monotonic()
         cols = intake.accept(rid, cols, now=now, n=view.n)
+        if len(intake.clock.events) > n_jumps:
+            _, jump, _ = intake.clock.events[-1]
+            self.diag.count("clock_resyncs")
+            self.get_logger().warning(
+                f"radar {rid}: clock jumped by {jump:+.3f} s (plot times left the antenna's rotation "
+                f"phase); resynced: {intake.clock.correction_s(intake.index[rid]):+.3f} s is now "
+                f"subtracted from its times ({intake.clock.rejected(intake.index[rid])} plots rejected "
+                "while the jump was confirmed)")
         if len(intake.gaps) > n_gaps:
             _, before, after = intake.gaps[-1]
             self.diag.count("silence_events")
@@ -381,7 +415,7 @@ class Association(Node):
         # stamp: the newest plot (data time) the map covers
         convert.stamp_from_s(msg.header.stamp, max(self.chain._newest, 0.0))
         # sequence number: a latched depth-1 reader may skip maps, the end check needs the last
-        msg.header.frame_id = f"aircraft_map/{self.published[qos.TRACK_AIRCRAFT_TOPIC] + 1}"
+        msg.header.frame_id = map_frame_id(self.published[qos.TRACK_AIRCRAFT_TOPIC] + 1)
         msg.track_id = convert._to_array(tracks, "q")
         msg.aircraft_id = convert._to_array(labels, "q")
         self.aircraft_pub.publish(msg)
@@ -420,6 +454,9 @@ class Association(Node):
         extra["live_tracks"] = self.chain.tracker.live_tracks()
         extra["window_plots"] = self.chain.memory_plots()
         extra["queued_plots"] = self.buffer.pending
+        for i, r in enumerate(self.radar_ids):
+            if self.intake.clock.resyncs(i):
+                extra[f"clock_correction_s {r}"] = f"{self.intake.clock.correction_s(i):.4f}"
         for t, n in self.received.items():
             extra[f"received {t}"] = n
         extra["stranded_batches"] = self.stranded

@@ -76,9 +76,14 @@ class Corrector(Node):
         self.method = ""
         self.pubs, self.subs, self.out_topics = {}, {}, {}
         self.received, self.published = {}, {}
-        self.rejected = dict.fromkeys(REJECT_REASONS + ("unequal_lengths", "radar_id_mismatch", "malformed"), 0)
+        self.rejected = dict.fromkeys(REJECT_REASONS + ("unequal_lengths", "radar_id_mismatch", "malformed",
+                                                        "clock_jump"), 0)
+        self.clock = None
+        self.clock_index = {}
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
-                                rate_keys=("batches", "plots"), substatus=self._radar_statuses)
+                                rate_keys=("batches", "plots"), substatus=self._radar_statuses,
+                                heartbeat=lambda: (self.diag.counters.get("batches", 0),
+                                                   self.end.pending(self.p["source_stage"])))
         self.end = EndOfStream(self, "corrector")
         if self.p["state_file"]:
             self._restore(self.p["state_file"])
@@ -125,6 +130,13 @@ class Corrector(Node):
 
     def on_sites(self, msg):
         self._add_radars([s.radar_id for s in msg.sites])
+        if self.clock is None:
+            # clock jumps (tracking/clock.py) resynced as the association does, so that the
+            # corrected times stay on the time base the estimates were made on
+            from radar_bias.tracking.clock import ClockCheck
+            self.clock_index = {s.radar_id: i for i, s in enumerate(msg.sites)}
+            self.clock = ClockCheck([s.scan_period_s for s in msg.sites])
+            self.clock_newest = [-np.inf] * len(msg.sites)
 
     def _add_radars(self, ids):
         for rid in ids:
@@ -202,16 +214,33 @@ class Corrector(Node):
         counters["plots"] = counters.get("plots", 0) + n
         f = view.floats()                       # rows: time_s, range_m, azimuth_rad, altitude_m
         b = self.biases.get(rid)
+        t_in = f[0]
+        ci = self.clock_index.get(rid)
+        if ci is not None and n:
+            t_in, jump = self.clock.check(ci, f[0], f[2], lambda: max(
+                (v for k, v in enumerate(self.clock_newest) if k != ci), default=-np.inf))
+            if t_in is None:
+                self.rejected["clock_jump"] += n
+                return
+            if jump:
+                self.get_logger().warning(f"radar {rid}: clock jumped by {jump:+.3f} s; resynced "
+                                          f"({self.clock.correction_s(ci):+.3f} s subtracted)")
+            self.clock_newest[ci] = float(t_in[-1])
         if b is None:
             counters["uncorrected_plots"] = counters.get("uncorrected_plots", 0) + n
         if n == 0 or _all_valid(f, self.p["max_range_m"]):
             out = raw
             if b is not None:
                 copy, rows = view.float_copy()
-                rows[1], rows[2], rows[0] = b.correct(f[1], f[2], f[0])
+                rows[1], rows[2], rows[0] = b.correct(f[1], f[2], t_in)
+                out = bytes(copy)
+            elif t_in is not f[0]:              # resynced clock, no estimate yet
+                copy, rows = view.float_copy()
+                rows[0] = t_in
                 out = bytes(copy)
         else:
             t, r, az, h = f
+            t = t_in
             good, counts = validate_plots(t, r, az, h, self.p["max_range_m"])
             for k, c in counts.items():
                 self.rejected[k] += c

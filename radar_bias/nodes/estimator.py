@@ -125,6 +125,13 @@ class Estimator(Node):
             "end_timeout_s": declare(self, "end_timeout_s", 30.0, "after the tracker's end marker, "
                                      "finish with an error once no announced message has arrived "
                                      "for this long [s, wall]", value_range=(0.1, 86400.0)),
+            "journal_period_s": declare(self, "journal_period_s", 0.5, "with a state_file: write the "
+                                        "messages taken to <state_file>.journal this often, so that "
+                                        "a restarted process rebuilds its data (0 = off) [s, wall]",
+                                        value_range=(0.0, 3600.0), read_only=True),
+            "journal_max_bytes": declare(self, "journal_max_bytes", 512 * 2**20, "journal size at which "
+                                         "rows older than window_s are dropped from it",
+                                         value_range=(2**20, 2**40), read_only=True),
         }
         for m in METHODS:
             if m in ESTIMATORS:
@@ -141,6 +148,11 @@ class Estimator(Node):
         self.acc_lock = threading.Lock()
         self.acc_info = {}
         self.sites = None
+        self.before_sites = []         # TrackSmoothed that came before /radar/sites
+        from radar_bias.ros.resend import SeenMessages
+        from radar_bias.tracking.dedup import RecentRows
+        self.seen = SeenMessages()      # messages taken (the tracker may send some again)
+        self.recent_rows = RecentRows()
         self.aircraft = None
         self.received = {qos.TRACK_SMOOTHED_TOPIC: 0, qos.TRACK_AIRCRAFT_TOPIC: 0}
         self.published = {qos.ESTIMATES_TOPIC: 0}
@@ -152,9 +164,13 @@ class Estimator(Node):
         self.future = None
         self.final_pending = False
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status, rate_keys=("rows_in",),
-                                substatus=self._radar_statuses)
+                                substatus=self._radar_statuses, heartbeat=self._heartbeat)
         self.pub = self.create_publisher(BiasEstimateArray, qos.ESTIMATES_TOPIC, qos.LATCHED)
         self.end = EndOfStream(self, "estimator", timeout_s=self.p["end_timeout_s"])
+        self.journal = None
+        if self.p["state_file"] and self.p["journal_period_s"] > 0:
+            from radar_bias.io.journal import MessageJournal
+            self.journal = MessageJournal(self.p["state_file"] + ".journal")
         if self.p["state_file"]:
             why = self.state.load(self.p["state_file"])
             if why is None:
@@ -171,6 +187,9 @@ class Estimator(Node):
         self.create_subscription(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, self.on_aircraft, qos.LATCHED)
         self.timer = self.create_timer(self.p["period_s"], self.start_run)
         self.poll_timer = self.create_timer(0.05, self.poll)
+        if self.journal is not None:
+            self._open_journal()
+            self.journal_timer = self.create_timer(self.p["journal_period_s"], self._flush_journal)
 
     # -- parameters
     def _check(self, v):
@@ -208,6 +227,57 @@ class Estimator(Node):
         if any(k.split(".")[0] in ("gate", "limits", "change") for k in changed):
             self.monitor.configure(*monitoring_configs(v))
 
+    # -- the journal of the messages taken (a restart rebuilds the data from it)
+    JOURNAL_SMOOTHED, JOURNAL_AIRCRAFT = 1, 2
+
+    def _open_journal(self):
+        """A restart (RADAR_BIAS_INCARNATION > 0) takes the journal's messages again; a new
+        run starts an empty journal."""
+        from rclpy.serialization import deserialize_message
+        from radar_bias.ros.diagnostics import incarnation
+        if incarnation() == 0:
+            self.journal.reset()
+            return
+        n = rows = 0
+        for kind, payload in list(self.journal.records()):
+            if kind == self.JOURNAL_AIRCRAFT:
+                self.on_aircraft(deserialize_message(payload, TrackAircraft), journal=False)
+            elif kind == self.JOURNAL_SMOOTHED:
+                msg = deserialize_message(payload, TrackSmoothed)
+                rows += len(msg.time_s)
+                self.on_smoothed(msg, journal=False)
+            n += 1
+        self.diag.count("journal_rows_restored", rows)
+        self.get_logger().info(f"restart: took {n} messages ({rows} rows) again from {self.journal.path}")
+
+    def _journal(self, kind, msg):
+        if self.journal is not None:
+            from rclpy.serialization import serialize_message
+            self.journal.append(kind, serialize_message(msg))
+
+    def _flush_journal(self):
+        try:
+            self.journal.flush()
+        except OSError as exc:
+            self.diag.count("journal_errors")
+            self.get_logger().error(f"cannot write the journal: {exc}", throttle_duration_sec=10.0)
+            return
+        if self.journal.bytes > self.p["journal_max_bytes"]:
+            self._bound_journal()
+
+    def _bound_journal(self):
+        """Keep the newest aircraft map and the rows of the last window_s."""
+        from rclpy.serialization import deserialize_message
+        records = list(self.journal.records())
+        maps = [r for r in records if r[0] == self.JOURNAL_AIRCRAFT]
+        newest = max((deserialize_message(p, TrackSmoothed).header.stamp.sec
+                      for k, p in records if k == self.JOURNAL_SMOOTHED), default=0)
+        keep = [(k, p) for k, p in records if k == self.JOURNAL_SMOOTHED and
+                deserialize_message(p, TrackSmoothed).header.stamp.sec >= newest - self.p["window_s"]]
+        self.journal.keep(maps[-1:] + keep)
+        self.get_logger().warning(f"journal over {self.p['journal_max_bytes']} bytes: kept the last "
+                                  f"{self.p['window_s']:g} s of rows ({self.journal.bytes} bytes)")
+
     # -- input
     def on_sites(self, msg):
         if self.sites is not None:
@@ -218,8 +288,14 @@ class Estimator(Node):
             self.get_logger().error(f"bad /radar/sites message: {exc}")
             return
         self.state.set_radars([s.radar_id for s in self.sites])
+        waiting, self.before_sites = self.before_sites, []
+        for m in waiting:
+            self.received[qos.TRACK_SMOOTHED_TOPIC] -= 1       # counted when it came
+            self.on_smoothed(m, journal=False, held=True)      # journaled when it came
 
-    def on_aircraft(self, msg):
+    def on_aircraft(self, msg, journal=True):
+        if journal:
+            self._journal(self.JOURNAL_AIRCRAFT, msg)
         tracks = np.frombuffer(msg.track_id, np.int64) if len(msg.track_id) else np.zeros(0, np.int64)
         labels = np.frombuffer(msg.aircraft_id, np.int64) if len(msg.aircraft_id) else np.zeros(0, np.int64)
         if len(tracks) != len(labels):
@@ -234,11 +310,17 @@ class Estimator(Node):
             with self.acc_lock:
                 self.acc_pending.append(("map", self.aircraft))
 
-    def on_smoothed(self, msg):
+    def on_smoothed(self, msg, journal=True, held=False):
+        if not held and self.seen.duplicate(msg):   # sent again by the tracker for a joining reader
+            self.diag.count("duplicate_messages")
+            return
+        if journal:
+            self._journal(self.JOURNAL_SMOOTHED, msg)
         self.received[qos.TRACK_SMOOTHED_TOPIC] += 1
         if self.sites is None:
+            # a (re)started estimator may get rows before the latched sites: keep them
             self.diag.count("rows_before_sites", len(msg.time_s))
-            self.get_logger().error("smoothed tracks before /radar/sites: dropped")
+            self.before_sites.append(msg)
             return
         if self.window is None:
             frame = LocalFrame(msg.frame_latitude_rad, msg.frame_longitude_rad, msg.frame_height_m)
@@ -251,6 +333,8 @@ class Estimator(Node):
             self.diag.count("rejected_unequal_lengths", n)
             self.get_logger().error("TrackSmoothed with arrays of unequal length rejected")
             return
+        a = self._fresh_rows(msg, a)
+        n = len(a["time_s"])
         if self._accumulating():
             if self.accumulator is None:
                 self.accumulator = self._make_accumulator(self.window.frame)
@@ -292,6 +376,21 @@ class Estimator(Node):
         self.acc_info = {k: result.info.get(k, 0) for k in
                          ("accumulated_aircraft", "open_aircraft", "held_rows")}
         return result, time.perf_counter() - t0
+
+    def _fresh_rows(self, msg, a):
+        """The rows not held yet: a restarted tracker smooths again rows its predecessor
+        published (its messages then come from a process with incarnation > 0)."""
+        from radar_bias.ros.resend import message_id
+        mid = message_id(msg)
+        if mid is not None and mid[0] > 0:
+            fresh = self.recent_rows.fresh(a["track_id"], a["time_s"])
+            if not fresh.all():
+                self.diag.count("duplicate_rows", int((~fresh).sum()))
+                a = {k: (v.reshape(-1, 6)[fresh].ravel() if k == "position_covariance" else v[fresh])
+                     for k, v in a.items()}
+        else:
+            self.recent_rows.add(a["track_id"], a["time_s"])
+        return a
 
     # -- estimation
     def start_run(self, final=False):
@@ -358,6 +457,7 @@ class Estimator(Node):
                 self.publish()
             if self.final_pending:
                 self.final_pending = False
+                self.diag.publish()     # the final estimate's statuses before the recorder stops
                 self.end.send(dict(self.published), runs=self.runs,
                               rows=0 if self.window is None else len(self.window))
         self._check_end()
@@ -375,6 +475,13 @@ class Estimator(Node):
             elif st is not None and not st.error:
                 st.logged = None
         return accepted
+
+    def _heartbeat(self):
+        """(progress, input waiting): rows taken plus runs finished; input waits once the
+        tracker's marker is in and no run is in flight (a long estimation is not a stall:
+        it runs in the worker thread while this thread keeps beating)."""
+        waiting = self.end.pending("tracker") and self.future is None and not self.final_pending
+        return self.diag.counters.get("rows_in", 0) + self.runs + self.failures, waiting
 
     def _radar_statuses(self):
         ids = list(self.state.radar_ids) + [r for r in self.monitor.guard.state if r not in self.state.radar_ids]
@@ -443,6 +550,11 @@ class Estimator(Node):
 
     def close(self):
         self.worker.shutdown(wait=False, cancel_futures=True)
+        if self.journal is not None:
+            try:
+                self.journal.flush()
+            except OSError:
+                pass
 
 
 def main(args=None):

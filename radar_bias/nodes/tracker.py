@@ -40,6 +40,18 @@ def map_sequence(msg) -> int:
         return 0
 
 
+def map_incarnation(msg) -> int:
+    """Restart count of the association process that sent a TrackAircraft message
+    ('aircraft_map/i<k>/<n>'; 0 for 'aircraft_map/<n>')."""
+    parts = msg.header.frame_id.split("/")
+    if len(parts) == 3 and parts[1].startswith("i"):
+        try:
+            return int(parts[1][1:])
+        except ValueError:
+            return 0
+    return 0
+
+
 class Tracker(Node):
     def __init__(self, **node_kwargs):
         super().__init__("tracker", **node_kwargs)
@@ -66,6 +78,9 @@ class Tracker(Node):
                                      "arrived for this long [s, wall]", value_range=(0.1, 86400.0)),
             "max_rows_per_message": declare(self, "max_rows_per_message", 500,
                                             "rows per TrackSmoothed message", value_range=(1, 10**7)),
+            "resend_s": declare(self, "resend_s", 600.0, "/tracks/smoothed of this much data are sent "
+                                "again to a reader that joins (a restarted estimator) [s, data time]",
+                                value_range=(0.0, 86400.0), read_only=True),
         }
         self.filter = declare_config(self, FilterParams, docs=TRACKING_DOC)
         self.config = TrackingConfig(**self.filter).validate()
@@ -77,8 +92,15 @@ class Tracker(Node):
         self.smooth_seconds = 0.0
         self.unknown_radar_rows = 0
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
-                                rate_keys=("plots_in", "rows_out"))
-        self.pub = self.create_publisher(TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC, qos.STREAM)
+                                rate_keys=("plots_in", "rows_out"),
+                                heartbeat=lambda: (self.diag.counters.get("plots_in", 0)
+                                                   + self.diag.counters.get("rows_out", 0),
+                                                   self.end.pending("association")))
+        self.map_incarnation = 0
+        from radar_bias.ros.resend import ResendingPublisher, SeenMessages
+        self.pub = ResendingPublisher(self, TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC, qos.STREAM,
+                                      resend_s=self.p["resend_s"])
+        self.seen = SeenMessages()        # track plots sent again (we or another reader joined)
         self.end = EndOfStream(self, "tracker", on_marker=self._check_end,
                                timeout_s=self.p["end_timeout_s"])
         self.sites = None
@@ -136,6 +158,9 @@ class Tracker(Node):
         if self.cpu_at_first is None:           # CPU of the stream, start-up excluded
             self.cpu_at_first = time.process_time()
         if not counted:
+            if self.seen.duplicate(msg):
+                self.diag.count("duplicate_messages")
+                return
             self.received[qos.TRACK_PLOTS_TOPIC] += 1
         if self.sites is None:
             self.waiting.append(msg)
@@ -176,6 +201,13 @@ class Tracker(Node):
             return
         self.received[qos.TRACK_AIRCRAFT_TOPIC] = max(self.received[qos.TRACK_AIRCRAFT_TOPIC],
                                                       map_sequence(msg))
+        k = map_incarnation(msg)
+        if k != self.map_incarnation:
+            # a restarted association: its maps know only its own tracks (new ids); the
+            # earlier tracks keep the labels of the last map of the process before
+            self.get_logger().warning(f"aircraft maps of association process {k} (was "
+                                      f"{self.map_incarnation}): merging them with the known labels")
+        self.map_incarnation = k
         self.aircraft = (tracks.copy(), labels.copy(),
                          msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
 
@@ -184,7 +216,7 @@ class Tracker(Node):
             self._check_end()
             return
         if getattr(self, "aircraft", None) is not None:
-            self.window.set_aircraft(*self.aircraft)
+            self.window.set_aircraft(*self.aircraft, merge=self.map_incarnation > 0)
             self.aircraft = None
         if not final and self.window.newest - self.last_step_data < self.p["min_step_s"]:
             self._check_end()

@@ -32,12 +32,41 @@ OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.E
 LEVELS = {0: OK, 1: WARN, 2: ERROR}
 
 
+_INCARNATION = None
+
+
 def incarnation() -> int:
-    """How many times the supervisor restarted this node (0 = first start)."""
-    try:
-        return int(os.environ.get("RADAR_BIAS_INCARNATION", "0"))
-    except ValueError:
+    """How many times this node was restarted (0 = first start): ``RADAR_BIAS_INCARNATION``
+    (set by ``radar-bias pipeline``), else, when ``RADAR_BIAS_RUN_DIR`` is set (the launch
+    file), a start counter per node name kept in that folder."""
+    global _INCARNATION
+    if _INCARNATION is None:
+        _INCARNATION = _incarnation()
+    return _INCARNATION
+
+
+def _incarnation() -> int:
+    value = os.environ.get("RADAR_BIAS_INCARNATION")
+    if value is not None:
+        try:
+            return int(value)
+        except ValueError:
+            return 0
+    run_dir = os.environ.get("RADAR_BIAS_RUN_DIR")
+    if not run_dir:
         return 0
+    import fcntl
+    import sys
+    name = os.path.basename(sys.argv[0]).removesuffix(".py") or "node"
+    if name == "__main__" or name == "-m":
+        name = "node"
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, f"{name}.starts"), "a+") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        fh.seek(0)
+        starts = len(fh.read().split())
+        fh.write(f"{os.getpid()}\n")
+    return starts
 
 
 class Diagnostics:

@@ -89,7 +89,17 @@ class EndOfStream:
     so: its marker carries ``"incomplete": {stage: {topic: missing}}`` (merged with its
     upstream's, ``incomplete()``), so that the recorder and ``radar-bias pipeline`` report
     the loss as an error instead of waiting for it forever.
+
+    After a restart by the supervisor the counts no longer match: a restarted stage missed
+    what was sent while it was down (it will never receive as many as announced), and a
+    restarted upstream announces only what its new process sent (fewer than received).
+    Markers carry the sender's ``incarnation`` (``RADAR_BIAS_INCARNATION``); when this stage
+    or the marker's sender is a restarted process, ``ready`` is true once the marker is in
+    and nothing new has arrived for ``restart_quiet_s`` (the messages lost to the restart
+    are the supervisor's to report).
     """
+
+    restart_quiet_s = 1.0
 
     def __init__(self, node, stage: str, on_marker=None, timeout_s: float = 30.0):
         from std_msgs.msg import String
@@ -104,6 +114,10 @@ class EndOfStream:
         self._progress = None          # (messages received, wall time they were first seen)
         self.lost: dict[str, int] = {}  # this stage's own missing messages, if it stalled
         self.upstream_incomplete: dict[str, dict] = {}
+        from radar_bias.ros.diagnostics import incarnation
+        self.incarnation = incarnation()
+        self.incarnations: dict[str, int] = {}     # stage -> incarnation of its marker's sender
+        self._seen: dict[str, tuple] = {}          # stage -> (messages received, time first seen)
 
     def _on_marker(self, msg):
         import json
@@ -111,6 +125,7 @@ class EndOfStream:
             doc = json.loads(msg.data)
             self.markers[str(doc["stage"])] = dict(doc.get("counts", {}))
             self.upstream_incomplete.update(dict(doc.get("incomplete", {})))
+            self.incarnations[str(doc["stage"])] = int(doc.get("incarnation", 0))
         except (ValueError, KeyError, TypeError):
             self.node.get_logger().error(f"malformed end marker: {msg.data[:200]!r}")
             return
@@ -118,11 +133,26 @@ class EndOfStream:
             self.on_marker()
 
     def ready(self, stage: str, received: dict, topics=None) -> bool:
+        import time
         counts = self.markers.get(stage)
         if counts is None:
             return False
         wanted = counts if topics is None else {t: n for t, n in counts.items() if t in topics}
+        if self.incarnation > 0 or self.incarnations.get(stage, 0) > 0:
+            # quiet: nothing new on the topics the marker counts (received reaches its
+            # final value) for restart_quiet_s
+            total = sum(received.get(t, 0) for t in wanted)
+            now = time.monotonic()
+            seen = self._seen.get(stage)
+            if seen is None or seen[0] != total:
+                self._seen[stage] = seen = (total, now)
+            return now - seen[1] >= self.restart_quiet_s
         return all(received.get(t, 0) >= n for t, n in wanted.items())
+
+    def pending(self, upstream: str) -> bool:
+        """The upstream stage's marker is in and this stage has not sent its own yet (the
+        heartbeat's ``input_waiting``: a stage stuck at its end of stream is stalled)."""
+        return upstream in self.markers and not self.sent
 
     def missing(self, stage: str, received: dict, topics=None) -> dict:
         counts = self.markers.get(stage, {})
@@ -181,7 +211,7 @@ class EndOfStream:
 
     def send(self, counts: dict, **extra) -> None:
         import json
-        doc = {"stage": self.stage, "counts": counts, **extra}
+        doc = {"stage": self.stage, "counts": counts, "incarnation": self.incarnation, **extra}
         incomplete = self.incomplete()
         if incomplete:
             doc["incomplete"] = incomplete

@@ -14,7 +14,11 @@ never costs the good plots of its batch:
   batches (time and range columns compared through a hash).
 * ``time_backwards``: plots reported earlier than the newest plot already accepted from the
   same radar minus ``backwards_tolerance_s`` (the chain needs each radar in time order);
-  the later plots of the batch are kept. Within a batch, plots are stably sorted by time
+  the later plots of the batch are kept.
+* ``clock_jump``: the radar's clock jumped (its plot times left the phase of its antenna
+  rotation, tracking/clock.py); the batches are rejected until the new phase is confirmed,
+  then the clock is resynced (the jump is subtracted from the radar's later times,
+  ``clock.correction_s(i)``; ``clock.events`` lists the resyncs). Within a batch, plots are stably sorted by time
   (counted as ``unsorted_batches``, not as rejections: no plot is lost).
 
 Per-plot checks (NaN, negative range, azimuth outside [0, 2 pi), ...) are
@@ -33,9 +37,10 @@ from collections import deque
 import numpy as np
 
 from radar_bias.model.types import PlotTable
+from radar_bias.tracking.clock import ClockCheck
 
 BATCH_COLUMNS = ("time_s", "range_m", "azimuth_rad", "altitude_m", "target_address", "track_number")
-INTAKE_REASONS = ("unequal_lengths", "unknown_radar", "duplicate_batch", "time_backwards")
+INTAKE_REASONS = ("unequal_lengths", "unknown_radar", "duplicate_batch", "time_backwards", "clock_jump")
 _all, _ge = np.logical_and.reduce, np.greater_equal     # ndarray.all() adds a Python wrapper
 
 
@@ -58,6 +63,7 @@ class PlotIntake:
         self.unsorted_batches = 0
         self.batches = np.zeros(len(self.sites), np.int64)
         self.plots = np.zeros(len(self.sites), np.int64)
+        self.clock = ClockCheck([s.scan_period_s for s in self.sites])
 
     def _reject(self, reason, n):
         self.counts[reason] += int(n)
@@ -97,6 +103,11 @@ class PlotIntake:
         if digest in history:
             return self._reject("duplicate_batch", n)
         history.append(digest)
+        t, jump = self.clock.check(i, t, cols["azimuth_rad"], lambda: self._network_newest(i))
+        if t is None:
+            return self._reject("clock_jump", n)
+        if t is not cols["time_s"]:
+            cols = dict(cols, time_s=t)
         if n > 1:
             in_order = _all(_ge(t[1:], t[:-1]))        # False if any NaN
         else:
@@ -132,6 +143,10 @@ class PlotIntake:
                 self.newest[i] = top
         self.plots[i] += len(t)
         return cols
+
+    def _network_newest(self, i: int) -> float:
+        others = np.delete(self.newest, i)
+        return float(others.max()) if len(others) and np.isfinite(others).any() else -np.inf
 
     def _accept_in_order(self, i, radar_id, cols, t):
         """The common case of ``accept``: times sorted, none NaN, so the first and last plots

@@ -169,11 +169,14 @@ class SmoothingWindow:
         self._prune(final)
         return out
 
-    def set_aircraft(self, tracks, labels, map_time_s: float = np.inf) -> None:
+    def set_aircraft(self, tracks, labels, map_time_s: float = np.inf, merge: bool = False) -> None:
         """New cross-radar map; ``map_time_s`` = newest plot time the sender had processed
-        (rows of tracks still unknown to a map that recent never confirmed)."""
+        (rows of tracks still unknown to a map that recent never confirmed). ``merge``: keep
+        the labels of tracks the map does not have (the sender is a restarted process that
+        never saw them)."""
         # the sender's window covers ours: its newest map is the whole truth
-        self.aircraft = AircraftMap()
+        if not merge:
+            self.aircraft = AircraftMap()
         self.aircraft.update(tracks, labels)
         self.map_time = max(self.map_time, float(map_time_s))
 
