@@ -2,7 +2,7 @@
 
     ros2 launch radar_bias pipeline.launch.py bag:=/path/to/bag out:=/path/to/record \\
         radar_ids:="[A, B, C_PSR]" rate:=1.0 params:=/path/to/pipeline.yaml \\
-        attempts:=5 window:=120.0 respawn_delay:=0.5 silence:=20.0 stall:=60.0
+        attempts:=5 window:=120.0 respawn_delay:=0.5 silence:=60.0 stall:=120.0
 
 With ``asterix_in:=GROUP:PORT sites:=SITES.yaml`` the live ASTERIX feed replaces the bag
 (give ``bag:=""``), and ``asterix_out:=GROUP:PORT`` sends the corrected plots as CAT048.
@@ -54,8 +54,8 @@ def generate_launch_description():
         DeclareLaunchArgument("attempts", default_value="5", description="restarts tolerated within window"),
         DeclareLaunchArgument("window", default_value="120.0", description="seconds over which restarts count"),
         DeclareLaunchArgument("respawn_delay", default_value="0.5", description="seconds before a respawn"),
-        DeclareLaunchArgument("silence", default_value="20.0", description="watchdog: no heartbeat [s]"),
-        DeclareLaunchArgument("stall", default_value="60.0", description="watchdog: input waits, no progress [s]"),
+        DeclareLaunchArgument("silence", default_value="60.0", description="watchdog: no heartbeat [s]"),
+        DeclareLaunchArgument("stall", default_value="120.0", description="watchdog: input waits, no progress [s]"),
     ]
     # 50 ms reliable-writer heartbeats (see config/fastdds.xml), unless the caller set a profile
     profile = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", os.path.join(share, "config", "fastdds.xml"))

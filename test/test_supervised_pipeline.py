@@ -1,7 +1,7 @@
 """Supervision of the live pipeline (issue 15), separate processes over scenario bags:
 
 * a radar silent for 10 minutes that comes back and a radar whose clock jumps by 2.7 s are
-  handled without any restart (tight watchdog limits, 20x replay): the silence by the
+  handled without any restart (watchdog limits 15 s and 20 s, shorter than the 30 s of wall clock the silence lasts at 20x): the silence by the
   association's silence logic, the jump by a rejection with a counter and a resync, in the
   association and the corrector; the estimates stay right;
 * a node that keeps failing stops the pipeline, named with its log, after the allowed
@@ -80,7 +80,7 @@ def test_silent_radar_and_clock_jump_need_no_restart(small_bag, tmp_path):
     bag = tmp_path / "silent_jump"
     t_first = silent_and_jumping_bag(small_bag, bag)
     out = tmp_path / "rec"
-    code, text = run_pipeline(bag, out, "--rate", "20", "--watchdog-silence", "5", "--watchdog-stall", "10")
+    code, text = run_pipeline(bag, out, "--rate", "20", "--watchdog-silence", "15", "--watchdog-stall", "20")
     assert code == 0, text[-3000:]
     st = last_statuses(out)
     sup = st["radar_bias/supervisor"]

@@ -101,9 +101,9 @@ def add_parser(subparsers):
                    help="seconds over which restarts are counted (default 120)")
     p.add_argument("--restart-backoff", type=float, default=0.5,
                    help="first restart delay, doubled per failure in the window, at most 10 s")
-    p.add_argument("--watchdog-silence", type=float, default=20.0,
+    p.add_argument("--watchdog-silence", type=float, default=60.0,
                    help="a node without a /diagnostics heartbeat this long is restarted [s]")
-    p.add_argument("--watchdog-stall", type=float, default=60.0,
+    p.add_argument("--watchdog-stall", type=float, default=120.0,
                    help="a node whose input waits without progress this long is restarted [s]")
     p.add_argument("--no-supervision", action="store_true",
                    help="stop the pipeline at the first node exit (no restart, no watchdog)")

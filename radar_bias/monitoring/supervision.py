@@ -65,8 +65,8 @@ class RestartPolicy:
 
 @dataclass
 class WatchdogConfig:
-    silence_s: float = 20.0
-    stall_s: float = 60.0
+    silence_s: float = 60.0
+    stall_s: float = 120.0
     startup_s: float = 20.0           # a new process's first heartbeat may take this long
     kill_grace_s: float = 2.0
 

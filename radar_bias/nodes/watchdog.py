@@ -32,9 +32,9 @@ class Watchdog(Node):
         self.p = {
             "nodes": declare(self, "nodes", [], "nodes to watch (their /diagnostics status names "
                              "radar_bias/<node>)", read_only=True),
-            "silence_s": declare(self, "silence_s", 20.0, "no heartbeat this long: restart [s]",
+            "silence_s": declare(self, "silence_s", 60.0, "no heartbeat this long: restart [s]",
                                  value_range=(0.1, 86400.0), read_only=True),
-            "stall_s": declare(self, "stall_s", 60.0, "input waits and no progress this long: "
+            "stall_s": declare(self, "stall_s", 120.0, "input waits and no progress this long: "
                                "restart [s]", value_range=(0.1, 86400.0), read_only=True),
             "kill_grace_s": declare(self, "kill_grace_s", 2.0, "SIGKILL this long after SIGTERM [s]",
                                     value_range=(0.0, 600.0), read_only=True),
