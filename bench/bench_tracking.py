@@ -8,7 +8,13 @@ filter equations, no association) over the first tracks of the default scenario.
 Speed is CPU time of this process (time.process_time: one core, BLAS/OpenMP limited to one
 thread below; wall time is reported too, it depends on the machine's other load).
 
+``--scenarios a,b``: also run those scenarios of config/scenarios/ (e.g. the issue-12 ones:
+network12, alps, paris-primary, paris-pressure) with their Mode S addresses as recorded,
+the way ``radar-bias estimate`` sees a bag, reporting speed and quality per scenario
+(``--strip-addresses`` removes them there too).
+
 Usage: PYTHONPATH=. taskset -c 0 python bench/bench_tracking.py [--dense-duration 600] [--no-paris]
+    [--scenarios network12,alps] [--strip-addresses] [--only-scenarios]
 Prints one JSON document.
 """
 from __future__ import annotations
@@ -27,15 +33,17 @@ import time
 
 import numpy as np
 
-from radar_bias.tracking.chain import (TrackingChain, TrackingConfig, score_association, score_crossradar)
+from radar_bias.tracking.chain import (TrackingChain, TrackingConfig, score_aircraft, score_association,
+                                       score_crossradar)
 from radar_bias.sim.scenario import load_scenario
 from radar_bias.sim.simulation import simulate
 from radar_bias.tracking.smoothing import smooth_track_filterpy, smooth_tracks, smoothing_error
 
 
-def run(sim, label, cfg):
+def run(sim, label, cfg, strip_addresses=True):
     # track_number (unused by the chain) carries the simulator row, to align truth afterwards
-    plots = sim.plots.with_columns(target_address=np.zeros(len(sim.plots), np.uint32),
+    address = np.zeros(len(sim.plots), np.uint32) if strip_addresses else sim.plots.target_address
+    plots = sim.plots.with_columns(target_address=address,
                                    track_number=np.arange(len(sim.plots), dtype=np.uint32))
     order = np.lexsort((plots.time_s, plots.radar))
     span = float(sim.end_time_s - sim.start_time_s) + 60.0
@@ -53,11 +61,13 @@ def run(sim, label, cfg):
     t_smooth = time.perf_counter() - t0
     n = len(plots)
     out = {"scenario": label, "plots": n, "aircraft": int(sim.aircraft_address.shape[0]),
+           "addresses": "stripped" if strip_addresses else "as recorded",
            "duration_s": float(sim.end_time_s - sim.start_time_s),
            "association_filtering_cpu_s": c_track, "plots_per_s": n / c_track,
            "association_filtering_wall_s": t_track, "plots_per_s_wall": n / t_track,
            "crossradar_s": t_cross, "smoothing_s": t_smooth, "rejected": data.rejected,
-           "association": score_association(data), "crossradar": score_crossradar(data)}
+           "association": score_association(data), "crossradar": score_crossradar(data),
+           "aircraft": score_aircraft(data)}
     if sim.bias_field is None:
         out["smoothing"] = smoothing_error(sm, data.plots, sim.true_ecef[data.plots.track_number],
                                            sim.true_biases)
@@ -86,10 +96,22 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--dense-duration", type=float, default=600.0)
     ap.add_argument("--no-paris", action="store_true", help="skip the paris-adsb scenario")
+    ap.add_argument("--scenarios", default="", help="more scenarios (names in config/scenarios/)")
+    ap.add_argument("--strip-addresses", action="store_true", help="with --scenarios: no Mode S addresses")
+    ap.add_argument("--only-scenarios", action="store_true", help="skip the default.yaml figures")
     args = ap.parse_args(argv)
     cfg = TrackingConfig()
     result = {"config": {"model": cfg.model, "smoother": cfg.smoother, "chunks_per_scan": cfg.chunks_per_scan,
                          "cpu_affinity": sorted(os.sched_getaffinity(0))}}
+    for name in [n for n in args.scenarios.split(",") if n]:
+        sim = simulate(load_scenario(f"config/scenarios/{name}.yaml"))
+        result[name], _ = run(sim, f"{name}.yaml", cfg, strip_addresses=args.strip_addresses)
+        del sim
+    if args.only_scenarios:
+        result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        json.dump(result, sys.stdout, indent=1)
+        print()
+        return
     base = load_scenario("config/scenarios/default.yaml")
     sim = simulate(base, seed=1)
     result["default"], data = run(sim, "default.yaml", cfg)

@@ -49,3 +49,23 @@ def test_merge_never_gives_an_aircraft_two_addresses():
     assert label[0] == label[2] and label[1] != label[0]
     # without addresses the same costs chain all three together
     assert len(set(_greedy_merge(cost, radar, t_first, t_last, 3, tol).tolist())) == 1
+
+
+def test_score_aircraft_counts_misgrouped_plots():
+    """score_aircraft on the chain's own labels (pure on the small scenario with addresses)
+    and on labels where one aircraft's plots were moved under another's label."""
+    from radar_bias.tracking.chain import score_aircraft
+    sim = small_sim(1)
+    data = track_plots(sim.sites, sim.plots)
+    s = score_aircraft(data)
+    assert s["aircraft_purity"] >= 0.995 and s["labels_per_aircraft"] < 1.5, s
+    truth = data.plots.truth_id
+    lab = data.aircraft_id >= 0
+    a, b = np.unique(truth[lab & (truth >= 0)])[:2]
+    label_a = np.bincount(data.aircraft_id[lab & (truth == a)]).argmax()
+    moved = lab & (truth == b)
+    data.aircraft_id = np.where(moved, label_a, data.aircraft_id)
+    worse = score_aircraft(data)
+    n_a = int(np.sum(data.aircraft_id == label_a) - moved.sum())
+    # the smaller of the two groups under the merged label is misgrouped
+    assert worse["misgrouped_plots"] >= s["misgrouped_plots"] + min(int(moved.sum()), n_a) - 5

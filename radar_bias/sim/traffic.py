@@ -300,9 +300,11 @@ def synthetic_traffic(cfg, frame: LocalFrame, start_time_s: float, duration_s: f
     airport_rate = np.clip(1.25 * max(cfg.climb_gradient, cfg.descent_gradient) * v_cruise,
                            cfg.vertical_rate_m_s, max(cfg.vertical_rate_m_s, 20.0))
 
-    e_hist = np.full((n_steps, n), np.nan)
-    n_hist = np.full((n_steps, n), np.nan)
-    h_hist = np.full((n_steps, n), np.nan)
+    # the samples kept (scenario window plus margin), step by step: only the active aircraft
+    # (a dense steps x aircraft history would be mostly empty)
+    times = t_grid0 + dt * np.arange(n_steps)
+    keep_t = (times >= start_time_s - margin_s) & (times <= t_end + margin_s)
+    h_ac, h_k, h_e, h_n, h_h = [], [], [], [], []
     rows = np.arange(n)
     for k in range(n_steps):
         t = t_grid0 + k * dt
@@ -328,9 +330,13 @@ def synthetic_traffic(cfg, frame: LocalFrame, start_time_s: float, duration_s: f
             h_target = np.where(flight > 0, np.minimum(cruise, profile), h_target)
             rate = np.where(flight > 0, airport_rate, rate)
         h = np.where(active, h + np.clip(h_target - h, -rate * dt, rate * dt), h)
-        e_hist[k, active] = pos[active, 0]
-        n_hist[k, active] = pos[active, 1]
-        h_hist[k, active] = h[active]
+        if keep_t[k]:
+            act = np.flatnonzero(active)
+            h_ac.append(act.astype(np.int32))
+            h_k.append(np.full(act.size, k, np.int64))
+            h_e.append(pos[act, 0])
+            h_n.append(pos[act, 1])
+            h_h.append(h[act])
         # waypoint switching (fly-by lead), and leaving at the last waypoint
         dist = np.hypot(*(tgt - pos).T)
         last = target_wp >= n_legs - 1
@@ -349,13 +355,18 @@ def synthetic_traffic(cfg, frame: LocalFrame, start_time_s: float, duration_s: f
         if done.all():
             break
 
-    # flatten aircraft-major, keep the scenario window (plus margin)
-    times = t_grid0 + dt * np.arange(n_steps)
-    keep_t = (times >= start_time_s - margin_s) & (times <= t_end + margin_s)
-    ok = np.isfinite(e_hist) & keep_t[:, None]
-    ac, kk = np.nonzero(ok.T)
-    east, north, height = e_hist[kk, ac], n_hist[kk, ac], h_hist[kk, ac]
-    lat, lon, _ = frame.enu_to_geodetic(np.stack([east, north, np.zeros_like(east)], axis=-1))
+    # flatten aircraft-major (then time), as the samples of each aircraft must be
+    cat = (lambda parts, dtype: np.concatenate(parts) if parts else np.zeros(0, dtype))
+    ac, kk = cat(h_ac, np.int32), cat(h_k, np.int64)
+    order = np.lexsort((kk, ac))
+    ac, kk = ac[order], kk[order]
+    east, north, height = cat(h_e, float)[order], cat(h_n, float)[order], cat(h_h, float)[order]
+    del h_ac, h_k, h_e, h_n, h_h
+    lat, lon = np.empty(len(east)), np.empty(len(east))
+    for a in range(0, len(east), 500_000):       # in pieces: bounded temporaries
+        sl = slice(a, a + 500_000)
+        lat[sl], lon[sl], _ = frame.enu_to_geodetic(np.stack([east[sl], north[sl], np.zeros_like(east[sl])],
+                                                             axis=-1))
     return TrafficSamples.from_geodetic(ac, ac.astype(np.int64), times[kk], lat, lon, height,
                                         random_addresses(n, rng),
                                         [f"SIM{i:04d}" for i in range(n)])

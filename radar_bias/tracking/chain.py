@@ -305,6 +305,29 @@ def score_association(data: TrackedData) -> dict:
     return out
 
 
+def score_aircraft(data: TrackedData) -> dict:
+    """Grouping of plots under cross-radar aircraft labels against ``truth_id``.
+
+    aircraft_purity: among plots with an aircraft label (aircraft_id >= 0), the fraction
+        whose truth_id is the majority truth_id of their label (a plot of another aircraft,
+        or clutter, grouped under it counts as wrong);
+    misgrouped_plots: how many are not;
+    labels_per_aircraft: distinct labels / distinct true aircraft among labelled plots
+        (1.0 = every aircraft under one label).
+    """
+    truth = data.plots.truth_id
+    lab = data.aircraft_id >= 0
+    out = {"labelled_plots": int(lab.sum())}
+    if not lab.any():
+        return dict(out, aircraft_purity=float("nan"), misgrouped_plots=0, labels_per_aircraft=float("nan"))
+    maj = _majority(data.aircraft_id[lab], truth[lab])
+    good = (maj == truth[lab]) & (truth[lab] >= 0)
+    real = truth[lab] >= 0
+    n_true = len(np.unique(truth[lab][real])) if real.any() else 0
+    return dict(out, aircraft_purity=float(good.mean()), misgrouped_plots=int((~good).sum()),
+                labels_per_aircraft=float(len(np.unique(data.aircraft_id[lab])) / n_true) if n_true else float("nan"))
+
+
 def score_crossradar(data: TrackedData, sample_s: float = 10.0) -> dict:
     """Cross-radar pairing against truth, over overlapping aircraft-time.
 

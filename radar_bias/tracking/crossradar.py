@@ -57,8 +57,10 @@ def _track_summary(data, track_ids, inv):
     address = np.zeros(n, np.uint32)
     has = p.target_address != 0
     if has.any():
-        pairs, cnt = np.unique(np.stack([inv[has], p.target_address[has].astype(np.int64)]), axis=1,
-                               return_counts=True)
+        # (track, address) pairs as one int64 key (24-bit addresses): a 1-D unique
+        keys, cnt = np.unique((inv[has].astype(np.int64) << 32) | p.target_address[has].astype(np.int64),
+                              return_counts=True)
+        pairs = np.stack([keys >> 32, keys & 0xFFFFFFFF])
         order = np.lexsort((cnt, pairs[0]))          # last of each track = most frequent
         last = np.r_[np.flatnonzero(np.diff(pairs[0][order])), len(order) - 1]
         address[pairs[0][order][last]] = pairs[1][order][last]
