@@ -33,7 +33,8 @@ tracker:
     end_s: 60.0                   # a track silent this long is final
     period_s: 1.0                 # look for new rows this often [s, wall clock]
     min_step_s: 10.0              # ... and smooth once the data advanced this much [s, data time]
-    step_data_s: 300.0            # smooth at once, between ticks, after this much data [s, data time]
+    step_data_s: 1800.0           # smooth at once, between ticks, after this much data [s, data time]
+    segment_s: 300.0              # ... a step smooths each track in segments this long, all in one batch [s, data time]
     end_timeout_s: 30.0           # bounded wait for the association's announced messages [s, wall]
     model: adaptive
     q_horizontal: 1.0

@@ -229,6 +229,41 @@ def test_smoothing_window_publishes_every_row_once_and_matches_full_smoother(sim
     assert win.held_rows() == 0
 
 
+def test_smoothing_window_segments_a_long_step(sim):
+    """A step over much more than segment_s of data (a fast replay) smooths each track in
+    segments, all in one batch: every confirmed row still comes out exactly once, and as
+    close to the full fixed-interval smoother as steps of segment_s would be."""
+    plots = sim.plots.select(np.argsort(sim.plots.time_s, kind="stable"))
+    cfg = TrackingConfig()
+    ref = track_plots(sim.sites, plots, cfg)
+    full = smooth_tracks(ref, cfg)
+    conf = ref.track_id >= 0
+    tracks, labels = aircraft_labels(ref.track_id[conf], ref.aircraft_id[conf])
+    order = np.argsort(ref.plots.time_s, kind="stable")
+    assert np.ptp(ref.plots.time_s) > 10 * 60.0            # several segments per long track
+    win = SmoothingWindow(sim.sites, ref.frame, cfg, window_s=180.0, lag_s=30.0, end_s=60.0,
+                          segment_s=60.0)
+    win.set_aircraft(tracks, labels)
+    half = order[: len(order) // 2]
+    win.add(ref.plots.select(half), np.where(conf[half], ref.track_id[half], 10**9))
+    out = [win.step()]
+    rest = order[len(order) // 2:]
+    win.add(ref.plots.select(rest), np.where(conf[rest], ref.track_id[rest], 10**9))
+    out += [win.step(), win.step(final=True)]
+    got_t = np.concatenate([o["time_s"] for o in out])
+    got_tid = np.concatenate([o["track_id"] for o in out])
+    got_enu = np.column_stack([np.concatenate([o[k] for o in out]) for k in ("east_m", "north_m", "up_m")])
+    assert len(got_t) == len(full) and win.held_rows() == 0
+    key_got = np.lexsort((got_t, got_tid))
+    key_ref = np.lexsort((full.time_s, full.track_id))
+    np.testing.assert_array_equal(got_tid[key_got], full.track_id[key_ref])
+    np.testing.assert_array_equal(got_t[key_got], full.time_s[key_ref])
+    diff = np.linalg.norm(got_enu[key_got] - full.enu[key_ref], axis=1)
+    sigma = np.sqrt(np.trace(full.cov[key_ref], axis1=1, axis2=2))
+    assert np.median(diff / sigma) < 0.2
+    assert np.quantile(diff / sigma, 0.95) < 0.6
+
+
 def test_covariance_packing_round_trip():
     rng = np.random.default_rng(1)
     a = rng.normal(size=(5, 3, 3))

@@ -3,7 +3,8 @@
 Subscribes ``/tracks/plots`` (TrackPlots) and ``/tracks/aircraft`` (TrackAircraft,
 latched), keeps them in a ``tracking.window.SmoothingWindow`` and every ``period_s`` (wall
 clock), or as soon as the data have advanced ``step_data_s`` (a fast replay), smooths the
-confirmed tracks over their last ``window_s`` seconds and publishes the
+confirmed tracks over their last ``window_s`` seconds (a long step in segments of
+``segment_s``, all smoothed in one batch: window.SmoothingWindow) and publishes the
 rows that became final (older than ``lag_s`` before their track's newest plot, or the whole
 track once it has been silent for ``end_s``) on ``/tracks/smoothed`` (TrackSmoothed). The
 filter's noise settings are the tracking chain's (same parameter names as the association
@@ -68,9 +69,12 @@ class Tracker(Node):
             "min_step_s": declare(self, "min_step_s", 10.0, "smooth only once the data has advanced "
                                   "this much since the last step [s, data time]",
                                   value_range=(0.0, 3600.0)),
-            "step_data_s": declare(self, "step_data_s", 300.0, "smooth at once (not waiting for the "
+            "step_data_s": declare(self, "step_data_s", 1800.0, "smooth at once (not waiting for the "
                                    "timer) when the data has advanced this much [s, data time]",
                                    value_range=(1.0, 86400.0)),
+            "segment_s": declare(self, "segment_s", 300.0, "a step longer than this smooths each "
+                                 "track in segments of this much data, all in one batch [s, data time]",
+                                 value_range=(1.0, 86400.0)),
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
                                             value_range=(0.05, 3600.0)),
             "end_timeout_s": declare(self, "end_timeout_s", 30.0, "after the association's end "
@@ -122,7 +126,7 @@ class Tracker(Node):
             raise ValueError("need 0 <= lag_s < window_s")
         if v["max_rows_per_message"] < 1:
             raise ValueError("max_rows_per_message must be >= 1")
-        for k in ("period_s", "end_s", "diagnostics_period_s", "step_data_s", "end_timeout_s"):
+        for k in ("period_s", "end_s", "diagnostics_period_s", "step_data_s", "end_timeout_s", "segment_s"):
             if not (np.isfinite(v[k]) and v[k] > 0):
                 raise ValueError(f"{k} must be finite and > 0")
 
@@ -133,7 +137,7 @@ class Tracker(Node):
         self.end.timeout_s = v["end_timeout_s"]
         if self.window is not None:
             self.window.config = self.config
-            self.window.set_timing(v["window_s"], v["lag_s"], v["end_s"])
+            self.window.set_timing(v["window_s"], v["lag_s"], v["end_s"], v["segment_s"])
         if "period_s" in changed:
             self.timer.cancel()
             self.timer = self.create_timer(v["period_s"], self.step)
@@ -168,7 +172,7 @@ class Tracker(Node):
         if self.window is None:
             frame = LocalFrame(msg.frame_latitude_rad, msg.frame_longitude_rad, msg.frame_height_m)
             self.window = SmoothingWindow(self.sites, frame, self.config, self.p["window_s"],
-                                          self.p["lag_s"], self.p["end_s"])
+                                          self.p["lag_s"], self.p["end_s"], segment_s=self.p["segment_s"])
         a = convert.read_arrays(msg, convert.TRACK_PLOT_FIELDS)
         if len({len(v) for v in a.values()}) != 1:
             self.diag.count("rejected_unequal_lengths", max(len(v) for v in a.values()))

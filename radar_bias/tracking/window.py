@@ -12,6 +12,16 @@ A row published at lag L has been smoothed with L seconds of later plots; with L
 few scans that is, to within the noise, the full fixed-interval smoother (the RTS gain
 decays over the filter's correlation time), and every row is published exactly once.
 
+Segments. The smoother's cost is a loop over the longest track's rows with every track of
+the step in each numpy call, so a step over a long stretch of data (a fast replay) would
+pay per row of its longest track. A step whose ready rows span more than ``segment_s``
+cuts each track's ready rows into segments of ``segment_s`` from its first ready row;
+segment j (ready rows [a_j, b_j]) is smoothed over [min(e_j - window_s, a_j), e_j], e_j =
+min(b_j + lag_s, t_end) (the track's newest plot for its last segment), which is the rule
+of a step that ended at e_j, and all segments of all tracks go through one batch: the loop
+runs over a segment's rows, not over the step's. Each ready row is published from its own
+segment only. A step with no more than ``segment_s`` of ready rows per track is one segment
+per track, exactly the step above.
 """
 from __future__ import annotations
 
@@ -86,10 +96,10 @@ class SmoothingWindow:
     """Windowed smoothing of streamed track plots (module docstring)."""
 
     def __init__(self, sites, frame, config, window_s: float = 300.0, lag_s: float = 60.0,
-                 end_s: float = 60.0, max_wait_s: float = 7200.0):
+                 end_s: float = 60.0, max_wait_s: float = 7200.0, segment_s: float = 300.0):
         self.sites, self.frame, self.config = list(sites), frame, config
         self.max_wait_s = float(max_wait_s)
-        self.set_timing(window_s, lag_s, end_s)
+        self.set_timing(window_s, lag_s, end_s, segment_s)
         self.aircraft = AircraftMap()
         self.map_time = -np.inf            # newest plot time covered by the map
         self._pieces = []                  # (PlotTable, track_id) not yet consolidated
@@ -99,11 +109,15 @@ class SmoothingWindow:
         self.newest = -np.inf
         self.rows_published = 0
 
-    def set_timing(self, window_s, lag_s, end_s):
-        if not (np.isfinite(window_s) and window_s > 0 and 0 <= lag_s < window_s and end_s > 0):
-            raise ValueError("need window_s > 0, 0 <= lag_s < window_s and end_s > 0 "
-                             f"(got window_s={window_s}, lag_s={lag_s}, end_s={end_s})")
+    def set_timing(self, window_s, lag_s, end_s, segment_s=None):
+        segment_s = getattr(self, "segment_s", 300.0) if segment_s is None else segment_s
+        if not (np.isfinite(window_s) and window_s > 0 and 0 <= lag_s < window_s and end_s > 0
+                and segment_s > 0):
+            raise ValueError("need window_s > 0, 0 <= lag_s < window_s, end_s > 0 and segment_s > 0 "
+                             f"(got window_s={window_s}, lag_s={lag_s}, end_s={end_s}, "
+                             f"segment_s={segment_s})")
         self.window_s, self.lag_s, self.end_s = float(window_s), float(lag_s), float(end_s)
+        self.segment_s = float(segment_s)
 
     def add(self, plots: PlotTable, track_id) -> None:
         if len(plots):
@@ -141,19 +155,11 @@ class SmoothingWindow:
             until = np.where(ended, np.inf, t_end - self.lag_s)
             ready = ~self.published[rows_c] & (t <= until[inv])
             if ready.any():
-                first_ready = np.full(len(tracks), np.inf)
-                np.minimum.at(first_ready, inv[ready], t[ready])
-                start = np.minimum(t_end - self.window_s, first_ready)
-                needs = np.isfinite(first_ready)
-                use = needs[inv] & (t >= start[inv])
-                rows = rows_c[use]
-                data = TrackedData(self.sites, self.plots.select(rows), self.track_id[rows],
-                                   label[rows], self.frame)
+                rows, seg, own = self._segments(rows_c, inv, t, t_end, until, ready, len(tracks))
+                data = TrackedData(self.sites, self.plots.select(rows), seg, label[rows], self.frame)
                 sm = smooth_tracks(data, self.config)
-                src = rows[sm.plot_index]             # window row of each smoothed row
-                fresh = ready[np.searchsorted(rows_c, src)]
-                keep = np.flatnonzero(fresh)
-                src = src[keep]
+                keep = np.flatnonzero(own[sm.plot_index])   # each ready row from its own segment
+                src = rows[sm.plot_index[keep]]             # window row of each published row
                 p = self.plots
                 out = {"radar": p.radar[src], "time_s": p.time_s[src], "range_m": p.range_m[src],
                        "azimuth_rad": p.azimuth_rad[src], "altitude_m": p.altitude_m[src],
@@ -168,6 +174,46 @@ class SmoothingWindow:
                 self.rows_published += len(src)
         self._prune(final)
         return out
+
+    def _segments(self, rows_c, inv, t, t_end, until, ready, n_tracks):
+        """The smoothing problems of one step (module docstring): each track's ready rows
+        cut into segments of ``segment_s`` of data from its first ready row; segment j with
+        ready rows [a_j, b_j] ends at e_j = t_end (the track's last segment) or
+        min(b_j + lag_s, t_end) and starts at min(e_j - window_s, a_j). Returns the window
+        rows of every segment laid end to end (a row may serve several segments as
+        context), their segment ids (increasing with the track id, so the segments keep
+        the tracks' order) and whether each is a ready row of its own segment."""
+        first_ready = np.full(n_tracks, np.inf)
+        np.minimum.at(first_ready, inv[ready], t[ready])
+        k = np.zeros(len(t), np.int64)
+        k[ready] = np.floor((t[ready] - first_ready[inv[ready]]) / self.segment_s).astype(np.int64)
+        # segments = distinct (track, k) of the ready rows; tracks are unique-sorted ids
+        n_k = int(k.max()) + 1
+        sid, s_inv = np.unique(inv[ready] * n_k + k[ready], return_inverse=True)
+        s_track, s_k = sid // n_k, sid % n_k
+        a = np.full(len(sid), np.inf)
+        b = np.full(len(sid), -np.inf)
+        np.minimum.at(a, s_inv, t[ready])
+        np.maximum.at(b, s_inv, t[ready])
+        last = np.r_[s_track[1:] != s_track[:-1], True]
+        e = np.where(last, t_end[s_track], np.minimum(b + self.lag_s, t_end[s_track]))
+        start = np.minimum(e - self.window_s, a)
+        # rows of each segment's track inside [start, e]: one sorted (track, time) key
+        fin = np.isfinite(t)
+        t0 = float(np.min(t[fin]))
+        span = float(np.max(t[fin])) - t0 + 1.0
+        order = np.lexsort((t, inv))
+        order = order[fin[order]]                     # NaN times are never smoothed
+        key = inv[order] * span + (t[order] - t0)
+        # (start may lie before every row: clipped, or it would reach the previous track)
+        lo = np.searchsorted(key, s_track * span + np.maximum(start - t0, 0.0), side="left")
+        hi = np.searchsorted(key, s_track * span + (e - t0), side="right")
+        count = hi - lo
+        seg = np.repeat(np.arange(len(sid)), count)
+        pos = np.repeat(lo - np.r_[0, np.cumsum(count)[:-1]], count) + np.arange(int(count.sum()))
+        local = order[pos]                            # index into rows_c
+        own = ready[local] & (k[local] == s_k[seg])
+        return rows_c[local], seg.astype(np.int64), own
 
     def set_aircraft(self, tracks, labels, map_time_s: float = np.inf, merge: bool = False) -> None:
         """New cross-radar map; ``map_time_s`` = newest plot time the sender had processed
