@@ -16,7 +16,8 @@ gives at most one plot per radar per chunk); in each chunk:
    positions (with radar index x 1e9 as a third coordinate, so only plots of the track's
    own radar are found) (``scipy.spatial.cKDTree.query_ball_point``) finds candidate plots within a
    radius covering the gate, so the work grows with the number of tracks, not with its
-   square. For each candidate pair the track is predicted to the plot's own time and the
+   square (a sparse chunk, under ``BRUTE_FORCE_PAIRS`` track-plot pairs, takes the same
+   pairs from a dense distance matrix: building a tree costs more there). For each candidate pair the track is predicted to the plot's own time and the
    EKF innovation gives d^2 = nu' S^-1 nu; where a plot falls outside that gate, the
    prediction with process noise x ``gate_q_scale`` is tried instead (a manoeuvre gate:
    the plot is then taken, and the update made, with the wider prediction, which is how a
@@ -54,6 +55,10 @@ from scipy.spatial import cKDTree
 from radar_bias.model.types import PlotTable, RadarSite
 from radar_bias.tracking.ekf import (STATE_DIM, MultiRadarModel, adapt_q_scale, axis_noise, innovation,
                                       inv3, predict, predict_position_cov, update)
+
+
+# below this many (track, plot) candidates a chunk's pre-gate is a dense distance matrix
+BRUTE_FORCE_PAIRS = 20000
 
 
 class TrackIdSource:
@@ -433,6 +438,15 @@ class MultiRadarTracker:
         rf = radar[free_plots]
         meas_var = np.max(self.model.range_var[rf] + z[free_plots, 0] ** 2 * self.model.azimuth_var[rf])
         radius = (np.sqrt(cfg.gate_chi2 * (var_pos + meas_var)) + cfg.max_speed_mps * (t[-1] - t[0]) + 1.0)
+        if len(cand_tracks) * len(free_plots) <= BRUTE_FORCE_PAIRS:
+            # a sparse chunk: every (track, plot) distance is cheaper than building a tree;
+            # same pairs, in the tree's order (by track, then by distance)
+            d2 = ((xm[:, None, 0] - pos[free_plots, 0][None, :]) ** 2
+                  + (xm[:, None, 1] - pos[free_plots, 1][None, :]) ** 2)
+            d2[self.radar[cand_tracks][:, None] != rf[None, :]] = np.inf
+            row, col = np.nonzero(np.sqrt(d2) <= radius[:, None])
+            order = np.lexsort((d2[row, col], row))
+            return cand_tracks[row[order]], free_plots[col[order]]
         tree = cKDTree(np.column_stack([pos[free_plots, :2], rf * 1.0e9]))
         query = np.column_stack([xm, self.radar[cand_tracks] * 1.0e9])
         r_max = float(radius.max())
