@@ -43,6 +43,7 @@ estimator:
   ros__parameters:
     method: parametric            # parametric | geometric | nonparametric | least-squares | maximum-likelihood
     period_s: 30.0                # estimation period [s, wall clock]
+    period_data_s: 1800.0         # ... and (accumulate) once the rows advanced this much [s, data time]
     window_s: 3600.0              # sliding window of smoothed tracks [s, data time]
     min_rows: 200
     accumulate: true              # parametric: whole-stream sums of per-aircraft contributions (estimators/accumulate.py)

@@ -107,6 +107,8 @@ def add_parser(subparsers):
                    help="a node whose input waits without progress this long is restarted [s]")
     p.add_argument("--no-supervision", action="store_true",
                    help="stop the pipeline at the first node exit (no restart, no watchdog)")
+    p.add_argument("--association-shards", type=int, default=1, metavar="N",
+                   help="run the association as N shards by region (tracking.shards), merged by the tracker")
     p.set_defaults(func=run)
     return p
 
@@ -160,6 +162,23 @@ def node_command(name: str, params_file: str | None, overrides: dict) -> list[st
             v = str(v).lower()
         cmd += ["-p", f"{k}:={v}"]
     return cmd
+
+
+def shard_commands(params_file: str | None, count: int, extra: dict | None = None) -> dict:
+    """{node name: command} of ``count`` association shards ``association_<k>``: the
+    association's parameters of the file (its section does not apply to a renamed node),
+    ``extra`` overrides, and the shard's own."""
+    import yaml
+    section = {}
+    if params_file:
+        doc = yaml.safe_load(Path(params_file).read_text()) or {}
+        section = dict((doc.get("association") or {}).get("ros__parameters") or {})
+    out = {}
+    for k in range(count):
+        over = {**section, **(extra or {}), "shard_count": count, "shard_index": k}
+        out[f"association_{k}"] = node_command("association", params_file, over) + \
+            ["-r", f"__node:=association_{k}"]
+    return out
 
 
 class Supervisor:
@@ -282,11 +301,25 @@ def run(args) -> int:
         extra_nodes = ("asterix_out",)
     overrides["record"]["status_stages"] = [n for n in NODES_BEFORE_REPLAY + extra_nodes + (source,)
                                             if n != "record"] + (["supervisor"] if supervised else [])
+    shards = max(int(getattr(args, "association_shards", 1) or 1), 1)
+    if shards > 1:
+        overrides["tracker"]["association_shards"] = shards
+        overrides["replay"]["wait_subscribers"] = shards + 1
+        overrides["record"]["status_stages"] = [n for n in overrides["record"]["status_stages"]
+                                                if n != "association"] + [f"association_{k}" for k in range(shards)]
     if args.method:
         overrides["estimator"]["method"] = args.method
     order = NODES_BEFORE_REPLAY + extra_nodes + (source,)
-    specs = [NodeSpec(n, node_command(n, params, overrides[n]), restart=supervised and n in PROCESSING,
-                      watch=supervised and n in PROCESSING) for n in order]
+    commands = {n: node_command(n, params, overrides[n]) for n in order}
+    role = {n: n for n in order}
+    if shards > 1:          # association_0 .. association_<N-1> in the association's place
+        shard_cmds = shard_commands(params, shards, overrides["association"])
+        i = order.index("association")
+        order = order[:i] + tuple(shard_cmds) + order[i + 1:]
+        commands.update(shard_cmds)
+        role.update({n: "association" for n in shard_cmds})
+    specs = [NodeSpec(n, commands[n], restart=supervised and role[n] in PROCESSING,
+                      watch=supervised and role[n] in PROCESSING) for n in order]
     sup = ProcessSupervisor(specs, env, log_dir, policy, watchdog if supervised else None)
     print(f"pipeline: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} "
           f"ROS_AUTOMATIC_DISCOVERY_RANGE={env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, logs in {log_dir}",

@@ -135,6 +135,17 @@ class Association(Node):
         p["resend_s"] = declare(self, "resend_s", 600.0, "/tracks/plots of this much data are sent "
                                 "again to a reader that joins (a restarted tracker) [s, data time]",
                                 value_range=(0.0, 86400.0), read_only=True)
+        p["shard_count"] = declare(self, "shard_count", 1, "association shards by region (tracking.shards; "
+                                   "the tracker's association_shards merges them)", read_only=True,
+                                   value_range=(1, 64))
+        p["shard_index"] = declare(self, "shard_index", 0, "this shard's region, 0 .. shard_count - 1 "
+                                   "(strips of the common frame along east)", read_only=True,
+                                   value_range=(0, 63))
+        p["shard_overlap_m"] = declare(self, "shard_overlap_m", 30000.0, "a shard also tracks the plots "
+                                       "this far beyond its strip (border copies) [m]", read_only=True,
+                                       value_range=(0.0, 1e6))
+        if not p["shard_index"] < p["shard_count"]:
+            raise SystemExit(f"association: shard_index {p['shard_index']} >= shard_count {p['shard_count']}")
         self.p = p
         self.tracking = declare_config(self, TrackingConfig, docs=TRACKING_DOC,
                                        read_only=TRACKING_READ_ONLY)
@@ -156,8 +167,14 @@ class Association(Node):
         # a restarted tracker gets the last resend_s of track plots again (it rebuilds from them)
         self.tracks_pub = ResendingPublisher(self, TrackPlots, qos.TRACK_PLOTS_TOPIC, qos.STREAM,
                                              resend_s=p["resend_s"])
-        self.aircraft_pub = self.create_publisher(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, qos.LATCHED)
-        self.end = EndOfStream(self, "association", on_marker=self._check_end,
+        self.region = None                    # tracking.shards.ShardRegion when sharded
+        self.maps_topic = qos.TRACK_AIRCRAFT_TOPIC
+        if p["shard_count"] > 1:
+            self.maps_topic = qos.shard_aircraft_topic(p["shard_index"])
+            self.border_pub = self.create_publisher(TrackPlots, qos.TRACK_PLOTS_BORDER_TOPIC, qos.STREAM)
+            self.published = {qos.TRACK_PLOTS_TOPIC: 0, self.maps_topic: 0, qos.TRACK_PLOTS_BORDER_TOPIC: 0}
+        self.aircraft_pub = self.create_publisher(TrackAircraft, self.maps_topic, qos.LATCHED)
+        self.end = EndOfStream(self, self.get_name(), on_marker=self._check_end,
                                timeout_s=p["end_timeout_s"])
         self.stranded = 0             # batches taken by hand (ros.runtime.take_stranded)
         self.last_stranded_look = 0.0
@@ -231,6 +248,17 @@ class Association(Node):
         # a restarted association must not reuse the track ids (and aircraft labels, which
         # are track ids) of its earlier processes: the tracker and estimator still hold them
         self.chain.tracker.ids.next_id = incarnation() << 40
+        if self.p["shard_count"] > 1:
+            from radar_bias.tracking.association import TrackIdSource
+            from radar_bias.tracking.shards import ShardRegion
+            self.region = ShardRegion(self.chain.frame, sites, self.p["shard_count"], self.p["shard_index"],
+                                      self.p["shard_overlap_m"])
+            # unique across shards (k, k + N, ...) and across restarts (the incarnation above)
+            self.chain.tracker.ids = TrackIdSource(start=self.chain.tracker.ids.next_id + self.p["shard_index"],
+                                                   step=self.p["shard_count"])
+            self.get_logger().info(f"shard {self.p['shard_index']} of {self.p['shard_count']}: east "
+                                   f"[{self.region.low:.0f}, {self.region.high:.0f}) m, overlap "
+                                   f"{self.p['shard_overlap_m']:.0f} m")
         self.intake = PlotIntake(sites, silence_scans=self.p["silence_scans"])
         self.buffer = ReorderBuffer(len(sites), self.p["reorder_hold_s"])
         self.radar_ids = [s.radar_id for s in sites]
@@ -363,6 +391,9 @@ class Association(Node):
         table = self.buffer.pop(time.monotonic(), flush=flush, delayed=self.delayed())
         self.held_after_pop = self.buffer.pending
         self.pending_since = time.monotonic() if self.buffer.pending else None
+        if len(table) and self.region is not None:
+            # this shard's widened strip only (tracking.shards)
+            table = table.select(self.region.processes(self._east(table)))
         if len(table):
             before = dict(self.chain.rejected)
             self.chain.add(table)
@@ -377,13 +408,25 @@ class Association(Node):
         if not flush and self.chain._newest - self.map_data >= self.p["cross_radar_data_period_s"]:
             self.publish_aircraft()
 
+    def _east(self, plots):
+        from radar_bias.tracking.shards import plot_east
+        return plot_east(self.chain.sites, self.chain.frame, self.config, plots)
+
     def _publish_plots(self, plots, tid, enu):
+        if self.region is not None and len(plots):
+            # owned plots on /tracks/plots, the others (overlap band) as border copies
+            own = self.region.owns_or_invalid(self._east(plots))
+            self._publish_plots_on(plots.select(~own), tid[~own], enu[~own], qos.TRACK_PLOTS_BORDER_TOPIC)
+            plots, tid, enu = plots.select(own), tid[own], enu[own]
+        self._publish_plots_on(plots, tid, enu, qos.TRACK_PLOTS_TOPIC)
+
+    def _publish_plots_on(self, plots, tid, enu, topic):
         step = 1000
         for a in range(0, len(plots), step):    # bounded messages (~90 kB; large samples stall in DDS)
             sl = slice(a, a + step)
-            self.publish_tracks(plots.select(sl), tid[sl], enu[sl])
+            self.publish_tracks(plots.select(sl), tid[sl], enu[sl], topic)
 
-    def publish_tracks(self, plots, tid, enu):
+    def publish_tracks(self, plots, tid, enu, topic=qos.TRACK_PLOTS_TOPIC):
         msg = TrackPlots()
         msg.radar_ids = self.radar_ids
         convert.set_frame(msg, self.chain.frame)
@@ -393,9 +436,9 @@ class Association(Node):
             "azimuth_rad": plots.azimuth_rad, "altitude_m": plots.altitude_m,
             "target_address": plots.target_address, "track_number": plots.track_number,
             "track_id": tid, "east_m": enu[:, 0], "north_m": enu[:, 1], "up_m": enu[:, 2]})
-        self.tracks_pub.publish(msg)
-        self.published[qos.TRACK_PLOTS_TOPIC] += 1
-        self.diag.count("tracked_plots", len(plots))
+        (self.tracks_pub if topic == qos.TRACK_PLOTS_TOPIC else self.border_pub).publish(msg)
+        self.published[topic] += 1
+        self.diag.count("tracked_plots" if topic == qos.TRACK_PLOTS_TOPIC else "border_copies", len(plots))
 
     def on_cross_timer(self):
         """A map at least every cross_radar_period_s of wall clock while data advance."""
@@ -415,11 +458,11 @@ class Association(Node):
         # stamp: the newest plot (data time) the map covers
         convert.stamp_from_s(msg.header.stamp, max(self.chain._newest, 0.0))
         # sequence number: a latched depth-1 reader may skip maps, the end check needs the last
-        msg.header.frame_id = map_frame_id(self.published[qos.TRACK_AIRCRAFT_TOPIC] + 1)
+        msg.header.frame_id = map_frame_id(self.published[self.maps_topic] + 1)
         msg.track_id = convert._to_array(tracks, "q")
         msg.aircraft_id = convert._to_array(labels, "q")
         self.aircraft_pub.publish(msg)
-        self.published[qos.TRACK_AIRCRAFT_TOPIC] += 1
+        self.published[self.maps_topic] += 1
         self.cross_seconds += time.perf_counter() - t0
 
     # -- end of stream

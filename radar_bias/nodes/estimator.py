@@ -102,6 +102,10 @@ class Estimator(Node):
             "method": declare(self, "method", "parametric", "estimator: " + " | ".join(METHODS)),
             "period_s": declare(self, "period_s", 30.0, "estimation period [s, wall]",
                                 value_range=(0.05, 86400.0)),
+            "period_data_s": declare(self, "period_data_s", 1800.0, "accumulate: a period also once "
+                                     "the rows have advanced this much (a fast replay), so that the "
+                                     "rows held do not depend on the replay rate [s, data time]",
+                                     value_range=(1.0, 86400.0)),
             "window_s": declare(self, "window_s", 3600.0, "sliding window of smoothed tracks [s, data time]",
                                 value_range=(1.0, 7 * 86400.0)),
             "min_rows": declare(self, "min_rows", 200, "no estimate before this many smoothed rows",
@@ -147,6 +151,7 @@ class Estimator(Node):
         self.acc_pending = []          # rows / maps for the accumulator, taken by the worker
         self.acc_lock = threading.Lock()
         self.acc_info = {}
+        self.data_newest = self.run_data = -float("inf")   # newest row, and at the last run [s, data]
         self.sites = None
         self.before_sites = []         # TrackSmoothed that came before /radar/sites
         from radar_bias.ros.resend import SeenMessages
@@ -198,7 +203,7 @@ class Estimator(Node):
                           relinearise_sigma=v["relinearise_sigma"]).validate()
         if v["method"] not in ESTIMATORS:
             raise ValueError(f"unknown method {v['method']!r}; known: {sorted(ESTIMATORS)}")
-        for k in ("period_s", "window_s", "diagnostics_period_s", "end_timeout_s"):
+        for k in ("period_s", "window_s", "diagnostics_period_s", "end_timeout_s", "period_data_s"):
             if not (np.isfinite(v[k]) and v[k] > 0):
                 raise ValueError(f"{k} must be finite and > 0")
         if v["min_rows"] < 1:
@@ -343,6 +348,10 @@ class Estimator(Node):
             with self.acc_lock:
                 self.acc_pending.append(("rows", (list(msg.radar_ids), a["radar_index"], a)))
             self.diag.count("rows_in", n)
+            newest = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            self.data_newest = max(self.data_newest, newest)
+            if self.data_newest - self.run_data >= self.p["period_data_s"] and self.future is None:
+                self.start_run()
             return
         kept = self.window.add(list(msg.radar_ids), a["radar_index"], a)
         self.diag.count("rows_in", kept)
@@ -401,6 +410,7 @@ class Estimator(Node):
             if not final and self.diag.counters.get("rows_in", 0) < self.p["min_rows"]:
                 return False
             self.last_method = method
+            self.run_data = self.data_newest
             self.future = self.worker.submit(self._run_accumulator, final)
             return True
         if not final and len(self.window) < self.p["min_rows"]:
@@ -506,7 +516,8 @@ class Estimator(Node):
                                 [self.smoothed_sub])
         if state == "waiting":
             return
-        maps = self.end.markers.get("association", {}).get(qos.TRACK_AIRCRAFT_TOPIC, 0)
+        # the last map: the association's (or, with association shards, the tracker's merge)
+        maps = max([m.get(qos.TRACK_AIRCRAFT_TOPIC, 0) for m in self.end.markers.values()] or [0])
         if self.received[qos.TRACK_AIRCRAFT_TOPIC] < maps:
             # the last cross-radar map (latched) is still on its way: bounded like the rest
             now = time.monotonic()

@@ -85,6 +85,13 @@ class Tracker(Node):
             "resend_s": declare(self, "resend_s", 600.0, "/tracks/smoothed of this much data are sent "
                                 "again to a reader that joins (a restarted estimator) [s, data time]",
                                 value_range=(0.0, 86400.0), read_only=True),
+            "association_shards": declare(self, "association_shards", 1, "association shards to merge "
+                                          "(tracking.shards: border copies, per-shard maps; the merged "
+                                          "map is republished on /tracks/aircraft)", read_only=True,
+                                          value_range=(1, 64)),
+            "shard_overlap_m": declare(self, "shard_overlap_m", 30000.0, "the association shards' "
+                                       "overlap (their shard_overlap_m) [m]", read_only=True,
+                                       value_range=(0.0, 1e6)),
         }
         self.filter = declare_config(self, FilterParams, docs=TRACKING_DOC)
         self.config = TrackingConfig(**self.filter).validate()
@@ -112,7 +119,23 @@ class Tracker(Node):
         self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
         self.tracks_sub = self.create_subscription(TrackPlots, qos.TRACK_PLOTS_TOPIC, self.on_tracks,
                                                    qos.STREAM)
-        self.create_subscription(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, self.on_aircraft, qos.LATCHED)
+        self.merge = None                 # tracking.shards.ShardMerge with association shards
+        self.n_shards = self.p["association_shards"]
+        if self.n_shards > 1:
+            self.merge = None                       # made with the frame (first TrackPlots)
+            self.shard_stamp = {}
+            self.received[qos.TRACK_PLOTS_BORDER_TOPIC] = 0
+            self.border_sub = self.create_subscription(TrackPlots, qos.TRACK_PLOTS_BORDER_TOPIC,
+                                                       self.on_border, qos.STREAM)
+            for k in range(self.n_shards):
+                topic = qos.shard_aircraft_topic(k)
+                self.received[topic] = 0
+                self.create_subscription(TrackAircraft, topic, lambda m, k=k: self.on_shard_map(m, k),
+                                         qos.LATCHED)
+            self.map_pub = self.create_publisher(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, qos.LATCHED)
+            self.published[qos.TRACK_AIRCRAFT_TOPIC] = 0
+        else:
+            self.create_subscription(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, self.on_aircraft, qos.LATCHED)
         self.timer = self.create_timer(self.p["period_s"], self.step)
         # the end of stream is looked for more often than the smoothing period
         self.end_timer = self.create_timer(0.05, self._check_end)
@@ -158,6 +181,7 @@ class Tracker(Node):
             self.on_tracks(m, counted=True)
         self.waiting = []
 
+
     def on_tracks(self, msg, counted=False):
         if self.cpu_at_first is None:           # CPU of the stream, start-up excluded
             self.cpu_at_first = time.process_time()
@@ -173,6 +197,16 @@ class Tracker(Node):
             frame = LocalFrame(msg.frame_latitude_rad, msg.frame_longitude_rad, msg.frame_height_m)
             self.window = SmoothingWindow(self.sites, frame, self.config, self.p["window_s"],
                                           self.p["lag_s"], self.p["end_s"], segment_s=self.p["segment_s"])
+            if self.n_shards > 1:
+                from radar_bias.tracking.shards import ShardMerge, strip_edges
+                self.merge = ShardMerge(self.n_shards, strip_edges(frame, self.sites, self.n_shards),
+                                        self.p["shard_overlap_m"])
+                for k, m in getattr(self, "early_maps", {}).items():
+                    self.on_shard_map(m, k)
+                for m in getattr(self, "waiting_border", []):
+                    self.received[qos.TRACK_PLOTS_BORDER_TOPIC] -= 1
+                    self.on_border(m)
+                self.waiting_border = []
         a = convert.read_arrays(msg, convert.TRACK_PLOT_FIELDS)
         if len({len(v) for v in a.values()}) != 1:
             self.diag.count("rejected_unequal_lengths", max(len(v) for v in a.values()))
@@ -190,6 +224,10 @@ class Tracker(Node):
                                       target_address=a["target_address"][good],
                                       track_number=a["track_number"][good])
         self.window.add(plots, a["track_id"][good])
+        if self.merge is not None:
+            from radar_bias.tracking.shards import plot_east, plot_keys
+            self.merge.add_owned(plot_keys(plots.radar, plots.time_s, plots.range_m), a["track_id"][good],
+                                 plot_east(self.sites, self.window.frame, self.config, plots))
         self.diag.count("plots_in", len(plots))
         # a fast replay moves minutes of data per timer tick: keep up with the data, so that
         # little is left for the final step
@@ -215,10 +253,60 @@ class Tracker(Node):
         self.aircraft = (tracks.copy(), labels.copy(),
                          msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
 
+    # -- association shards (tracking.shards)
+    def on_border(self, msg):
+        """Border copies of a shard: the plot keys name the owner's track (ShardMerge)."""
+        from radar_bias.tracking.shards import plot_keys
+        self.received[qos.TRACK_PLOTS_BORDER_TOPIC] += 1
+        if self.sites is None or self.merge is None:
+            self.waiting_border = getattr(self, "waiting_border", []) + [msg]
+            return
+        a = convert.read_arrays(msg, convert.TRACK_PLOT_FIELDS)
+        if len({len(v) for v in a.values()}) != 1:
+            self.diag.count("rejected_unequal_lengths", max(len(v) for v in a.values()))
+            return
+        lut = np.array([self.index.get(r, -1) for r in msg.radar_ids] or [-1])
+        radar = lut[np.minimum(a["radar_index"].astype(np.int64), len(lut) - 1)]
+        self.merge.add_border(plot_keys(radar, a["time_s"], a["range_m"]), a["track_id"])
+        self.diag.count("border_copies", len(radar))
+
+    def on_shard_map(self, msg, shard):
+        tracks = np.frombuffer(msg.track_id, np.int64) if len(msg.track_id) else np.zeros(0, np.int64)
+        labels = np.frombuffer(msg.aircraft_id, np.int64) if len(msg.aircraft_id) else np.zeros(0, np.int64)
+        if len(tracks) != len(labels):
+            self.diag.count("rejected_aircraft_maps")
+            return
+        topic = qos.shard_aircraft_topic(shard)
+        self.received[topic] = max(self.received[topic], map_sequence(msg))
+        if self.merge is None:                      # before the first TrackPlots: the latest only
+            self.early_maps = {**getattr(self, "early_maps", {}), shard: msg}
+            return
+        self.merge.set_map(shard, tracks.copy(), labels.copy())
+        self.shard_stamp[shard] = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self._merged_map()
+
+    def _merged_map(self):
+        """The shards' maps merged (track identities across borders united), kept for the
+        next step and republished on /tracks/aircraft for the estimator."""
+        tracks, labels = self.merge.aircraft_map()
+        # rows of tracks still unknown to a map this recent never confirmed: the oldest shard's
+        stamp = min(self.shard_stamp.values()) if len(self.shard_stamp) == self.n_shards else 0.0
+        self.aircraft = (tracks, labels, stamp)
+        msg = TrackAircraft()
+        convert.stamp_from_s(msg.header.stamp, max(stamp, 0.0))
+        msg.header.frame_id = f"aircraft_map/{self.published[qos.TRACK_AIRCRAFT_TOPIC] + 1}"
+        msg.track_id = convert._to_array(tracks, "q")
+        msg.aircraft_id = convert._to_array(labels, "q")
+        self.map_pub.publish(msg)
+        self.published[qos.TRACK_AIRCRAFT_TOPIC] += 1
+
     def step(self, final=False):
         if self.window is None:
             self._check_end()
             return
+        if self.merge is not None:
+            # one track id per track across the shards' borders (ids learnt so far)
+            self.window.rename_tracks(self.merge.canonical)
         if getattr(self, "aircraft", None) is not None:
             self.window.set_aircraft(*self.aircraft, merge=self.map_incarnation > 0)
             self.aircraft = None
@@ -243,14 +331,33 @@ class Tracker(Node):
             self.pub.publish(msg)
             self.published[qos.TRACK_SMOOTHED_TOPIC] += 1
         self.diag.count("rows_out", n)
+        if self.merge is not None:
+            # identities and plot keys only while a row or a shard's map still names them
+            self.merge.forget_before(self.window.newest - self.window.max_wait_s)
+            in_use = [self.window.track_id] + [m[0] for m in self.merge.maps.values()] + \
+                [m[1] for m in self.merge.maps.values()]
+            self.merge.forget_tracks(np.concatenate(in_use))
         if not final:
             self._check_end()
 
     def _check_end(self):
         if self.end.sent:
             return
-        if self.end.settle("association", self.received, subscriptions=[self.tracks_sub]) != "waiting":
+        subs = [self.tracks_sub]
+        if self.n_shards > 1:
+            # the shards' markers summed into one (each counts its own messages)
+            names = [f"association_{k}" for k in range(self.n_shards)]
+            if "association" not in self.end.markers and all(n in self.end.markers for n in names):
+                total = {}
+                for n in names:
+                    for t, c in self.end.markers[n].items():
+                        total[t] = total.get(t, 0) + int(c)
+                self.end.markers["association"] = total
+            subs.append(self.border_sub)
+        if self.end.settle("association", self.received, subscriptions=subs) != "waiting":
             if self.window is not None:
+                if self.merge is not None:
+                    self._merged_map()
                 self.step(final=True)
             self.end.send(dict(self.published), cpu_s=time.process_time(),
                           stream_cpu_s=time.process_time() - (self.cpu_at_first or 0.0), smooth_s=self.smooth_seconds)

@@ -36,6 +36,13 @@ END_MARKERS = QoSProfile(depth=20, history=HistoryPolicy.KEEP_LAST,
 TRACK_PLOTS_TOPIC = "/tracks/plots"
 TRACK_AIRCRAFT_TOPIC = "/tracks/aircraft"
 TRACK_SMOOTHED_TOPIC = "/tracks/smoothed"
+# association shards (tracking.shards): plots a shard tracked but does not own, and its maps
+TRACK_PLOTS_BORDER_TOPIC = "/tracks/plots_border"
+
+
+def shard_aircraft_topic(index: int) -> str:
+    return f"/tracks/aircraft_shard{int(index)}"
+
 ESTIMATES_TOPIC = "/bias/estimates"
 SITES_TOPIC = "/radar/sites"
 END_TOPIC = "/pipeline/end"

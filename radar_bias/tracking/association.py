@@ -62,14 +62,15 @@ BRUTE_FORCE_PAIRS = 20000
 
 
 class TrackIdSource:
-    """Globally unique track ids across the radars of one chain."""
+    """Globally unique track ids across the radars of one chain: start, start + step, ...
+    (shard k of N association shards takes start k, step N: unique across the shards)."""
 
-    def __init__(self):
-        self.next_id = 0
+    def __init__(self, start: int = 0, step: int = 1):
+        self.next_id, self.step = int(start), int(step)
 
     def take(self, n: int) -> np.ndarray:
-        ids = np.arange(self.next_id, self.next_id + n, dtype=np.int64)
-        self.next_id += n
+        ids = self.next_id + self.step * np.arange(n, dtype=np.int64)
+        self.next_id += self.step * n
         return ids
 
 

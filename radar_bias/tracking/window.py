@@ -133,6 +133,12 @@ class SmoothingWindow:
             self.published = np.concatenate([self.published] + [np.zeros(len(p[0]), bool) for p in self._pieces])
             self._pieces = []
 
+    def rename_tracks(self, canonical) -> None:
+        """Apply ``canonical`` (track ids -> ids) to every held row: association shards'
+        track identities across borders (tracking.shards.ShardMerge.canonical)."""
+        self._consolidate()
+        self.track_id = canonical(self.track_id)
+
     def held_rows(self) -> int:
         return len(self.plots) + sum(len(p[0]) for p in self._pieces)
 
