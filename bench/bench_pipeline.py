@@ -32,6 +32,7 @@ import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -115,22 +116,28 @@ def plot_counts(bag):
 def run_stage(bag, nodes, sink_topics, sink_expect, end_stages, workdir, name, replay_extra=None,
               sink_stamps=False, timeout=180.0):
     """Start ``nodes`` + the sink + the replay; wait for the sink; stop everything."""
-    from radar_bias.commands.pipeline import Supervisor, node_command, pipeline_env
+    from radar_bias.commands.pipeline import Supervisor, node_command, pipeline_env, shard_commands
     env = pipeline_env({k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"})
     logs = Path(workdir) / f"{name}.logs"
     logs.mkdir()
     sup = Supervisor(env, logs)
     out = Path(workdir) / f"{name}.json"
     params = str(ROOT / "config" / "pipeline.yaml")
+    shards = [n for n in nodes if n.startswith("association_")]
+    peak = PeakMemory(sup.procs, [n for n in nodes])
     try:
         for n, over in nodes.items():
-            sup.start(n, node_command(n, params, over))
+            if n in shards:
+                sup.start(n, shard_commands(params, len(shards))[n])
+            else:
+                sup.start(n, node_command(n, params, over))
+        peak.start()
         sup.start("sink", [sys.executable, str(Path(__file__).resolve()), "sink", "--topics", *sink_topics,
                            "--expect", *map(str, sink_expect), "--end-stages", *end_stages,
                            "--out", str(out), "--timeout", str(timeout)] + (["--stamps"] if sink_stamps else []))
         topics = ["/radar/sites"] + [t for t in sink_topics if t.endswith("/plots")]
         replay = {"bag": str(bag), "rate": 0.0, "topics": sorted(set(topics) | set(replay_topics(bag))),
-                  "wait_subscribers": len([n for n in nodes if n in ("association", "corrector")])
+                  "wait_subscribers": len([n for n in nodes if n in ("association", "corrector") or n in shards])
                   + int(any(t.endswith("/plots") for t in sink_topics)),
                   "exit_when_done": False, **(replay_extra or {})}
         if "wait_topics" not in replay:
@@ -146,8 +153,33 @@ def run_stage(bag, nodes, sink_topics, sink_expect, end_stages, workdir, name, r
                 raise RuntimeError(f"{name}: timeout")
             time.sleep(0.1)
     finally:
+        peak.stop.set()
         sup.stop()
-    return json.loads(out.read_text())
+    doc = json.loads(out.read_text())
+    doc["peak_rss_mb"] = dict(peak.hwm)
+    return doc
+
+
+class PeakMemory(threading.Thread):
+    """Peak resident memory (VmHWM) of each node process, read while it runs."""
+
+    def __init__(self, procs, names):
+        super().__init__(daemon=True)
+        self.procs, self.names, self.hwm, self.stop = procs, names, {}, threading.Event()
+
+    def run(self):
+        while not self.stop.is_set():
+            for n in self.names:
+                p = self.procs.get(n)
+                if p is None or p.poll() is not None:
+                    continue
+                try:
+                    for line in Path(f"/proc/{p.pid}/status").read_text().splitlines():
+                        if line.startswith("VmHWM"):
+                            self.hwm[n] = max(self.hwm.get(n, 0.0), int(line.split()[1]) / 1024.0)
+                except OSError:
+                    pass
+            self.stop.wait(0.25)
 
 
 def replay_topics(bag):
@@ -166,6 +198,8 @@ def main():
     ap.add_argument("--latency-seconds", type=float, default=600.0)
     ap.add_argument("--skip-agreement", action="store_true")
     ap.add_argument("--method", default="least-squares")
+    ap.add_argument("--association-shards", type=int, default=1,
+                    help="throughput stage: the association as N shards (tracking/shards.py)")
     ap.add_argument("--stages", default="transport,throughput,latency,agreement",
                     help="comma-separated subset of transport,throughput,latency,agreement")
     args = ap.parse_args()
@@ -197,7 +231,7 @@ def main():
     radar_ids = [t.split("/")[2] for t in topics]
     if "throughput" in stages:
         result["throughput"] = throughput(bag, work, topics, corrected, radar_ids, msgs, n_plots,
-                                          result["transport"]["plots_per_s"])
+                                          result["transport"]["plots_per_s"], args.association_shards)
     if "latency" in stages:
         result["corrector_latency_ms"] = latency(bag, work, topics, corrected, radar_ids, args)
     if "agreement" in stages:
@@ -206,11 +240,21 @@ def main():
     print(json.dumps(result, indent=1))
 
 
-def throughput(bag, work, topics, corrected, radar_ids, msgs, n_plots, transport_plots_per_s):
-    """Replay as fast as possible through association -> tracker and corrector."""
-    nodes = {"association": {}, "tracker": {}, "corrector": {"radar_ids": radar_ids}}
-    thr = run_stage(bag, nodes, corrected, [msgs[t] for t in topics], ["association", "tracker", "corrector"],
+def throughput(bag, work, topics, corrected, radar_ids, msgs, n_plots, transport_plots_per_s, shards=1):
+    """Replay as fast as possible through association (or its shards) -> tracker and corrector."""
+    assoc = ["association"] if shards <= 1 else [f"association_{k}" for k in range(shards)]
+    nodes = {**{a: {} for a in assoc}, "tracker": {} if shards <= 1 else {"association_shards": shards},
+             "corrector": {"radar_ids": radar_ids}}
+    thr = run_stage(bag, nodes, corrected, [msgs[t] for t in topics], assoc + ["tracker", "corrector"],
                     work, "throughput")
+    if shards > 1:      # the shards as one stage: the last marker, their CPU summed
+        marks = [thr["markers"][a] for a in assoc if a in thr["markers"]]
+        if len(marks) == len(assoc):
+            last = max(m[0] for m in marks)
+            summed = {k: sum(m[1].get(k) or 0.0 for m in marks)
+                      for k in ("cpu_s", "stream_cpu_s", "chain_s", "cross_radar_s")}
+            thr["markers"]["association"] = (last, {**marks[0][1], **summed})
+            thr["shard_stream_cpu_s"] = [m[1].get("stream_cpu_s") for m in marks]
     t_first = min(min(thr["t"][t]) for t in corrected if thr["t"][t])
     t_corr_last = max(max(thr["t"][t]) for t in corrected if thr["t"][t])
     t_tracker = thr["markers"]["tracker"][0] if "tracker" in thr["markers"] else float("nan")
@@ -241,6 +285,11 @@ def throughput(bag, work, topics, corrected, radar_ids, msgs, n_plots, transport
         "association_chain_s": thr["markers"].get("association", [0, {}])[1].get("chain_s"),
         "association_cross_radar_s": thr["markers"].get("association", [0, {}])[1].get("cross_radar_s"),
         "tracker_smooth_s": thr["markers"].get("tracker", [0, {}])[1].get("smooth_s"),
+        "association_shards": shards,
+        "shard_stream_cpu_s": thr.get("shard_stream_cpu_s"),
+        # peak RSS (VmHWM) of every node process, and their sum
+        "peak_rss_mb": {k: round(v, 1) for k, v in thr.get("peak_rss_mb", {}).items()},
+        "summed_peak_rss_mb": round(sum(thr.get("peak_rss_mb", {}).values()), 1),
     }
 
 

@@ -2,7 +2,7 @@
 
     ros2 launch radar_bias pipeline.launch.py bag:=/path/to/bag out:=/path/to/record \\
         radar_ids:="[A, B, C_PSR]" rate:=1.0 params:=/path/to/pipeline.yaml \\
-        attempts:=5 window:=120.0 respawn_delay:=0.5 silence:=60.0 stall:=120.0
+        attempts:=5 window:=120.0 respawn_delay:=0.5 silence:=60.0 stall:=120.0 [association_shards:=2]
 
 With ``asterix_in:=GROUP:PORT sites:=SITES.yaml`` the live ASTERIX feed replaces the bag
 (give ``bag:=""``), and ``asterix_out:=GROUP:PORT`` sends the corrected plots as CAT048.
@@ -56,6 +56,8 @@ def generate_launch_description():
         DeclareLaunchArgument("respawn_delay", default_value="0.5", description="seconds before a respawn"),
         DeclareLaunchArgument("silence", default_value="60.0", description="watchdog: no heartbeat [s]"),
         DeclareLaunchArgument("stall", default_value="120.0", description="watchdog: input waits, no progress [s]"),
+        DeclareLaunchArgument("association_shards", default_value="1",
+                              description="association shards by region (tracking/shards.py)"),
     ]
     # 50 ms reliable-writer heartbeats (see config/fastdds.xml), unless the caller set a profile
     profile = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", os.path.join(share, "config", "fastdds.xml"))
@@ -85,18 +87,21 @@ def _nodes(context):
     topics = ["/bias/estimates", *corrected, "/diagnostics"]
     state = {"state_file": out + ".estimator-state.json"}
 
-    def node(name, extra=None, respawn=False):
-        return Node(package="radar_bias", executable=name, name=name, output="screen",
+    shards = int(LaunchConfiguration("association_shards").perform(context))
+    names = [f"association_{k}" for k in range(shards)] if shards > 1 else ["association"]
+
+    def node(name, extra=None, respawn=False, executable=None):
+        return Node(package="radar_bias", executable=executable or name, name=name, output="screen",
                     parameters=[params] + ([extra] if extra else []),
                     respawn=respawn, respawn_delay=delay if respawn else 0.0)
 
     record = node("record", {"output": out, "topics": topics, "end_stages": ["estimator", "corrector"],
-                             "status_stages": ["estimator", "tracker", "association", "corrector", "replay"]})
+                             "status_stages": ["estimator", "tracker", *names, "corrector", "replay"]})
     replay = node("replay", {"bag": LaunchConfiguration("bag").perform(context),
                              "rate": float(LaunchConfiguration("rate").perform(context)),
-                             "wait_subscribers": 2, "exit_when_done": False,
+                             "wait_subscribers": shards + 1, "exit_when_done": False,
                              "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"]})
-    watchdog = node("watchdog", {"nodes": list(PROCESSING),
+    watchdog = node("watchdog", {"nodes": [n for n in PROCESSING if n != "association"] + names,
                                  "silence_s": float(LaunchConfiguration("silence").perform(context)),
                                  "stall_s": float(LaunchConfiguration("stall").perform(context))})
     stop = RegisterEventHandler(OnProcessExit(target_action=record, on_exit=[EmitEvent(event=Shutdown())]))
@@ -104,15 +109,25 @@ def _nodes(context):
     ast_in, ast_out = (LaunchConfiguration(n).perform(context) for n in ("asterix_in", "asterix_out"))
     source = {"source_stage": "asterix_in"} if ast_in else {}
     processing = {"estimator": node("estimator", state, respawn=True),
-                  "tracker": node("tracker", respawn=True),
-                  "association": node("association", source or None, respawn=True),
+                  "tracker": node("tracker", {"association_shards": shards} if shards > 1 else None,
+                                  respawn=True),
                   "corrector": node("corrector", {"radar_ids": ids, **state, **source}, respawn=True)}
+    if shards > 1:
+        # shard k is node association_k: the file's association section, plus its shard
+        with open(params) as fh:
+            section = ((yaml.safe_load(fh) or {}).get("association") or {}).get("ros__parameters") or {}
+        for k, n in enumerate(names):
+            processing[n] = node(n, {**section, **source, "shard_count": shards, "shard_index": k},
+                                 respawn=True, executable="association")
+    else:
+        processing["association"] = node("association", source or None, respawn=True)
     actions = [record, *processing.values(), watchdog]
     if ast_in:
         group, port = ast_in.rsplit(":", 1)
         actions.append(node("asterix_in", {"group": group, "port": int(port), "interface": iface,
                                            "sites_file": LaunchConfiguration("sites").perform(context),
-                                           "wait_subscribers": 2, "wait_sites_subscribers": 4 + bool(ast_out),
+                                           "wait_subscribers": shards + 1,
+                                           "wait_sites_subscribers": 4 + bool(ast_out),
                                            "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"]}))
     else:
         actions.append(replay)
