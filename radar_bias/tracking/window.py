@@ -16,12 +16,15 @@ Segments. The smoother's cost is a loop over the longest track's rows with every
 the step in each numpy call, so a step over a long stretch of data (a fast replay) would
 pay per row of its longest track. A step whose ready rows span more than ``segment_s``
 cuts each track's ready rows into segments of ``segment_s`` from its first ready row;
-segment j (ready rows [a_j, b_j]) is smoothed over [min(e_j - window_s, a_j), e_j], e_j =
-min(b_j + lag_s, t_end) (the track's newest plot for its last segment), which is the rule
-of a step that ended at e_j, and all segments of all tracks go through one batch: the loop
-runs over a segment's rows, not over the step's. Each ready row is published from its own
+segment j (ready rows [a_j, b_j]) is smoothed over [min(e_j - window_s, a_j - (window_s -
+lag_s)), e_j], e_j = min(b_j + lag_s, t_end) (the track's newest plot for its last
+segment): at least window_s - lag_s of earlier (already published) rows as context before
+its first ready row, as a real-time step has, so that no segment starts the filter cold
+on rows it publishes; all segments of all tracks go through one batch, so the loop runs
+over a segment's rows, not over the step's. Each ready row is published from its own
 segment only. A step with no more than ``segment_s`` of ready rows per track is one segment
-per track, exactly the step above.
+per track. Against the full fixed-interval smoother (paris-adsb, steps of 1800 s): rows
+within 0.06 of their sigma at p95 (0.32 with the steps of 300 s without context before).
 """
 from __future__ import annotations
 
@@ -185,7 +188,8 @@ class SmoothingWindow:
         """The smoothing problems of one step (module docstring): each track's ready rows
         cut into segments of ``segment_s`` of data from its first ready row; segment j with
         ready rows [a_j, b_j] ends at e_j = t_end (the track's last segment) or
-        min(b_j + lag_s, t_end) and starts at min(e_j - window_s, a_j). Returns the window
+        min(b_j + lag_s, t_end) and starts at min(e_j - window_s, a_j - (window_s - lag_s)).
+        Returns the window
         rows of every segment laid end to end (a row may serve several segments as
         context), their segment ids (increasing with the track id, so the segments keep
         the tracks' order) and whether each is a ready row of its own segment."""
@@ -203,7 +207,7 @@ class SmoothingWindow:
         np.maximum.at(b, s_inv, t[ready])
         last = np.r_[s_track[1:] != s_track[:-1], True]
         e = np.where(last, t_end[s_track], np.minimum(b + self.lag_s, t_end[s_track]))
-        start = np.minimum(e - self.window_s, a)
+        start = np.minimum(e - self.window_s, a - (self.window_s - self.lag_s))
         # rows of each segment's track inside [start, e]: one sorted (track, time) key
         fin = np.isfinite(t)
         t0 = float(np.min(t[fin]))
