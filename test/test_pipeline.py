@@ -220,3 +220,20 @@ def test_pipeline_counts_faults_and_survives_a_silent_radar(small_bag, offline, 
     corr = last_status(out, "corrector")
     assert int(corr["rejected_unequal_lengths"]) == expect["unequal_lengths"]
     assert int(corr["rejected_nonfinite_range"]) == 1
+
+
+def test_pipeline_with_two_association_shards_equals_one(small_bag, offline, tmp_path):
+    """``--association-shards 2``: the tracker merges two regional shards; the stream is
+    whole (exit 0, every corrected batch recorded) and the final estimate is the offline
+    one within 0.25 CRLB sigma (the one-shard bound of the test above is 0.1; two shards
+    group 0 plots differently on small.yaml offline, test_shards, but smooth their
+    tracks from other steps)."""
+    out = tmp_path / "rec2"
+    code, text = run_pipeline(small_bag, out, "--association-shards", "2")
+    assert code == 0, text
+    estimates, _ = final_estimates(out)
+    sigma = crlb_sigma(offline)
+    for e in offline["estimates"]:
+        live = estimates[e["radar_id"]]
+        for p in BIAS_PARAMETERS:
+            assert abs(getattr(live, p) - e[p]) < 0.25 * sigma[e["radar_id"]][p], (e["radar_id"], p)

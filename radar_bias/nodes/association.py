@@ -170,6 +170,8 @@ class Association(Node):
         self.region = None                    # tracking.shards.ShardRegion when sharded
         self.maps_topic = qos.TRACK_AIRCRAFT_TOPIC
         if p["shard_count"] > 1:
+            # message ids (incarnation, sequence) must not collide between the shards' streams
+            self.tracks_pub.incarnation = (self.tracks_pub.incarnation << 8) | p["shard_index"]
             self.maps_topic = qos.shard_aircraft_topic(p["shard_index"])
             self.border_pub = self.create_publisher(TrackPlots, qos.TRACK_PLOTS_BORDER_TOPIC, qos.STREAM)
             self.published = {qos.TRACK_PLOTS_TOPIC: 0, self.maps_topic: 0, qos.TRACK_PLOTS_BORDER_TOPIC: 0}
