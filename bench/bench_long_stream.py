@@ -48,7 +48,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-NODES = ("association", "tracker", "estimator", "corrector")
+NODES = ("association", "tracker", "estimator", "corrector") + tuple(f"association_{k}" for k in range(8))
 _STAMP = struct.Struct("<iI")       # std_msgs/Header stamp, right after the CDR encapsulation
 
 
@@ -137,11 +137,18 @@ class Sampler(threading.Thread):
             self.stop.wait(1.0)
 
 
-def bag_plots(bag) -> int:
+def bag_plots(bag, duration_s: float = 0.0) -> int:
+    """Plots of the bag (of its first ``duration_s`` seconds, as the replay plays them)."""
     from radar_bias.io.bag import iter_raw
     from radar_bias.io.cdr import PlotBatchView
-    return int(sum(PlotBatchView(raw).lengths["time_s"] for topic, _, _, raw in iter_raw(bag)
-                   if topic.startswith("/radar/") and topic.endswith("/plots")))
+    n, t0 = 0, None
+    for topic, _, stamp_ns, raw in iter_raw(bag):
+        t0 = stamp_ns if t0 is None else t0
+        if duration_s > 0 and (stamp_ns - t0) * 1e-9 > duration_s:
+            break
+        if topic.startswith("/radar/") and topic.endswith("/plots"):
+            n += PlotBatchView(raw).lengths["time_s"]
+    return int(n)
 
 
 def per_hour(values_t, values, hours_of, n_hours, reduce):
@@ -164,8 +171,12 @@ def main():
     ap.add_argument("--rate", type=float, default=0.0)
     ap.add_argument("--timeout", type=float, default=7200.0)
     ap.add_argument("--keep", action="store_true", help="keep the work directory")
+    ap.add_argument("--duration-s", type=float, default=0.0,
+                    help="replay only the first seconds of the bag (0 = all)")
+    ap.add_argument("--association-shards", type=int, default=1)
     args = ap.parse_args()
-    from radar_bias.commands.pipeline import Supervisor, bag_radar_ids, node_command, pipeline_env
+    from radar_bias.commands.pipeline import (Supervisor, bag_radar_ids, node_command, pipeline_env,
+                                              shard_commands)
 
     work = Path(tempfile.mkdtemp(prefix="bench_long_"))
     result = {"hours": args.hours, "rate": args.rate}
@@ -191,14 +202,20 @@ def main():
     sink_out = work / "sink.json"
     sampler = Sampler(sup.procs)
     try:
-        sup.start("association", node_command("association", params, {}))
-        sup.start("tracker", node_command("tracker", params, {}))
+        shards = max(args.association_shards, 1)
+        if shards > 1:
+            for name, cmd in shard_commands(params, shards).items():
+                sup.start(name, cmd)
+        else:
+            sup.start("association", node_command("association", params, {}))
+        sup.start("tracker", node_command("tracker", params, {"association_shards": shards} if shards > 1 else {}))
         sup.start("estimator", node_command("estimator", params, {}))
         sup.start("corrector", node_command("corrector", params, {"radar_ids": radar_ids}))
         sup.start("sink", [sys.executable, str(Path(__file__).resolve()), "sink", "--radar", radar_ids[0],
                            "--out", str(sink_out), "--timeout", str(args.timeout)])
         sup.start("replay", node_command("replay", params, {
-            "bag": str(bag), "rate": args.rate, "wait_subscribers": 3, "exit_when_done": False,
+            "bag": str(bag), "rate": args.rate, "wait_subscribers": 2 + shards, "exit_when_done": False,
+            "duration_s": args.duration_s,
             "topics": ["/radar/sites"] + [f"/radar/{r}/plots" for r in radar_ids],
             "wait_topics": [f"/radar/{radar_ids[0]}/plots_corrected", "/tracks/smoothed", "/bias/estimates"]}))
         sampler.start()
@@ -270,7 +287,8 @@ def main():
         "estimates": per_hour(est[:, 0], est[:, 1], hours_of, n_hours, len) if len(est) else [],
         "end_markers": {k: v[1] for k, v in sink["markers"].items()},
     })
-    n_plots = bag_plots(bag)
+    n_plots = bag_plots(bag, args.duration_s)
+    result["association_shards"] = shards
     result["plots"] = n_plots
     # first raw batch of the first radar to the estimator's end marker
     if "estimator" in sink["markers"]:
