@@ -100,3 +100,23 @@ def test_jacobian_matches_finite_differences():
         rm, am, _ = geo.ecef_to_polar(p - d)
         assert np.allclose(jac[:, 0, k], (rp - rm) / (2 * step), atol=1e-8)
         assert np.allclose(jac[:, 1, k], g.wrap_angle(ap - am) / (2 * step), atol=1e-12)
+
+
+def test_site_set_solves_plots_of_several_sites_as_each_site_does():
+    """SiteSet.plot_to_ecef (every plot with its own antenna, one solve) equals
+    SiteGeometry.plot_to_ecef per site, unreachable heights (NaN) included."""
+    rng = np.random.default_rng(3)
+    n = 3000
+    site = rng.integers(0, len(SITES), n)
+    r = rng.uniform(500.0, 400e3, n)
+    az = rng.uniform(0.0, 2 * np.pi, n)
+    h = rng.uniform(0.0, 15000.0, n)
+    r[:5], h[:5] = 1000.0, 12000.0                      # out of reach: NaN
+    lat, lon, hs = (np.array([s[k] for s in SITES]) for k in range(3))
+    got = g.SiteSet(lat, lon, hs).plot_to_ecef(site, r, az, h)
+    for i, s in enumerate(SITES):
+        rows = site == i
+        ref = g.SiteGeometry(*s).plot_to_ecef(r[rows], az[rows], h[rows])
+        assert np.array_equal(np.isnan(got[rows]), np.isnan(ref))
+        assert np.nanmax(np.abs(got[rows] - ref)) < 1e-6
+    assert np.all(np.isnan(got[:5]))

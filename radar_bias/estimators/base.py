@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from radar_bias.model.geodesy import (LocalFrame, ecef_to_geodetic, geodetic_to_ecef,
+from radar_bias.model.geodesy import (LocalFrame, SiteSet, ecef_to_geodetic, geodetic_to_ecef,
                                      polar_jacobian, wrap_angle, TWO_PI)
 from radar_bias.model.types import BIAS_PARAMETERS, PlotTable, RadarBias, RadarSite
 
@@ -287,15 +287,35 @@ def plots_to_enu(sites: list[RadarSite], plots: PlotTable, frame: LocalFrame,
     h = np.asarray(plots.altitude_m, dtype=float).copy()
     fill = np.broadcast_to(np.zeros(1) if height_m is None else np.asarray(height_m, float), (n,))
     h = np.where(np.isfinite(h), h, fill)
+    radar = plots.radar.astype(np.int64)
+    rng = (plots.range_m - b[radar, 0]) / (1.0 + b[radar, 1])
+    az = np.mod(plots.azimuth_rad - b[radar, 2], TWO_PI)
+    present = np.unique(radar)
+    if n < 2000 * len(present):
+        # few plots (one aircraft): every radar's plots in one solve (SiteSet, each plot
+        # with its own antenna), not one small solve per radar
+        ecef = site_set(sites).plot_to_ecef(radar, rng, az, h)
+        return frame.ecef_to_enu(ecef).reshape(n, 3), plots.time_s - b[radar, 3]
     out = np.full((n, 3), np.nan)
-    for i in np.unique(plots.radar):
-        rows = np.flatnonzero(plots.radar == i)
-        dr, g, da = b[i, 0], b[i, 1], b[i, 2]
-        rng = (plots.range_m[rows] - dr) / (1.0 + g)
-        az = np.mod(plots.azimuth_rad[rows] - da, TWO_PI)
-        ecef = sites[i].geometry().plot_to_ecef(rng, az, h[rows])
-        out[rows] = frame.ecef_to_enu(ecef)
-    return out, plots.time_s - b[plots.radar, 3]
+    for i in present:                 # many plots: per radar, with its own frame's products
+        rows = np.flatnonzero(radar == i)
+        out[rows] = frame.ecef_to_enu(sites[i].geometry().plot_to_ecef(rng[rows], az[rows], h[rows]))
+    return out, plots.time_s - b[radar, 3]
+
+
+_SITE_SETS = {}
+
+
+def site_set(sites) -> SiteSet:
+    """``SiteSet`` of a list of sites (cached by their positions: built per estimator call
+    otherwise, for every aircraft)."""
+    key = tuple((s.latitude_deg, s.longitude_deg, s.height_m) for s in sites)
+    got = _SITE_SETS.get(key)
+    if got is None:
+        if len(_SITE_SETS) > 64:
+            _SITE_SETS.clear()
+        got = _SITE_SETS[key] = SiteSet.of(sites)
+    return got
 
 
 def predict_plots(geometry: SiteFrames, radar, p, bias_rows, frame: LocalFrame | None = None):

@@ -270,3 +270,73 @@ class SiteGeometry:
         r = np.asarray(range_m, dtype=float)[..., None]
         az = np.asarray(azimuth_rad, dtype=float)[..., None]
         return self.polar_to_ecef(r, az, np.asarray(elevations_rad, dtype=float))
+
+
+class SiteSet:
+    """Several antennas at once: ``plot_to_ecef`` for plots of any of them in one
+    vectorised solve (each plot with its own site), the same Newton iteration as
+    ``SiteGeometry.elevation_for_height`` (same start, same steps, same checks)."""
+
+    def __init__(self, latitude_deg, longitude_deg, height_m):
+        lat = np.radians(np.asarray(latitude_deg, dtype=float))
+        lon = np.radians(np.asarray(longitude_deg, dtype=float))
+        self.height_m = np.asarray(height_m, dtype=float)
+        self.lat_rad = lat
+        self.origin_ecef = geodetic_to_ecef(lat, lon, self.height_m).reshape(-1, 3)
+        self.rotation = np.array([enu_rotation(a, b) for a, b in zip(lat, lon)]).reshape(-1, 3, 3)
+        s2 = np.sin(lat) ** 2
+        m_rad = WGS84_A * (1 - WGS84_E2) / (1 - WGS84_E2 * s2) ** 1.5
+        n_rad = WGS84_A / np.sqrt(1 - WGS84_E2 * s2)
+        self.radius = np.sqrt(m_rad * n_rad)          # Gaussian mean radius at each site
+
+    @classmethod
+    def of(cls, sites):
+        return cls([s.latitude_deg for s in sites], [s.longitude_deg for s in sites],
+                   [s.height_m for s in sites])
+
+    def _to_ecef(self, site, enu):
+        return np.einsum("ni,nij->nj", enu, self.rotation[site]) + self.origin_ecef[site]
+
+    def elevation_for_height(self, site, range_m, azimuth_rad, height_m, iterations=6):
+        """Per plot (``site`` index per plot): the elevation reaching ``height_m`` above the
+        ellipsoid, NaN where none does (``SiteGeometry.elevation_for_height``)."""
+        site = np.asarray(site, dtype=np.int64)
+        r, az, h = (np.asarray(a, dtype=float) for a in (range_m, azimuth_rad, height_m))
+        radius = self.radius[site]
+        r_site = radius + self.height_m[site]
+        r_tgt = radius + h
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sin_el = (r_tgt ** 2 - r_site ** 2 - r ** 2) / (2.0 * r_site * r)
+        el = np.arcsin(np.clip(sin_el, -1.0, 1.0))
+        bad = ~(np.abs(sin_el) <= 1.0)
+        active = np.arange(el.size)
+        doubtful = np.zeros(el.size, bool)
+        for _ in range(iterations):
+            sa, ra, aa, ea = site[active], r[active], az[active], el[active]
+            pos = self._to_ecef(sa, polar_to_enu(ra, aa, ea))
+            lat, lon, hh = ecef_to_geodetic(pos)
+            normal = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)],
+                              axis=-1)
+            dp_del = np.einsum("ni,nij->nj", polar_to_enu(ra, aa, ea + np.pi / 2.0), self.rotation[sa])
+            slope = np.sum(dp_del * normal, axis=-1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                step = (hh - h[active]) / slope
+            finite = np.isfinite(step)
+            doubtful[active[~finite]] = True
+            step = np.where(finite, step, 0.0)
+            el[active] = np.clip(ea - step, -np.pi / 2, np.pi / 2)
+            active = active[np.abs(step) > 1e-12]
+            if active.size == 0:
+                break
+        check = np.flatnonzero(doubtful)
+        check = np.union1d(check, active) if active.size else check
+        if check.size:
+            _, _, hh = ecef_to_geodetic(self._to_ecef(site[check], polar_to_enu(r[check], az[check], el[check])))
+            bad[check] |= np.abs(hh - h[check]) > 1e-3
+        return np.where(bad, np.nan, el)
+
+    def plot_to_ecef(self, site, range_m, azimuth_rad, height_m):
+        """Plots with altitude (each of its own site) -> ECEF (NaN where unsolvable)."""
+        site = np.asarray(site, dtype=np.int64)
+        el = self.elevation_for_height(site, range_m, azimuth_rad, height_m)
+        return self._to_ecef(site, polar_to_enu(range_m, azimuth_rad, el))
