@@ -39,6 +39,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from radar_bias.cli import BLAS_THREAD_VARIABLES   # noqa: E402  (no numpy import)
 
 
 def _reset_peak():
@@ -151,8 +153,12 @@ def main(argv=None):
             entry["simulate"]["output"] = sim["stdout"].strip()
         entry["bag_mib"] = sum(f.stat().st_size for f in bag.iterdir()) / 2 ** 20
         for method in args.methods.split(","):
+            # the child runs as the command does: one BLAS thread (radar_bias.cli)
+            env = dict(os.environ)
+            for var in BLAS_THREAD_VARIABLES:
+                env.setdefault(var, "1")
             proc = subprocess.run([sys.executable, __file__, "--child", str(bag), method],
-                                  capture_output=True, text=True)
+                                  capture_output=True, text=True, env=env)
             if proc.returncode != 0:
                 entry[method] = {"error": proc.stderr[-3000:]}
                 continue

@@ -590,7 +590,18 @@ class TrackBiasProblem:
     # --- residuals and Jacobian
     def residuals(self, x):
         """Whitened residuals of the plots (n, 3) and of the prior rows, with what the
-        Jacobian needs: (f, f_prior, pieces)."""
+        Jacobian needs: (f, f_prior, pieces). Inside ``solve`` the last result is kept
+        (Gauss-Newton linearises at the point its line search has just evaluated, and
+        nothing else changes during a solve)."""
+        last = getattr(self, "_last_residuals", None)
+        if last is not None and last[0].shape == np.shape(x) and np.array_equal(last[0], x):
+            return last[1]
+        out = self._residuals(x)
+        if getattr(self, "_keep_residuals", False):
+            self._last_residuals = (np.array(x, dtype=float, copy=True), out)
+        return out
+
+    def _residuals(self, x):
         ctrl = x[:self.n_traj].reshape(-1, 3)
         b = self.bias_rows_matrix(x[self.n_traj:])
         bp = b[self.slot]
@@ -692,6 +703,14 @@ class TrackBiasProblem:
         iterations, cost). eta = S b + P0 b is the information vector of the data alone
         (S b_data ~= eta), used to combine independent problems.
         """
+        self._keep_residuals = True
+        try:
+            return self._solve(x0, max_iterations, tolerance)
+        finally:
+            self._keep_residuals = False
+            self._last_residuals = None
+
+    def _solve(self, x0, max_iterations, tolerance):
         x = np.array(x0, dtype=float)
         p0 = self.prior_precision
         cost = self.cost(x)
