@@ -48,4 +48,6 @@ SITES_TOPIC = "/radar/sites"
 END_TOPIC = "/pipeline/end"
 # the estimator's confirmed bias changes (std_msgs/String JSON, latched; monitoring.monitor)
 CHANGES_TOPIC = "/bias/changes"
+# topics published with LATCHED (depth 1): a late reader gets the newest sample only
+LATCHED_TOPICS = (SITES_TOPIC, ESTIMATES_TOPIC, "/bias/truth", CHANGES_TOPIC)
 PROGRESS_TOPIC = "/pipeline/progress"

@@ -137,7 +137,7 @@ class EndOfStream:
         counts = self.markers.get(stage)
         if counts is None:
             return False
-        wanted = counts if topics is None else {t: n for t, n in counts.items() if t in topics}
+        wanted = self._wanted(counts, topics)
         if self.incarnation > 0 or self.incarnations.get(stage, 0) > 0:
             # quiet: nothing new on the topics the marker counts (received reaches its
             # final value) for restart_quiet_s
@@ -149,14 +149,22 @@ class EndOfStream:
             return now - seen[1] >= self.restart_quiet_s
         return all(received.get(t, 0) >= n for t, n in wanted.items())
 
+    @staticmethod
+    def _wanted(counts: dict, topics=None) -> dict:
+        """The counts to wait for. A latched topic (KEEP_LAST 1, transient local) delivers
+        only its newest sample to a reader that matches after several were published, so
+        one message there is all a reader can be owed."""
+        from radar_bias.ros import qos
+        return {t: (min(n, 1) if t in qos.LATCHED_TOPICS else n) for t, n in counts.items()
+                if topics is None or t in topics}
+
     def pending(self, upstream: str) -> bool:
         """The upstream stage's marker is in and this stage has not sent its own yet (the
         heartbeat's ``input_waiting``: a stage stuck at its end of stream is stalled)."""
         return upstream in self.markers and not self.sent
 
     def missing(self, stage: str, received: dict, topics=None) -> dict:
-        counts = self.markers.get(stage, {})
-        wanted = counts if topics is None else {t: n for t, n in counts.items() if t in topics}
+        wanted = self._wanted(self.markers.get(stage, {}), topics)
         return {t: n - received.get(t, 0) for t, n in wanted.items() if received.get(t, 0) < n}
 
     def wait(self, stage: str, received: dict, topics=None, now: float | None = None) -> str:
