@@ -18,7 +18,9 @@ pytestmark = pytest.mark.skipif(
 
 def test_demo_small(tmp_path):
     out = tmp_path / "report"
-    env = dict(os.environ, ROS_DOMAIN_ID=str(60 + os.getpid() % 40),
+    # the run's own domain (conftest: RADAR_BIAS_TEST_DOMAIN), not one derived from the pid:
+    # that could be another session's, whose plots and estimates this demo then heard
+    env = dict(os.environ, ROS_DOMAIN_ID=os.environ["ROS_DOMAIN_ID"],
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     proc = subprocess.run([sys.executable, "-m", "radar_bias.cli", "demo", "--scenario",
                            "config/scenarios/small.yaml", "--out", str(out),
