@@ -66,13 +66,22 @@ def _offline(sim, plots):
     return est.estimate(EstimatorInput(sim.sites, plots, plots.truth_id.astype(np.int64)))
 
 
-def test_accumulated_final_estimate_equals_the_batch_fit(sim):
+def _keep_all(sites, contributions, reference=None):
+    return np.zeros(len(contributions), bool)
+
+
+def test_accumulated_final_estimate_equals_the_batch_fit(sim, monkeypatch):
+    """The arithmetic of the sums: with the per-aircraft test switched off on both sides
+    (the live test sees each aircraft once, when it closes, against the estimate then;
+    the batch test sees all of them at once and gives the rejected a second fit, so their
+    decisions can differ for a borderline aircraft)."""
     est = make_estimator("parametric")
+    monkeypatch.setattr(est, "contribution_outliers", _keep_all)
     acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), est,
                             AccumulatorConfig(close_after_s=120.0, start_from_estimate=False))
     plots, held, _ = _stream(acc, sim)
     live = acc.finish()
-    ref = _offline(sim, plots)
+    ref = est.estimate(EstimatorInput(sim.sites, plots, plots.truth_id.astype(np.int64)))
     assert acc.closed > 10 and acc.held_rows() == 0
     for a, b in zip(live.biases, ref.biases):
         assert a.valid == b.valid

@@ -32,10 +32,13 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.stats import chi2 as chi2_distribution
 
 from radar_bias.model.geodesy import (LocalFrame, SiteSet, ecef_to_geodetic, geodetic_to_ecef,
                                      polar_jacobian, wrap_angle, TWO_PI)
 from radar_bias.model.types import BIAS_PARAMETERS, PlotTable, RadarBias, RadarSite
+from radar_bias.estimators.altitude import (ALTITUDE_MODELS, NUISANCE_PRIOR_SIGMA, altitude_design,
+                                            geometric_height, height_slope_per_kelvin)
 
 RANGE_OFFSET, RANGE_GAIN, AZIMUTH_OFFSET, TIME_OFFSET = range(4)
 
@@ -106,11 +109,27 @@ class EstimatorConfig:
     max_sigma_range_gain: float = 5.4e-4          # 1 m/NM
     max_sigma_azimuth_offset_rad: float = float(np.radians(0.1))
     max_sigma_time_offset_s: float = 0.1
+    # reported altitude: "auto" | "pressure" | "geometric" (estimators/altitude.py)
+    altitude_model: str = "auto"
+    altitude_test_probability: float = 0.01   # auto: exact heights rejected below this
+    # self-checks (estimators/checks.py): a radar failing one is valid: false with the reason
+    max_step_sigma: float = 0.2            # last solver step, in sigmas of each parameter
+    max_chi2_dof: float = 9.0              # residuals against the noise model (3x the sigma)
+    max_condition_number: float = 1.0e8    # of each radar's correlation matrix
+    max_abs_range_offset_m: float = 5000.0  # beyond: the solver ran away (not a bias)
+    max_abs_range_gain: float = 0.05
+    max_abs_azimuth_offset_rad: float = float(np.radians(5.0))
+    max_abs_time_offset_s: float = 30.0
 
     def validate(self):
         for f in fields(self):
-            if f.name.startswith("max_sigma_") and not getattr(self, f.name) > 0:
+            if f.name.startswith(("max_sigma_", "max_abs_", "max_step", "max_chi2", "max_condition")) \
+                    and not getattr(self, f.name) > 0:
                 raise ValueError(f"{f.name} must be > 0")
+        if not 0.0 < self.altitude_test_probability < 1.0:
+            raise ValueError("altitude_test_probability must be in (0, 1)")
+        if self.altitude_model not in ALTITUDE_MODELS:
+            raise ValueError(f"altitude_model must be one of {ALTITUDE_MODELS}")
 
     @property
     def estimated_parameters(self) -> list[int]:
@@ -487,33 +506,40 @@ class TrajectoryModelConfig:
 
 
 class TrackBiasProblem:
-    """Joint weighted least squares over track control points and radar biases.
+    """Joint weighted least squares over track control points, radar biases and (optionally)
+    the altitude nuisance.
 
     Unknowns x = [c (all segments' control points, 3 each, flattened) ; b (estimated bias
-    parameters of the radars in ``radar_slots``)]. Residuals f(x), one triple per plot:
+    parameters of the radars in ``radar_slots``, radar-major) ; nu (``n_alt`` altitude
+    nuisance parameters shared by all radars, ``estimators.altitude``: (a, dT) or none)].
+    Residuals f(x), one triple per plot:
 
         f_r  = (z_r_pred - z_r) / sigma_r
         f_az = wrap(z_az_pred - z_az) / sigma_az
-        f_h  = (h(x(tau - dt)) - z_h) / sigma_h     (zero row when the plot has no altitude:
-                                                     an arc residual, elevation free)
+        f_h  = (h(x(tau - dt)) - (z_h + a + dT F(z_h))) / sigma_h   (zero row when the plot
+                                                     has no altitude: an arc residual,
+                                                     elevation free)
         plus the trajectory prior rows  D c / accel_sigma.
 
+    A plot made inactive (``active`` False: rejected as an outlier) contributes zero rows.
     To first order f_r, f_az of a plot without altitude is the (weighted) distance from the
     track point to the plot's arc. ``solve`` is Gauss-Newton with the control points
     eliminated by a banded Cholesky factorisation of their block (Schur complement onto the
-    biases; ``linearise`` and ``estimators.normal``), with a weak
-    Gaussian prior on the biases (``bias_prior_sigma``) that keeps undetermined directions
-    at zero; the reported information excludes that prior.
+    biases; ``linearise`` and ``estimators.normal``), a weak Gaussian prior on the biases
+    (``bias_prior_sigma``, centred on ``prior_centre``) that keeps undetermined directions
+    near the start, a trust region on the bias step and a backtracking line search; the
+    reported information excludes that prior.
     """
 
     def __init__(self, geometry: SiteFrames, plots: PlotTable, segment: np.ndarray,
                  estimated: list[int], model: TrajectoryModelConfig,
                  fixed_biases: np.ndarray | None = None,
-                 bias_prior_sigma: np.ndarray | None = None):
+                 bias_prior_sigma: np.ndarray | None = None, n_alt: int = 0):
         keep = segment >= 0
         self.geometry = geometry
         self.frame = geometry.frame
         self.model = model
+        self.source_rows = np.flatnonzero(keep)          # rows of ``plots`` in the problem
         self.plots = plots.select(keep)
         seg = segment[keep]
         uniq, self.segment = np.unique(seg, return_inverse=True)
@@ -536,54 +562,89 @@ class TrackBiasProblem:
         np.maximum.at(tmax, self.segment, t)
         self.traj = TrajectorySet(tmin, tmax, model.grid_step_s, model.spline_degree)
         self.n_traj = 3 * self.traj.total
-        self.n_bias = self.n_est * self.radar_slots.size
-        self.accel_rows = sp.kron(self.traj.second_difference(), sp.identity(3),
-                                  format="csr") / model.accel_sigma_mps2
         has_alt = np.isfinite(self.plots.altitude_m) & geometry.reports_altitude[self.plots.radar]
         self.has_alt = has_alt
+        self.n_alt = int(n_alt) if has_alt.any() else 0
+        self.n_radar_bias = self.n_est * self.radar_slots.size
+        self.n_bias = self.n_radar_bias + self.n_alt
+        self.accel_rows = sp.kron(self.traj.second_difference(), sp.identity(3),
+                                  format="csr") / model.accel_sigma_mps2
         self.sigma = np.stack([geometry.range_sigma[self.plots.radar],
                                geometry.azimuth_sigma[self.plots.radar],
                                np.full(self.n, model.altitude_sigma_m)], axis=1)
         self.z_alt = np.where(has_alt, self.plots.altitude_m, 0.0)
+        self.alt_design = altitude_design(np.where(has_alt, self.plots.altitude_m, np.nan))
+        self.alt_slope = height_slope_per_kelvin(np.where(has_alt, self.plots.altitude_m, np.nan))
+        self.active = np.ones(self.n, dtype=bool)
+        self.row_scale = np.ones(self.n)     # sqrt of a robust weight per plot (1: none)
+        self.prior_centre = np.zeros(self.n_bias)
+        # prior of the altitude nuisance while solving (removed from the information vector):
+        # a per-aircraft problem holds it near its start with a tight one (one aircraft
+        # barely determines it: its height trades with the range offsets)
+        self.nuisance_prior_sigma = NUISANCE_PRIOR_SIGMA.copy()
+        self.hold_nuisance = False      # True: the nuisance stays where it starts (its
+                                        # information is still computed and reported)
 
     # --- state packing
     def bias_rows_matrix(self, xb) -> np.ndarray:
         """(n_slots, 4) full bias parameters of the problem's radars for bias vector xb."""
         b = self.fixed[self.radar_slots].copy()
-        b[:, self.estimated] = np.asarray(xb).reshape(self.radar_slots.size, self.n_est)
+        b[:, self.estimated] = np.asarray(xb)[:self.n_radar_bias].reshape(self.radar_slots.size, self.n_est)
         return b
 
-    def bias_vector(self, biases: np.ndarray) -> np.ndarray:
-        return np.asarray(biases)[self.radar_slots][:, self.estimated].ravel()
+    def bias_vector(self, biases: np.ndarray, nuisance=None) -> np.ndarray:
+        nu = np.zeros(self.n_alt) if nuisance is None or not self.n_alt else np.asarray(nuisance, float)[:self.n_alt]
+        return np.concatenate([np.asarray(biases)[self.radar_slots][:, self.estimated].ravel(), nu])
+
+    def global_index(self, n_sites: int) -> np.ndarray:
+        """Indices of this problem's bias vector in the global vector over all sites
+        (radar-major, ``n_est`` each) followed by the ``n_alt`` nuisance parameters."""
+        rb = (self.radar_slots[:, None] * self.n_est + np.arange(self.n_est)).ravel()
+        return np.concatenate([rb, n_sites * self.n_est + np.arange(self.n_alt)]).astype(np.int64)
+
+    @property
+    def free_bias(self) -> np.ndarray:
+        """Mask of the bias-vector entries the solver moves (all but a held nuisance)."""
+        free = np.ones(self.n_bias, dtype=bool)
+        if self.hold_nuisance:
+            free[self.n_radar_bias:] = False
+        return free
 
     @property
     def prior_precision(self) -> np.ndarray:
-        """P0: the weak prior on every bias parameter plus, when time offsets are estimated,
-        a strong prior (sigma 1 ms) on their sum, which fixes the unobservable common time
-        offset at zero during the iterations (the nearly-null direction otherwise makes
+        """P0: the weak prior on every bias parameter (and nuisance) plus, when time offsets
+        are estimated, a strong prior (sigma 1 ms) on their sum, which fixes the unobservable
+        common time offset during the iterations (the nearly-null direction otherwise makes
         Gauss-Newton crawl)."""
-        p0 = np.diag(np.tile(1.0 / self.prior_sigma[self.estimated] ** 2, self.radar_slots.size))
+        diag = np.concatenate([np.tile(1.0 / self.prior_sigma[self.estimated] ** 2, self.radar_slots.size),
+                               1.0 / self.nuisance_prior_sigma[:self.n_alt] ** 2])
+        p0 = np.diag(diag)
         if TIME_OFFSET in self.estimated:
             u = np.zeros(self.n_bias)
-            u[self.estimated.index(TIME_OFFSET)::self.n_est] = 1.0
+            u[self.estimated.index(TIME_OFFSET):self.n_radar_bias:self.n_est] = 1.0
             p0 += np.outer(u, u) / 1e-3 ** 2
         return p0
 
-    def initial_state(self, biases: np.ndarray | None = None) -> np.ndarray:
-        """Control points fitted to the plots converted with ``biases`` (n_sites, 4)."""
+    def initial_state(self, biases: np.ndarray | None = None, nuisance=None) -> np.ndarray:
+        """Control points fitted to the plots converted with ``biases`` (n_sites, 4) and the
+        altitude nuisance."""
         b = self.fixed if biases is None else np.asarray(biases, float)
+        nu = None if nuisance is None or not self.n_alt else np.asarray(nuisance, float)
         p = self.plots
-        height = self._fill_heights()
-        pos, t_true = plots_to_enu(self.geometry.sites, p, self.frame, b, height)
+        alt = np.where(self.has_alt, geometric_height(p.altitude_m, nu), np.nan)
+        height = self._fill_heights(alt)
+        pos, t_true = plots_to_enu(self.geometry.sites, p.with_columns(altitude_m=alt), self.frame,
+                                   b, height)
+        pos[~self.active] = np.nan
         ctrl = self.traj.fit(self.segment, t_true, pos, accel_sigma=self.model.accel_sigma_mps2)
-        return np.concatenate([ctrl.ravel(), self.bias_vector(b)])
+        return np.concatenate([ctrl.ravel(), self.bias_vector(b, nu)])
 
-    def _fill_heights(self):
-        """Heights for plots without altitude: the segment's mean reported altitude, else the
-        default height."""
-        alt = np.where(self.has_alt, self.plots.altitude_m, 0.0)
-        s = np.bincount(self.segment, alt, minlength=self.segment_labels.size)
-        c = np.bincount(self.segment, self.has_alt.astype(float), minlength=self.segment_labels.size)
+    def _fill_heights(self, alt):
+        """Heights for plots without altitude: the segment's mean altitude, else the default
+        height."""
+        has = np.isfinite(alt) & self.active
+        s = np.bincount(self.segment, np.where(has, alt, 0.0), minlength=self.segment_labels.size)
+        c = np.bincount(self.segment, has.astype(float), minlength=self.segment_labels.size)
         mean = np.where(c > 0, s / np.maximum(c, 1), self.model.default_height_m)
         return mean[self.segment]
 
@@ -603,7 +664,9 @@ class TrackBiasProblem:
 
     def _residuals(self, x):
         ctrl = x[:self.n_traj].reshape(-1, 3)
-        b = self.bias_rows_matrix(x[self.n_traj:])
+        xb = x[self.n_traj:]
+        b = self.bias_rows_matrix(xb)
+        nu = xb[self.n_radar_bias:]
         bp = b[self.slot]
         p_ = self.plots
         tau = p_.time_s - bp[:, 3]
@@ -614,33 +677,49 @@ class TrackBiasProblem:
         radar = p_.radar.astype(np.int64)
         rng, az, q = self.geometry.polar(radar, pos)
         h, up = height_and_up(self.frame, pos)
+        z_h = self.z_alt + (self.alt_design @ nu if self.n_alt else 0.0)
+        # the altitude noise is on the reported value: the height residual over dh/dz
+        inv_slope = 1.0 / (1.0 + nu[1] * self.alt_slope) if self.n_alt > 1 else np.ones(self.n)
+        act = self.active * self.row_scale
         f = np.empty((self.n, 3))
         f[:, 0] = ((1.0 + bp[:, 1]) * rng + bp[:, 0] - p_.range_m)
         f[:, 1] = wrap_angle(az + bp[:, 2] - p_.azimuth_rad)
-        f[:, 2] = np.where(self.has_alt, h - self.z_alt, 0.0)
-        f /= self.sigma
+        f_h = np.where(self.has_alt, h - z_h, 0.0)
+        f[:, 2] = f_h * inv_slope
+        f *= act[:, None] / self.sigma
         f_prior = self.accel_rows @ x[:self.n_traj]
-        return f, f_prior, (idx, w, vel, radar, rng, q, up, bp)
+        return f, f_prior, (idx, w, vel, radar, rng, q, up, bp, act, inv_slope, f_h)
 
     def linearise(self, x):
         """(f (n, 3), f_prior, PlotJacobian): the residuals and their Jacobian as per-plot
         blocks (``estimators.normal``), from which the normal equations are accumulated
         with the track block banded."""
         from radar_bias.estimators.normal import PlotJacobian, band_width, prior_band
-        f, f_prior, (idx, w, vel, radar, rng, q, up, bp) = self.residuals(x)
+        f, f_prior, (idx, w, vel, radar, rng, q, up, bp, act, inv_slope, f_h) = self.residuals(x)
         hp = np.matmul(polar_jacobian(q), self.geometry.rotation[radar])
         h_pos = np.empty((self.n, 3, 3))
         h_pos[:, 0] = (1.0 + bp[:, 1])[:, None] * hp[:, 0]
         h_pos[:, 1] = hp[:, 1]
-        h_pos[:, 2] = up * self.has_alt[:, None]
+        h_pos[:, 2] = up * (self.has_alt * inv_slope)[:, None]
         h_b = np.zeros((self.n, 3, 4))
         h_b[:, 0, 0] = 1.0
         h_b[:, 0, 1] = rng
         h_b[:, 1, 2] = 1.0
         h_b[:, :, 3] = -np.einsum("nmi,ni->nm", h_pos, vel)
-        h_pos /= self.sigma[:, :, None]
-        h_b = h_b[:, :, self.estimated] / self.sigma[:, :, None]
+        scale = act[:, None] / self.sigma           # whitening, 0 for a rejected plot
+        h_pos *= scale[:, :, None]
+        h_b = h_b[:, :, self.estimated] * scale[:, :, None]
         col = (self.slot * self.n_est)[:, None] + np.arange(self.n_est)
+        if self.n_alt:
+            # the nuisance columns: only the altitude rows (of plots with altitude) have them
+            g_nu = np.zeros((self.n, 3, self.n_alt))
+            nv = -self.alt_design[:, :self.n_alt] * inv_slope[:, None]
+            if self.n_alt > 1:     # d/d dT of the slope's inverse
+                nv[:, 1] -= f_h * self.alt_slope * inv_slope ** 2
+            g_nu[:, 2, :] = nv * (self.has_alt * scale[:, 2])[:, None]
+            h_b = np.concatenate([h_b, g_nu], axis=2)
+            col = np.concatenate([col, np.broadcast_to(self.n_radar_bias + np.arange(self.n_alt),
+                                                       (self.n, self.n_alt))], axis=1)
         if getattr(self, "_prior_band", None) is None:     # depends on the segments only
             bw = band_width(self.traj.degree)
             self._prior_band = (bw, prior_band(self.accel_rows, self.n_traj, bw))
@@ -690,18 +769,33 @@ class TrackBiasProblem:
         g_s = g_b - ainv_b.T @ g_t
         return s, g_s, lu, ainv_b, g_t, bmat
 
+    def prior_cost(self, xb):
+        d = xb - self.prior_centre
+        return 0.5 * d @ self.prior_precision @ d
+
     def cost(self, x):
         f = self.evaluate(x, jacobian=False)
-        xb = x[self.n_traj:]
-        return 0.5 * (f @ f + xb @ self.prior_precision @ xb)
+        return 0.5 * (f @ f) + self.prior_cost(x[self.n_traj:])
+
+    def trust_radius(self) -> np.ndarray:
+        """Largest bias step per iteration, per parameter: twice the prior sigma (600 m,
+        2e-3, 0.6 deg, 2 s; 2 km and 100 K for the nuisance). A Gauss-Newton step beyond it
+        (a nearly singular direction, a start far from the solution) is scaled back."""
+        return 2.0 * np.concatenate([np.tile(self.prior_sigma[self.estimated], self.radar_slots.size),
+                                     self.nuisance_prior_sigma[:self.n_alt]])
 
     def solve(self, x0, max_iterations=15, tolerance=1e-2):
-        """Gauss-Newton with the Schur step and a backtracking line search.
+        """Gauss-Newton with the Schur step, a trust region on the bias step and a
+        backtracking line search.
 
-        Minimises 0.5 |f(x)|^2 + 0.5 b^T P0 b; stops when an iteration lowers the cost by
-        less than ``tolerance`` (chi^2/2 units). Returns (x, info dict with S, eta,
-        iterations, cost). eta = S b + P0 b is the information vector of the data alone
-        (S b_data ~= eta), used to combine independent problems.
+        Minimises 0.5 |f(x)|^2 + 0.5 (b - c)^T P0 (b - c) (c = ``prior_centre``); stops when
+        an iteration lowers the cost by less than ``tolerance`` (chi^2/2 units) with a bias
+        step under 0.05 of its sigma, or when the line search finds no lower cost; converged
+        also when the Newton decrement is below 0.5. Returns (x, info dict): ``information`` S and ``eta`` = S b - g_S,
+        the information vector of the data alone (S b_data ~= eta, used to combine
+        independent problems), ``gradient`` (the reduced gradient of the data cost at x),
+        ``iterations``, ``cost``, ``converged``, ``step`` (the last bias step),
+        ``gradient_norm`` (Newton decrement sqrt(g^T (S + P0)^-1 g) of the full cost).
         """
         self._keep_residuals = True
         try:
@@ -713,12 +807,24 @@ class TrackBiasProblem:
     def _solve(self, x0, max_iterations, tolerance):
         x = np.array(x0, dtype=float)
         p0 = self.prior_precision
+        trust = self.trust_radius()
         cost = self.cost(x)
         it = 0
+        converged = False
+        last_step = np.zeros(self.n_bias)
         for it in range(1, max_iterations + 1):
             s, g_s, lu, ainv_b, g_t, bmat = self.reduced_normal(x)
             xb = x[self.n_traj:]
-            db = np.linalg.solve(s + p0, -(g_s + p0 @ xb)) if self.n_bias else db_empty()
+            if self.n_bias:
+                db = np.zeros(self.n_bias)
+                free = self.free_bias
+                rhs = -(g_s + p0 @ (xb - self.prior_centre))
+                db[free] = np.linalg.solve((s + p0)[np.ix_(free, free)], rhs[free])
+                over = np.max(np.abs(db) / trust)
+                if over > 1.0:
+                    db = db / over
+            else:
+                db = db_empty()
             dt = -lu.solve(g_t + bmat @ db)
             step = np.concatenate([dt, db])
             lam = 1.0
@@ -731,32 +837,114 @@ class TrackBiasProblem:
             else:
                 break
             x, old = trial, cost
-            self.last_lambda = lam
+            last_step = lam * db
             cost = c
-            # a cost decrease far below 1 (chi^2 / 2 units) moves no estimate by a sigma
-            if old - cost <= tolerance:
+            # converged: the cost no longer decreases (chi^2 / 2 units) and the last bias
+            # step moved the estimate by well under a tenth of its sigma
+            # (sqrt(db^T (S + P0) db): a decrease of 0.01 alone allows a 0.14-sigma step)
+            step_norm = float(np.sqrt(max(last_step @ (s + p0) @ last_step, 0.0))) if self.n_bias else 0.0
+            if old - cost <= tolerance and step_norm <= 0.05:
+                converged = True
                 break
-        s, *_ = self.reduced_normal(x)
+        s, g_s, *_ = self.reduced_normal(x)
         f = self.evaluate(x, jacobian=False)
         xb = x[self.n_traj:]
-        eta = s @ xb + p0 @ xb
-        return x, {"information": s, "eta": eta, "iterations": it, "cost": cost,
-                   "residual_rms": float(np.sqrt(np.mean(f[:3 * self.n][self._active_rows()] ** 2)))}
+        g_full = (g_s + p0 @ (xb - self.prior_centre))[self.free_bias]
+        decrement = float(np.sqrt(max(g_full @ np.linalg.solve((s + p0)[np.ix_(self.free_bias, self.free_bias)],
+                                                               g_full), 0.0))) if self.n_bias else 0.0
+        # or one more Newton step would move it by under half its own sigma (a nearly
+        # singular problem, one aircraft of a primary radar, crawls along its valley)
+        converged = converged or decrement < 0.5
+        # the data-alone information vector: the linearised data cost 0.5 (b - b_d)^T S
+        # (b - b_d) has gradient g_S = S (b - b_d), so S b_d = S b - g_S, whatever prior
+        # held b where it is (at a converged minimum g_S = -P0 (b - c))
+        eta = s @ xb - g_s
+        return x, {"information": s, "eta": eta, "gradient": g_s, "iterations": it, "cost": cost,
+                   "converged": bool(converged), "step": last_step, "gradient_norm": decrement,
+                   "residual_rms": float(np.sqrt(np.mean(f[:3 * self.n][self._active_rows()] ** 2)))
+                   if self.active.any() else 0.0}
 
-    def solve_trajectory(self, x, iterations=2):
-        """Gauss-Newton on the control points only, biases held at x's values."""
+    def solve_trajectory(self, x, iterations=2, robust=False):
+        """Gauss-Newton on the control points only, biases held at x's values. ``robust``:
+        iteratively reweighted with Cauchy weights 1 / (1 + chi^2 / (4 dof)) per plot, so
+        that a block of another aircraft's plots does not drag the track off the others
+        (the weights are reset to 1 on return)."""
         from radar_bias.estimators.normal import BandedCholesky, track_normal_equations
         x = np.array(x, dtype=float)
+        dof = np.where(self.has_alt, 3.0, 2.0)
         for _ in range(iterations):
+            if robust:
+                self.row_scale = np.ones(self.n)
+                chi = self.plot_chi2(x)
+                self.row_scale = 1.0 / np.sqrt(1.0 + chi / (4.0 * dof))
             f_plots, f_prior, jac = self.linearise(x)
             ab, g_t = track_normal_equations(jac, f_plots, f_prior)
             x[:self.n_traj] -= BandedCholesky(ab).solve(g_t)
+        self.row_scale = np.ones(self.n)
         return x
 
     def _active_rows(self):
         m = np.ones((self.n, 3), dtype=bool)
         m[:, 2] = self.has_alt
+        m &= self.active[:, None]
         return m.ravel()
+
+    # --- residual statistics, outliers, scores
+    def plot_chi2(self, x) -> np.ndarray:
+        """Per plot: the sum of its squared whitened residuals (2 rows, 3 with altitude)."""
+        f = self.evaluate(x, jacobian=False)[:3 * self.n].reshape(self.n, 3)
+        return np.einsum("ni,ni->n", f, f)
+
+    def reject_outliers(self, x, tail_probability: float) -> int:
+        """Make plots whose residual chi^2, divided by their radar's robust scale, has a tail
+        probability below ``tail_probability`` inactive (mis-associated plots: another
+        aircraft, a track swap; 1e-6 is about 5.3 sigma on one axis). The scale is
+        the problem's median plot chi^2 over its median under the noise model (2 or 3 dof),
+        clipped to [1, 4], so radars noisier than declared do not lose their good plots.
+        Only plots within a factor 10 of the worst go in one call (a block of wrong plots
+        makes its good neighbours look bad until the fit is redone without it). Returns the
+        number of plots newly rejected."""
+        chi = self.plot_chi2(x)
+        ok = self.active
+        dof = np.where(self.has_alt, 3.0, 2.0)
+        ref = np.where(self.has_alt, 2.366, 1.386)         # median of chi^2 with 3 / 2 dof
+        # one scale for the problem's plots (a radar half of whose plots here are another
+        # aircraft's would have its own median ruined), between 1 and 4
+        scale = float(np.clip(np.median((chi / ref)[ok]), 1.0, 4.0)) if ok.sum() >= 10 else 1.0
+        bad = ok & (chi2_distribution.sf(chi / scale, dof) < tail_probability)
+        # the grossest first: a block of wrong plots distorts the fit, and the good plots
+        # next to them look bad until it is refitted without them
+        if bad.any():
+            bad &= chi >= 0.1 * chi[bad].max()
+        self.active = ok & ~bad
+        return int(bad.sum())
+
+    def radar_chi2(self, x):
+        """Per radar slot: (chi^2 of the range and azimuth residuals of its active plots,
+        degrees of freedom). The dof share every row's part in the parameters:
+        rows x (1 - parameters / all data rows)."""
+        f = self.evaluate(x, jacobian=False)[:3 * self.n].reshape(self.n, 3)
+        chi = np.bincount(self.slot, np.einsum("ni,ni->n", f[:, :2], f[:, :2]) * self.active,
+                          minlength=self.radar_slots.size)
+        rows = np.bincount(self.slot, 2.0 * self.active, minlength=self.radar_slots.size)
+        all_rows = 2.0 * self.active.sum() + float((self.has_alt & self.active).sum())
+        share = min((self.n_traj + self.n_bias) / max(all_rows, 1.0), 0.9)
+        return chi, rows * (1.0 - share)
+
+    def cluster_scores(self, x, cluster):
+        """Per cluster of plots (``cluster`` per plot, e.g. the aircraft label; labels
+        0..C-1): its part of the reduced gradient g_S = J_b^T u, u = f - J_t A^-1 g_t (each
+        segment's trajectory eliminated, its plots all in one cluster). Returns (C, n_bias);
+        rows sum to g_S."""
+        from radar_bias.estimators.normal import BandedCholesky, normal_equations
+        f_plots, f_prior, jac = self.linearise(x)
+        ab, _, _, g_t, _ = normal_equations(jac, f_plots, f_prior)
+        delta = BandedCholesky(ab).solve(g_t)
+        u = f_plots.reshape(self.n, 3) - jac.traj_times(delta)[:3 * self.n].reshape(self.n, 3)
+        per_plot = np.einsum("nml,nm->nl", jac.g, u)                     # G_i^T u_i
+        n_c = int(cluster.max()) + 1 if cluster.size else 0
+        key = np.asarray(cluster, np.int64)[:, None] * self.n_bias + jac.col
+        return np.bincount(key.ravel(), per_plot.ravel(), minlength=n_c * self.n_bias).reshape(n_c, self.n_bias)
 
 
 def db_empty():
@@ -770,6 +958,14 @@ def bmat_times(jt, jb, db):
 
 # --------------------------------------------------------------------------- covariance / validity
 
+SUMMARY_KEYS = ("condition_number", "n_parameters", "undetermined_parameters")
+
+
+def summary(cinfo: dict) -> dict:
+    """The JSON-friendly part of ``biases_from_information``'s info (no arrays)."""
+    return {k: cinfo[k] for k in SUMMARY_KEYS if k in cinfo}
+
+
 def radar_groups(information: np.ndarray, n_radars: int, n_est: int) -> np.ndarray:
     """Connected components of radars linked by nonzero information (common aircraft)."""
     from scipy.sparse.csgraph import connected_components
@@ -780,31 +976,65 @@ def radar_groups(information: np.ndarray, n_radars: int, n_est: int) -> np.ndarr
     return connected_components(sp.csr_matrix(link), directed=False)[1]
 
 
+def marginalise_nuisance(information, eta, n_nuisance: int):
+    """Information of the first parameters with the last ``n_nuisance`` eliminated:
+    S' = S_bb - S_bn S_nn^+ S_nb, eta' = eta_b - S_bn S_nn^+ eta_n. Returns (S', eta',
+    S_nn^+ S_nb, S_nn^+) (eta' None when eta is None)."""
+    s = np.asarray(information, float)
+    nb = s.shape[0] - n_nuisance
+    s_bb, s_bn, s_nn = s[:nb, :nb], s[:nb, nb:], s[nb:, nb:]
+    nn_inv = np.linalg.pinv(s_nn, rcond=1e-12, hermitian=True)
+    k = nn_inv @ s_bn.T
+    s_red = s_bb - s_bn @ k
+    e_red = None if eta is None else np.asarray(eta, float)[:nb] - s_bn @ (nn_inv @ np.asarray(eta, float)[nb:])
+    return 0.5 * (s_red + s_red.T), e_red, k, nn_inv
+
+
 def biases_from_information(sites: list[RadarSite], radar_slots, estimated: list[int],
                             information: np.ndarray, eta: np.ndarray | None = None,
                             estimate: np.ndarray | None = None, config: EstimatorConfig = None,
-                            fixed: np.ndarray | None = None, plots_used=None):
+                            fixed: np.ndarray | None = None, plots_used=None,
+                            n_nuisance: int = 0, scores: np.ndarray | None = None):
     """Information matrix (+ information vector or estimate) -> per-radar RadarBias.
 
-    Steps: parameters with no information are dropped; radars are grouped by linking
-    information; in each group that estimates time offsets the constraint sum(dt) = 0 is
-    imposed (the common time offset is unobservable); with Z an orthonormal basis of the
-    constrained subspace, the estimate and covariance are
+    Steps: the last ``n_nuisance`` parameters (the altitude nuisance, shared by all radars)
+    are eliminated (``marginalise_nuisance``); parameters with no information are dropped;
+    radars are grouped by linking information; in each group that estimates time offsets
+    the constraint sum(dt) = 0 is imposed (the common time offset is unobservable); with Z
+    an orthonormal basis of the constrained subspace, the estimate and covariance are
 
         x = Z (Z^T S Z)^+ Z^T eta,    P = Z (Z^T S Z)^+ Z^T
 
     where ^+ inverts on the eigen-directions (of the diagonally scaled matrix) above 1e-10
-    of the largest; directions below are undetermined and make their radars invalid. A
-    radar is valid iff each of its estimated parameters has sigma <= config.max_sigma_*.
-    When ``estimate`` is given instead of ``eta`` it is projected onto the constraint.
-    Invalid radars get zeros (never NaN) and a zero covariance.
-    Returns (list of RadarBias over all sites, info dict).
+    of the largest; directions below are undetermined and make their radars invalid.
+    With ``scores`` (one row per aircraft, the gradient of its cost at the estimate) each
+    parameter's variance is raised to the cluster sandwich's where that is larger
+    (``checks.score_inflation``). A radar is valid iff each of its estimated parameters has
+    sigma <= config.max_sigma_*. When ``estimate`` is given instead of ``eta`` it is
+    projected onto the constraint. Invalid radars get zeros (never NaN) and a zero
+    covariance. Returns (list of RadarBias over all sites, info dict with
+    ``condition_number``, ``estimate`` and ``covariance`` over (radar, parameter),
+    ``inflation`` per parameter, and with a nuisance ``nuisance`` and
+    ``nuisance_covariance``).
     """
+    from radar_bias.estimators.checks import score_inflation
     config = config or EstimatorConfig()
     radar_slots = np.asarray(radar_slots, dtype=np.int64)
     n_r, n_e = radar_slots.size, len(estimated)
     nb = n_r * n_e
-    info_mat = np.zeros((nb, nb)) if information is None else np.asarray(information, float)
+    info_mat = np.zeros((nb + n_nuisance, nb + n_nuisance)) if information is None \
+        else np.asarray(information, float)
+    k_nu = nn_inv = None
+    est_nu = None
+    if n_nuisance:
+        full_estimate = None if estimate is None else np.asarray(estimate, float)
+        eta_full = None if eta is None else np.asarray(eta, float)
+        info_mat, eta, k_nu, nn_inv = marginalise_nuisance(info_mat, eta_full, n_nuisance)
+        if full_estimate is not None:
+            estimate, est_nu = full_estimate[:nb], full_estimate[nb:]
+        if scores is not None:
+            sc = np.asarray(scores, float)
+            scores = sc[:, :nb] - sc[:, nb:] @ k_nu
     fixed = np.zeros((len(sites), 4)) if fixed is None else fixed
     diag = np.diag(info_mat).copy() if nb else np.zeros(0)
     live = diag > 0
@@ -854,6 +1084,16 @@ def biases_from_information(sites: list[RadarSite], radar_slots, estimated: list
         cov[np.ix_(idx, idx)] = cov_l
         x[idx] = x_l
         undetermined[idx[weak]] = True
+    nuisance = nuisance_cov = None
+    if n_nuisance:
+        # x_n = S_nn^+ (eta_n - S_nb x_b), or the given estimate; cov_nn = S_nn^-1 + K^T P K
+        if est_nu is None:
+            eta_n = np.asarray(eta_full, float)[nb:] if eta_full is not None else np.zeros(n_nuisance)
+            est_nu = nn_inv @ eta_n - k_nu @ x
+        nuisance = np.asarray(est_nu, float)
+        nuisance_cov = nn_inv + k_nu @ cov @ k_nu.T
+    inflation = score_inflation(cov, scores) if scores is not None else np.ones(nb)
+    cov = cov * np.outer(inflation, inflation)
     sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
     limits = np.tile(config.max_sigmas[estimated], n_r)
     bad_param = undetermined | (sig > limits) | ~np.isfinite(sig)
@@ -876,8 +1116,12 @@ def biases_from_information(sites: list[RadarSite], radar_slots, estimated: list
         used = 0 if plots_used is None else int(plots_used[i])
         out.append(RadarBias(site.radar_id, *[float(v) for v in vec], valid=bool(valid),
                              covariance=c4, plots_used=used))
-    return out, {"condition_number": cond, "n_parameters": int(nb),
-                 "undetermined_parameters": int(bad_param.sum())}
+    info = {"condition_number": cond, "n_parameters": int(nb),
+            "undetermined_parameters": int(bad_param.sum()),
+            "estimate": x, "covariance": cov, "inflation": inflation}
+    if n_nuisance:
+        info["nuisance"], info["nuisance_covariance"] = nuisance, nuisance_cov
+    return out, info
 
 
 def overlap_mask(plots: PlotTable, aircraft_id: np.ndarray, window_s: float) -> np.ndarray:
@@ -904,3 +1148,48 @@ def overlap_mask(plots: PlotTable, aircraft_id: np.ndarray, window_s: float) -> 
         hit = (j < ko.size) & (ko[np.minimum(j, ko.size - 1)] <= km + window_s)
         keep[mine] = hit
     return keep
+
+
+def resolve_biases(sites, estimated, information, eta, config, n_alt: int, plots_used=None,
+                   score_fn=None, decided: str | None = None):
+    """The estimate over all sites from the combined information (radar-major, then the
+    ``n_alt`` altitude nuisance parameters), with the altitude model chosen as the config
+    says (``altitude.choose_altitude_model``: with ``auto``, exact heights unless the data
+    reject them; ``decided``: a choice the estimator already made, e.g. on an earlier
+    iteration, its nuisance then held at 0 if "geometric"). ``score_fn(x)`` gives the
+    per-aircraft scores (C, nb + n_alt) at a full
+    parameter vector x (radar-major biases, then the nuisance; zero nuisance when exact
+    heights are chosen) for the covariance inflation. Returns (biases, cinfo, altitude
+    report dict); ``cinfo["full_estimate"]`` is that x."""
+    from radar_bias.estimators.altitude import choose_altitude_model, nuisance_report
+    m, n_e = len(sites), len(estimated)
+    nb = m * n_e
+    model, report = "geometric", {"model": "geometric"}
+    if n_alt:
+        _, cinfo = biases_from_information(sites, np.arange(m), estimated, information, eta=eta,
+                                           config=config, n_nuisance=n_alt)
+        model, w = choose_altitude_model(config.altitude_model, cinfo["nuisance"],
+                                         cinfo["nuisance_covariance"], config.altitude_test_probability)
+        model = decided or model
+        fitted = nuisance_report(cinfo["nuisance"], cinfo["nuisance_covariance"], "pressure")
+        report = dict(fitted, wald_statistic=w) if model == "pressure" else \
+            {"model": "geometric", "wald_statistic": w, "fitted": fitted}
+    if model == "pressure":
+        info, e, nn = information, eta, n_alt
+    else:
+        info = None if information is None else np.asarray(information, float)[:nb, :nb]
+        e, nn = np.asarray(eta, float)[:nb], 0
+    biases, cinfo = biases_from_information(sites, np.arange(m), estimated, info, eta=e,
+                                            config=config, plots_used=plots_used, n_nuisance=nn)
+    x = np.concatenate([cinfo["estimate"], cinfo["nuisance"] if nn else np.zeros(n_alt)])
+    if score_fn is not None:
+        scores = np.asarray(score_fn(x), float)
+        if len(scores) >= 3:
+            biases, cinfo = biases_from_information(sites, np.arange(m), estimated, info, eta=e,
+                                                    config=config, plots_used=plots_used,
+                                                    n_nuisance=nn, scores=scores[:, :nb + nn])
+    cinfo["full_estimate"] = x
+    if nn:
+        report = dict(nuisance_report(cinfo["nuisance"], cinfo["nuisance_covariance"], "pressure"),
+                      wald_statistic=report["wald_statistic"])
+    return biases, cinfo, report

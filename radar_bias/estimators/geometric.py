@@ -64,8 +64,11 @@ from radar_bias.model.types import BIAS_PARAMETERS, PlotTable, RadarBias
 from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer,
                                         biases_from_information, plots_to_enu,
-                                        register_estimator, TIME_OFFSET)
-from radar_bias.estimators.least_squares import aircraft_heights, position_sensitivity
+                                        register_estimator, resolve_biases, summary, TIME_OFFSET)
+from radar_bias.estimators.altitude import choose_altitude_model, nuisance_count
+from radar_bias.estimators.checks import RadarCheck, apply_checks, newton_decrement, step_in_sigmas
+from radar_bias.estimators.least_squares import (placement_altitudes, placement_heights,
+                                                 position_sensitivity)
 
 POLYLINE_SOURCES = ("raw", "smoothed")
 LOG = logging.getLogger(__name__)
@@ -81,7 +84,7 @@ class GeometricConfig(EstimatorConfig):
     huber_k: float = 2.0
     outlier_sigma: float = 4.0
     icp_iterations: int = 5           # in the first pass; later passes start aligned and use 2
-    iterations: int = 3               # Gauss-Newton passes
+    iterations: int = 6               # Gauss-Newton passes at most (stops when no parameter moves 0.02 sigma)
     min_points_per_cell: int = 5      # fewer keep the cell's shift at zero (still used in the solve)
     default_height_m: float = 8000.0
     polyline_half_window: int = 3      # local quadratic fit of radar b's vertices over +-3 (0: raw chords)
@@ -306,8 +309,11 @@ class GeometricEstimator(Estimator):
             except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
                 reason = f"{type(exc).__name__}: {exc}"
                 LOG.warning("geometric: numerical failure, all radars invalid (%s)", reason)
+                from radar_bias.estimators.checks import RadarCheck as _Check
+                checks = {s.radar_id: dict(_Check(valid=False, reason=f"numerical failure: {reason}").to_dict())
+                          for s in data.sites}
                 out = EstimateResult(self.name, [RadarBias(s.radar_id, valid=False) for s in data.sites],
-                                     {"failure": reason}, 0.0)
+                                     {"failure": reason, "checks": checks}, 0.0)
         out.seconds = timer.seconds
         return out
 
@@ -330,56 +336,132 @@ class GeometricEstimator(Estimator):
         m = len(sites)
         est = cfg.estimated_parameters
         n_e = len(est)
+        nb = m * n_e
         geo = SiteFrames(sites, frame)
         aircraft = data.aircraft_id
         vtab, v_air, source = self._vertex_table(data, geo)
-        h_pts = aircraft_heights(plots, aircraft, geo.reports_altitude, cfg.default_height_m)
-        h_vtx = aircraft_heights(plots, aircraft, geo.reports_altitude, cfg.default_height_m,
-                                 query=(vtab.radar, vtab.time_s, v_air, vtab.altitude_m))
+        z_pts = placement_altitudes(plots, aircraft, geo.reports_altitude)
+        z_vtx = placement_altitudes(plots, aircraft, geo.reports_altitude,
+                                    query=(vtab.radar, vtab.time_s, v_air, vtab.altitude_m))
+        n_alt = nuisance_count(cfg.altitude_model, bool(np.any(np.isfinite(z_pts) & (aircraft >= 0))))
+        n_glob = nb + n_alt
+        # every row at its placement height (its own altitude through the altitude model)
+        pts_unplaced = plots.with_columns(altitude_m=np.full(len(plots), np.nan))
+        vtx_unplaced = vtab.with_columns(altitude_m=np.full(len(vtab), np.nan))
+        _, air = np.unique(np.where(aircraft >= 0, aircraft, -1), return_inverse=True)
+        air = air.ravel() - (1 if np.any(aircraft < 0) else 0)
+        n_air = int(air.max()) + 1 if air.size else 0
         pairs = self._radar_pairs(plots, aircraft, v_air, vtab.radar, geo)
-        b = np.zeros((m, 4))
-        info_mat = np.zeros((m * n_e, m * n_e))
+        x = np.zeros(n_glob)
+        step = np.zeros(n_glob)
+        info_mat = np.zeros((n_glob, n_glob))
+        grad = np.zeros(n_glob)
         scale2, used, diff_field, n_corr = 1.0, np.zeros(m, dtype=np.int64), [], 0
-        for it in range(cfg.iterations):
-            p_pts = plots_to_enu(sites, plots, frame, b, h_pts)[0]
-            p_vtx = plots_to_enu(sites, vtab, frame, b, h_vtx)[0]
-            info_mat = np.zeros((m * n_e, m * n_e))
-            grad = np.zeros(m * n_e)
+        chi2_r, rows_r = np.zeros(m), np.zeros(m)
+        it, converged = 0, False
+        decided, held = None, False
+        while True:
+            last = converged or it >= cfg.iterations - 1
+            b = np.zeros((m, 4))
+            b[:, est] = x[:nb].reshape(m, n_e)
+            h_pts, dnu_pts = placement_heights(z_pts, x[nb:], cfg.default_height_m)
+            h_vtx, dnu_vtx = placement_heights(z_vtx, x[nb:], cfg.default_height_m)
+            p_pts = plots_to_enu(sites, pts_unplaced, frame, b, h_pts)[0]
+            p_vtx = plots_to_enu(sites, vtx_unplaced, frame, b, h_vtx)[0]
+            info_mat = np.zeros((n_glob, n_glob))
+            grad = np.zeros(n_glob)
+            if last:
+                h_air = np.zeros((n_air, n_glob, n_glob))
+                g_air = np.zeros((n_air, n_glob))
             z_all = []
             used = np.zeros(m, dtype=np.int64)
+            chi2_r, rows_r = np.zeros(m), np.zeros(m)
             n_corr = 0
             for ra, rb in pairs:
                 terms = self._pair(ra, rb, plots, aircraft, p_pts, vtab, v_air, p_vtx, b, geo,
                                    est, icp_iterations=cfg.icp_iterations if it == 0 else 2,
-                                   first_pass=(it == 0))
+                                   first_pass=(it == 0), dnu=(dnu_pts, dnu_vtx))
                 if terms is None:
                     continue
-                rows, w, d, z, cells = terms
-                cols = np.r_[ra * n_e + np.arange(n_e), rb * n_e + np.arange(n_e)]
+                rows, w, d, z, cells, pts_rows = terms
+                cols = np.r_[ra * n_e + np.arange(n_e), rb * n_e + np.arange(n_e), nb + np.arange(n_alt)]
                 info_mat[np.ix_(cols, cols)] += np.einsum("n,ni,nj->ij", w, rows, rows)
                 grad[cols] += np.einsum("n,ni,n->i", w, rows, d)
+                if last:
+                    k = air[pts_rows]
+                    hk = np.zeros((n_air, cols.size, cols.size))
+                    np.add.at(hk, k, np.einsum("n,ni,nj->nij", w, rows, rows))
+                    gk = np.zeros((n_air, cols.size))
+                    np.add.at(gk, k, (w * d)[:, None] * rows)
+                    h_air[:, cols[:, None], cols[None, :]] += hk
+                    g_air[:, cols] += gk
                 z_all.append(z)
+                for r in (ra, rb):
+                    chi2_r[r] += float(np.sum(np.minimum(z ** 2, cfg.outlier_sigma ** 2)))
+                    rows_r[r] += z.size
                 n_corr += int(z.size)
                 used[ra] += int(cells["points_used"])
                 used[rb] += int(cells["vertices_used"])
                 if it == 0:
                     diff_field.append(dict(radars=(sites[ra].radar_id, sites[rb].radar_id),
-                                           **{k: v for k, v in cells.items()
-                                              if k not in ("points_used", "vertices_used")}))
-            eta = info_mat @ b[:, est].ravel() + grad
-            biases, cinfo = biases_from_information(sites, np.arange(m), est, info_mat, eta=eta,
-                                                    config=cfg, plots_used=used)
-            b = np.array([x.vector() for x in biases])
+                                           **{k_: v for k_, v in cells.items()
+                                              if k_ not in ("points_used", "vertices_used")}))
+            eta = info_mat @ x + grad
+            if held:    # exact heights decided: the nuisance stays at 0
+                _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat[:nb, :nb],
+                                                   eta=eta[:nb], config=cfg)
+                new = np.concatenate([cinfo["estimate"], np.zeros(n_alt)])
+            else:
+                _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat, eta=eta,
+                                                   config=cfg, n_nuisance=n_alt)
+                new = np.concatenate([cinfo["estimate"], cinfo["nuisance"] if n_alt else np.zeros(0)])
+            step, x_old, x = new - x, x, new
+            if n_alt and decided is None and cfg.altitude_model == "auto" and (it >= 1 or last):
+                # the altitude model, decided once (estimators/altitude.py) on the second pass
+                # (outliers out), then held: a fit along a poorly determined nuisance would
+                # move far from the exact-height solution the test preferred
+                decided = choose_altitude_model("auto", cinfo["nuisance"], cinfo["nuisance_covariance"],
+                                                cfg.altitude_test_probability)[0]
+                if decided == "geometric":
+                    held, x[nb:] = True, 0.0
+                    if last:
+                        x_old = x_old.copy()
+                    else:
+                        it += 1
+                        continue
             if z_all:
-                z = np.concatenate(z_all)
-                scale2 = max(1.0, (1.4826 * np.median(np.abs(z))) ** 2)
-        eta = info_mat @ b[:, est].ravel()
-        biases, cinfo = biases_from_information(sites, np.arange(m), est, info_mat / scale2,
-                                                eta=eta / scale2, config=cfg, plots_used=used)
-        info = dict(cinfo, polylines=source, correspondences=int(n_corr),
+                zc = np.concatenate(z_all)
+                scale2 = max(1.0, (1.4826 * np.median(np.abs(zc))) ** 2)
+            if last:
+                break
+            sig = np.sqrt(np.maximum(np.diag(cinfo["covariance"]), 0.0))
+            converged = bool(it) and bool(np.all(np.abs(step[:nb]) <= 0.02 * np.where(sig > 0, sig, np.inf)))
+            it += 1
+
+        def scores(x_final):
+            return (g_air - np.einsum("cij,j->ci", h_air, x_final - x_old)) / scale2
+
+        biases, cinfo, alt_report = resolve_biases(sites, est, info_mat / scale2,
+                                                   (info_mat @ x_old + grad) / scale2, cfg, n_alt,
+                                                   plots_used=used,
+                                                   score_fn=scores if n_air >= 3 else None,
+                                                   decided=decided)
+        cov = cinfo["covariance"]
+        steps = step_in_sigmas(step[:nb], cov, np.arange(m), n_e)
+        decrement = newton_decrement((info_mat @ step)[:nb] / scale2, cov, m, n_e)
+        share = min(n_glob / max(rows_r.sum() / 2.0, 1.0), 0.9)
+        checks = [RadarCheck(iterations=it + 1, step_sigma=float(steps[i]),
+                             gradient_norm=float(decrement[i]), chi2=float(chi2_r[i]),
+                             dof=float(rows_r[i] * (1.0 - share)),
+                             covariance_scale=float(np.sqrt(scale2) * np.max(
+                                 cinfo["inflation"][i * n_e:(i + 1) * n_e])))
+                  for i in range(m)]
+        verdict = apply_checks(biases, checks, cfg, est)
+        info = dict(summary(cinfo), polylines=source, correspondences=int(n_corr),
                     residual_scale=float(np.sqrt(scale2)), difference_field=diff_field,
                     radar_pairs=[(sites[a].radar_id, sites[b_].radar_id) for a, b_ in pairs],
-                    estimated_parameters=[BIAS_PARAMETERS[i] for i in est])
+                    estimated_parameters=[BIAS_PARAMETERS[i] for i in est],
+                    altitude_model=alt_report, **verdict)
         return EstimateResult(self.name, biases, info, 0.0)
 
     @staticmethod
@@ -399,11 +481,12 @@ class GeometricEstimator(Estimator):
         return out
 
     def _pair(self, ra, rb, plots, aircraft, p_pts, vtab, v_air, p_vtx, b, geo, est,
-              icp_iterations, first_pass):
+              icp_iterations, first_pass, dnu=None):
         """Correspondences, ICP shifts per cell, and the linearised rows of one radar pair.
 
-        Returns (rows (n, 2 n_e), weights (n,), distances d (n,), normalised residuals z,
-        cell summary) or None when the pair has no usable correspondences."""
+        Returns (rows (n, 2 n_e + n_alt), weights (n,), distances d (n,), normalised
+        residuals z, cell summary, the plot row of each) or None when the pair has no usable
+        correspondences."""
         cfg = self.config
         ia = np.flatnonzero((plots.radar == ra) & (aircraft >= 0) & np.all(np.isfinite(p_pts), 1))
         ib = np.flatnonzero((vtab.radar == rb) & (v_air >= 0) & np.all(np.isfinite(p_vtx), 1))
@@ -411,8 +494,13 @@ class GeometricEstimator(Estimator):
             return None
         ib = ib[np.lexsort((vtab.time_s[ib], v_air[ib]))]   # order along each track only
         zero_v = np.zeros((ib.size, 3))
-        sens_b, cov_b = position_sensitivity(geo, vtab.radar[ib], p_vtx[ib], zero_v,
-                                             b[vtab.radar[ib]], geo.frame, est)
+        sens_b, cov_b, hgt_b = position_sensitivity(geo, vtab.radar[ib], p_vtx[ib], zero_v,
+                                                    b[vtab.radar[ib]], geo.frame, est, with_height=True)
+        n_alt = 0 if dnu is None else dnu[0].shape[1]
+        if n_alt:
+            # the altitude nuisance moves a row's position by (height column) x dh/dnu: as a
+            # bias moves it by -D db, its columns are appended as -G (merged below)
+            sens_b = np.concatenate([sens_b, -hgt_b[:, :, None] * dnu[1][ib][:, None, :]], axis=2)
         fig = make_figure(p_vtx[ib, :2], v_air[ib], sens_b, cov_b, cfg.max_segment_m)
         fig = smooth_figure(fig, cfg.polyline_half_window)
         span = 4.0 * (np.abs(np.r_[fig.xy.ravel(), p_pts[ia, :2].ravel()]).max() + 1e5)
@@ -422,8 +510,10 @@ class GeometricEstimator(Estimator):
         fig.aircraft = v_rank
         tree = cKDTree(np.c_[fig.xy, v_rank * span])
         pts = p_pts[ia, :2]
-        sens_a, cov_a = position_sensitivity(geo, plots.radar[ia], p_pts[ia], np.zeros((ia.size, 3)),
-                                             b[plots.radar[ia]], geo.frame, est)
+        sens_a, cov_a, hgt_a = position_sensitivity(geo, plots.radar[ia], p_pts[ia], np.zeros((ia.size, 3)),
+                                                    b[plots.radar[ia]], geo.frame, est, with_height=True)
+        if n_alt:
+            sens_a = np.concatenate([sens_a, -hgt_a[:, :, None] * dnu[0][ia][:, None, :]], axis=2)
         # cells by sample-point position
         cxy = np.floor(pts / cfg.cell_size_m).astype(np.int64)
         _, cell = np.unique(cxy, axis=0, return_inverse=True)
@@ -470,11 +560,14 @@ class GeometricEstimator(Estimator):
         centre /= np.maximum(count, 1)[:, None]
         # linearised rows: d = n.D_a db_a - n.D_b(q) db_b
         sens_q = (1 - u)[:, None, None] * fig.sens[s] + u[:, None, None] * fig.sens[s + 1]
-        rows = np.concatenate([np.einsum("nc,nce->ne", n, sens_a),
-                               -np.einsum("nc,nce->ne", n, sens_q)], axis=1)
+        ra_rows = np.einsum("nc,nce->ne", n, sens_a)
+        rb_rows = -np.einsum("nc,nce->ne", n, sens_q)
+        n_e = len(est)
+        # (radar a's biases, radar b's biases, the shared nuisance: both rows' parts)
+        rows = np.concatenate([ra_rows[:, :n_e], rb_rows[:, :n_e], ra_rows[:, n_e:] + rb_rows[:, n_e:]], axis=1)
         keep = w > 0
         cells = {"cell_centre_m": centre[count > 0], "shift_m": shift[count > 0],
                  "information": normal[count > 0], "points": count[count > 0],
                  "points_used": int(keep.sum()),
                  "vertices_used": int(np.unique(np.r_[s[keep], s[keep] + 1]).size)}
-        return rows[keep], w[keep], d[keep], z[keep], cells
+        return rows[keep], w[keep], d[keep], z[keep], cells, ia[keep]

@@ -21,13 +21,18 @@ at once:
 
     H = sum A^T W A,   g = sum A^T W e,   db = H^+ g,    cov = s^2 H^+
 
-(``biases_from_information``, with the sum-zero constraint on time offsets) where s^2 is
-the reduced chi-square of the inliers when above 1 (model errors such as turns). Pairs
-beyond ``outlier_sigma`` (Mahalanobis) are dropped after the first iteration.
+(``biases_from_information``, with the sum-zero constraint on time offsets). Pairs beyond
+``outlier_sigma`` (Mahalanobis) are dropped after the first iteration. The pairs of one
+aircraft are correlated (each plot of radar b serves up to three pairs, its track's
+interpolation error is shared) and turns add model error, so H^+ alone is optimistic: the
+covariance is raised to the cluster sandwich over aircraft where that is larger
+(``checks.score_inflation``). The altitude nuisance (``estimators.altitude``) enters
+through the height each plot is placed at: its columns are the horizontal displacement per
+metre of height times d h / d (a, dT).
 
 Plots without altitude (primary radars) are placed at the aircraft's height reported by
 the secondary radars (interpolated in time over that aircraft), else at
-``default_height_m``.
+``default_height_m``; reported altitudes become heights through the altitude model.
 """
 from __future__ import annotations
 
@@ -37,10 +42,13 @@ from itertools import combinations
 import numpy as np
 
 from radar_bias.model.types import BIAS_PARAMETERS, PlotTable
+from radar_bias.estimators.altitude import (altitude_design, choose_altitude_model, geometric_height,
+                                            nuisance_count)
 from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer, bias_matrix,
                                         biases_from_information, plot_jacobians, plots_to_enu,
-                                        register_estimator)
+                                        register_estimator, resolve_biases, summary)
+from radar_bias.estimators.checks import RadarCheck, apply_checks, newton_decrement, step_in_sigmas
 
 
 # --------------------------------------------------------------------------- shared helpers
@@ -87,7 +95,7 @@ def aircraft_heights(plots: PlotTable, aircraft_id, reports_altitude, default_he
 
 
 def position_sensitivity(geometry: SiteFrames, radar, pos, velocity, bias_rows, frame,
-                         estimated):
+                         estimated, with_height: bool = False):
     """Per plot, D = dp/db (n, 2, n_e): horizontal displacement of the position computed
     from the plot (at fixed reported height) per unit bias parameter, and the horizontal
     position covariance from the range/azimuth noise C (n, 2, 2).
@@ -95,7 +103,8 @@ def position_sensitivity(geometry: SiteFrames, radar, pos, velocity, bias_rows, 
     With z = pred(x) + H_bias b, the position p solving pred(p) = z with b ignored is
     p = x + H_pos^-1 H_bias b; the height row of H_pos (the ellipsoid normal) holds the
     height fixed. C = A diag(sigma_r^2, sigma_az^2) A^T with A the range and azimuth columns
-    of H_pos^-1.
+    of H_pos^-1. ``with_height`` also returns the horizontal displacement per metre of the
+    height the plot is solved at (n, 2), the height column of H_pos^-1.
     """
     radar = np.asarray(radar, dtype=np.int64)
     h_pos, h_bias = plot_jacobians(geometry, radar, pos, velocity, bias_rows, frame)
@@ -104,7 +113,23 @@ def position_sensitivity(geometry: SiteFrames, radar, pos, velocity, bias_rows, 
     a = inv[:, :2, :2]
     s2 = np.stack([geometry.range_sigma[radar] ** 2, geometry.azimuth_sigma[radar] ** 2], axis=1)
     cov = np.einsum("nik,nk,njk->nij", a, s2, a)
+    if with_height:
+        return d, cov, inv[:, :2, 2]
     return d, cov
+
+
+def placement_altitudes(plots: PlotTable, aircraft_id, reports_altitude, query=None):
+    """The reported altitude each row is placed at (its own, else its aircraft's from the
+    secondary radars, ``aircraft_heights``), NaN where there is none (default height)."""
+    return aircraft_heights(plots, aircraft_id, reports_altitude, np.nan, query=query)
+
+
+def placement_heights(z, nuisance, default_height_m):
+    """Heights from placement altitudes z under the altitude nuisance (default height where
+    z is NaN) and d height / d nuisance (n, n_alt)."""
+    nu = np.zeros(0) if nuisance is None else np.asarray(nuisance, float)
+    h = np.where(np.isfinite(z), geometric_height(z, nu if nu.size else None), default_height_m)
+    return h, altitude_design(z)[:, :nu.size]
 
 
 def lagrange3(t, t0, t1, t2):
@@ -152,7 +177,7 @@ class LeastSquaresConfig(EstimatorConfig):
     max_pair_dt_s: float = 3.0      # nearest plot of the other radar within this
     max_interp_span_s: float = 30.0  # the three interpolation plots span at most this
     outlier_sigma: float = 4.0      # Mahalanobis distance beyond which a pair is dropped
-    iterations: int = 4
+    iterations: int = 10            # at most; stops when no parameter moves by 0.01 sigma
     default_height_m: float = 8000.0
 
     def validate(self):
@@ -182,51 +207,119 @@ class LeastSquaresEstimator(Estimator):
         m = len(sites)
         est = cfg.estimated_parameters
         n_e = len(est)
+        nb = m * n_e
         geo = SiteFrames(sites, frame)
         aircraft = data.aircraft_id
-        heights = aircraft_heights(plots, aircraft, geo.reports_altitude, cfg.default_height_m)
-        b = np.zeros((m, 4))
+        z_place = placement_altitudes(plots, aircraft, geo.reports_altitude)
+        n_alt = nuisance_count(cfg.altitude_model, bool(np.any(np.isfinite(z_place) & (aircraft >= 0))))
+        n_glob = nb + n_alt
+        unplaced = plots.with_columns(altitude_m=np.full(len(plots), np.nan))
+        _, air = np.unique(np.where(aircraft >= 0, aircraft, -1), return_inverse=True)
+        air = air.ravel() - (1 if np.any(aircraft < 0) else 0)     # 0..C-1, -1 unassociated
+        n_air = int(air.max()) + 1 if air.size else 0
         span = 4.0 * (np.ptp(plots.time_s) + 1e3) if len(plots) else 1.0
         pairs = self._radar_pairs(plots, aircraft, geo)
-        info_mat = np.zeros((m * n_e, m * n_e))
-        chi2_factor, n_pairs, used = 1.0, 0, np.zeros(m, dtype=np.int64)
-        for it in range(cfg.iterations):
-            pos, t_true = plots_to_enu(sites, plots, frame, b, heights)
-            info_mat = np.zeros((m * n_e, m * n_e))
-            grad = np.zeros(m * n_e)
-            chi2, dof, n_pairs = 0.0, 0, 0
+        x = np.zeros(n_glob)
+        step = np.zeros(n_glob)
+        info_mat = np.zeros((n_glob, n_glob))
+        n_pairs, used = 0, np.zeros(m, dtype=np.int64)
+        chi2_r, rows_r = np.zeros(m), np.zeros(m)
+        it, converged = 0, False
+        decided, held = None, False
+        while True:
+            # the last pass (converged, or the iteration limit) also gathers the scores
+            last = converged or it >= cfg.iterations - 1
+            b = np.zeros((m, 4))
+            b[:, est] = x[:nb].reshape(m, n_e)
+            heights, dh_dnu = placement_heights(z_place, x[nb:], cfg.default_height_m)
+            # every plot at its placement height (its own altitude through the altitude model)
+            pos, t_true = plots_to_enu(sites, unplaced, frame, b, heights)
+            info_mat = np.zeros((n_glob, n_glob))
+            grad = np.zeros(n_glob)
+            if last:    # per-aircraft information and gradient: the scores of the sandwich
+                h_air = np.zeros((n_air, n_glob, n_glob))
+                g_air = np.zeros((n_air, n_glob))
+            n_pairs = 0
             used = np.zeros(m, dtype=np.int64)
+            chi2_r, rows_r = np.zeros(m), np.zeros(m)
             for ra, rb in pairs:
-                terms = self._pair_terms(ra, rb, plots, aircraft, pos, t_true, b, geo, est, span)
+                terms = self._pair_terms(ra, rb, plots, aircraft, pos, t_true, b, geo, est, span,
+                                         dh_dnu)
                 if terms is None:
                     continue
                 e, a_mat, w, ia, ib = terms
                 maha = np.einsum("ni,nij,nj->n", e, w, e)
                 # the first iteration starts from zero biases: no outlier test yet
                 keep = maha <= 2.0 * cfg.outlier_sigma ** 2 if it else np.ones(e.shape[0], bool)
-                e, a_mat, w = e[keep], a_mat[keep], w[keep]
-                cols = np.r_[ra * n_e + np.arange(n_e), rb * n_e + np.arange(n_e)]
+                e, a_mat, w, ia = e[keep], a_mat[keep], w[keep], ia[keep]
+                cols = np.r_[ra * n_e + np.arange(n_e), rb * n_e + np.arange(n_e), nb + np.arange(n_alt)]
                 wa = np.einsum("nij,njk->nik", w, a_mat)
                 info_mat[np.ix_(cols, cols)] += np.einsum("nji,njk->ik", a_mat, wa)
                 grad[cols] += np.einsum("nji,nj->i", wa, e)
-                chi2 += float(np.sum(maha[keep]))
-                dof += 2 * int(keep.sum())
+                if last:
+                    k = air[ia]
+                    hk = np.zeros((n_air, cols.size, cols.size))
+                    np.add.at(hk, k, np.einsum("nji,njk->nik", a_mat, wa))
+                    gk = np.zeros((n_air, cols.size))
+                    np.add.at(gk, k, np.einsum("nji,nj->ni", wa, e))
+                    h_air[:, cols[:, None], cols[None, :]] += hk
+                    g_air[:, cols] += gk
+                for r in (ra, rb):
+                    chi2_r[r] += float(np.sum(maha[keep]))
+                    rows_r[r] += 2.0 * keep.sum()
                 n_pairs += int(keep.sum())
-                used[ra] += int(np.unique(ia[keep]).size)
+                used[ra] += int(np.unique(ia).size)
                 used[rb] += int(np.unique(ib[keep].ravel()).size)
-            eta = info_mat @ b[:, est].ravel() + grad
-            biases, cinfo = biases_from_information(sites, np.arange(m), est, info_mat, eta=eta,
-                                                    config=cfg, plots_used=used)
-            b = np.array([x.vector() for x in biases])
-            chi2_factor = max(1.0, chi2 / max(dof - m * n_e, 1))
-        # final covariance with the reduced chi-square of the inliers
-        eta = info_mat @ b[:, est].ravel()
-        biases, cinfo = biases_from_information(sites, np.arange(m), est, info_mat / chi2_factor,
-                                                eta=eta / chi2_factor, config=cfg,
-                                                plots_used=used)
-        info = dict(cinfo, radar_pairs=[(sites[a].radar_id, sites[b_].radar_id) for a, b_ in pairs],
-                    plot_pairs=int(n_pairs), chi2_factor=float(chi2_factor),
-                    estimated_parameters=[BIAS_PARAMETERS[i] for i in est])
+            eta = info_mat @ x + grad
+            if held:    # exact heights decided: the nuisance stays at 0
+                _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat[:nb, :nb],
+                                                   eta=eta[:nb], config=cfg)
+                new = np.concatenate([cinfo["estimate"], np.zeros(n_alt)])
+            else:
+                _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat, eta=eta,
+                                                   config=cfg, n_nuisance=n_alt)
+                new = np.concatenate([cinfo["estimate"], cinfo["nuisance"] if n_alt else np.zeros(0)])
+            step, x_old, x = new - x, x, new
+            if n_alt and decided is None and cfg.altitude_model == "auto" and (it >= 1 or last):
+                # the altitude model, decided once (estimators/altitude.py) on the second pass
+                # (outliers out), then held: a fit along a poorly determined nuisance would
+                # move far from the exact-height solution the test preferred
+                decided = choose_altitude_model("auto", cinfo["nuisance"], cinfo["nuisance_covariance"],
+                                                cfg.altitude_test_probability)[0]
+                if decided == "geometric":
+                    held, x[nb:] = True, 0.0
+                    if last:
+                        x_old = x_old.copy()
+                    else:
+                        it += 1
+                        continue
+            if last:
+                break
+            sig = np.sqrt(np.maximum(np.diag(cinfo["covariance"]), 0.0))
+            converged = bool(it) and bool(np.all(np.abs(step[:nb]) <= 0.01 * np.where(sig > 0, sig, np.inf)))
+            it += 1
+
+        def scores(x_final):
+            # s_a = sum A^T W (e - A (x' - x_old)): each aircraft's gradient at x'
+            return g_air - np.einsum("cij,j->ci", h_air, x_final - x_old)
+
+        biases, cinfo, alt_report = resolve_biases(sites, est, info_mat, info_mat @ x_old + grad, cfg,
+                                                   n_alt, plots_used=used,
+                                                   score_fn=scores if n_air >= 3 else None,
+                                                   decided=decided)
+        cov = cinfo["covariance"]
+        steps = step_in_sigmas(step[:nb], cov, np.arange(m), n_e)
+        decrement = newton_decrement((info_mat @ step)[:nb], cov, m, n_e)
+        share = min(n_glob / max(rows_r.sum() / 2.0, 1.0), 0.9)
+        checks = [RadarCheck(iterations=it + 1, step_sigma=float(steps[i]),
+                             gradient_norm=float(decrement[i]), chi2=float(chi2_r[i]),
+                             dof=float(rows_r[i] * (1.0 - share)),
+                             covariance_scale=float(np.max(cinfo["inflation"][i * n_e:(i + 1) * n_e])))
+                  for i in range(m)]
+        verdict = apply_checks(biases, checks, cfg, est)
+        info = dict(summary(cinfo), radar_pairs=[(sites[a].radar_id, sites[b_].radar_id) for a, b_ in pairs],
+                    plot_pairs=int(n_pairs), estimated_parameters=[BIAS_PARAMETERS[i] for i in est],
+                    altitude_model=alt_report, **verdict)
         return EstimateResult(self.name, biases, info, 0.0)
 
     @staticmethod
@@ -243,7 +336,7 @@ class LeastSquaresEstimator(Estimator):
                 out.append((i, j) if period[i] >= period[j] else (j, i))
         return out
 
-    def _pair_terms(self, ra, rb, plots, aircraft, pos, t_true, b, geo, est, span):
+    def _pair_terms(self, ra, rb, plots, aircraft, pos, t_true, b, geo, est, span, dh_dnu=None):
         """Residuals e (n, 2), Jacobian A (n, 2, 2 n_e) w.r.t. (db_a, db_b), weights W
         (n, 2, 2), and the rows used, for the plots of radar ra paired with radar rb."""
         cfg = self.config
@@ -266,14 +359,21 @@ class LeastSquaresEstimator(Estimator):
         vel = np.einsum("nl,nlc->nc", dw, pos[jb])
         e = pos[ia, :2] - p_b[:, :2]
         n = ia.size
-        d_a, c_a = position_sensitivity(geo, plots.radar[ia], pos[ia], vel, b[plots.radar[ia]],
-                                        geo.frame, est)
+        d_a, c_a, h_a = position_sensitivity(geo, plots.radar[ia], pos[ia], vel, b[plots.radar[ia]],
+                                             geo.frame, est, with_height=True)
         flat = jb.ravel()
-        d_b, c_b = position_sensitivity(geo, plots.radar[flat], pos[flat], np.repeat(vel, 3, 0),
-                                        b[plots.radar[flat]], geo.frame, est)
+        d_b, c_b, h_b = position_sensitivity(geo, plots.radar[flat], pos[flat], np.repeat(vel, 3, 0),
+                                             b[plots.radar[flat]], geo.frame, est, with_height=True)
         d_b = d_b.reshape(n, 3, 2, -1)
         c_b = c_b.reshape(n, 3, 2, 2)
         # e(db) = e0 - D_a db_a + sum c_l D_b,l db_b  =>  A = [D_a, -sum c_l D_b,l]
-        a_mat = np.concatenate([d_a, -np.einsum("nl,nlij->nij", w, d_b)], axis=2)
+        blocks = [d_a, -np.einsum("nl,nlij->nij", w, d_b)]
+        if dh_dnu is not None and dh_dnu.shape[1]:
+            # a nuisance change moves each plot's placed height by dh_dnu . dnu, its position
+            # by (height column) x that: e(dnu) = e0 + (G_a - sum c_l G_b,l) dnu
+            g_a = h_a[:, :, None] * dh_dnu[ia][:, None, :]
+            g_b = (h_b[:, :, None] * dh_dnu[flat][:, None, :]).reshape(n, 3, 2, -1)
+            blocks.append(-(g_a - np.einsum("nl,nlij->nij", w, g_b)))
+        a_mat = np.concatenate(blocks, axis=2)
         cov = c_a + np.einsum("nl,nlij->nij", w ** 2, c_b)
         return e, a_mat, np.linalg.inv(cov), ia, jb

@@ -81,7 +81,10 @@ from radar_bias.estimators.base import (AZIMUTH_OFFSET, RANGE_GAIN, RANGE_OFFSET
                                         EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer, plot_jacobians,
                                         plots_to_enu, register_estimator, segment_tracks)
-from radar_bias.estimators.least_squares import position_sensitivity
+from radar_bias.estimators.altitude import (NUISANCE_PRIOR_SIGMA, choose_altitude_model,
+                                            nuisance_count, nuisance_report)
+from radar_bias.estimators.checks import (RadarCheck, apply_checks, significant_inflation)
+from radar_bias.estimators.least_squares import placement_heights, position_sensitivity
 
 RANGE_FIELD, AZIMUTH_FIELD = 0, 1
 LOG = logging.getLogger(__name__)
@@ -377,12 +380,15 @@ class FieldLayout:
     """Column layout of the unknowns: per radar the range-field then the azimuth-field
     coefficients, then one time offset per radar."""
 
-    def __init__(self, bases: list[PolarBasis]):
+    def __init__(self, bases: list[PolarBasis], n_alt: int = 0):
         self.bases = bases
         sizes = np.array([2 * b.size for b in bases])
         self.offset = np.r_[0, np.cumsum(sizes)[:-1]]
         self.n_field = int(sizes.sum())
-        self.n = self.n_field + len(bases)
+        self.n_alt = int(n_alt)
+        self.n = self.n_field + len(bases) + self.n_alt
+        # the altitude nuisance (a, dT), shared by all radars, after the time offsets
+        self.nuisance_cols = np.arange(self.n_field + len(bases), self.n)
 
     def cols(self, i, kind):
         b = self.bases[i]
@@ -408,7 +414,7 @@ class NonparametricEstimator(Estimator):
             except (NumericalFailure, np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
                 reason = f"{type(exc).__name__}: {exc}"
                 LOG.warning("nonparametric: numerical failure, all radars invalid (%s)", reason)
-                out = self._empty(data.sites)
+                out = self._empty(data.sites, f"numerical failure: {reason}")
                 out.info["failure"] = reason
         out.seconds = timer.seconds
         return out
@@ -440,11 +446,11 @@ class NonparametricEstimator(Estimator):
         c_h = np.bincount(g.group, sec.astype(float), minlength=ng)
         group_h = np.where(c_h > 0, s_h / np.maximum(c_h, 1), np.nan)
         borrowed = np.isfinite(group_h[g.group]) if ng else np.zeros(0, bool)
-        own = np.where(np.isfinite(g.altitude_m), g.altitude_m, cfg.default_height_m)
-        height = np.where(sec, g.altitude_m, np.where(borrowed, group_h[g.group] if ng else 0.0, own))
+        # the altitude each row is placed at (reported domain; NaN: the default height)
+        z = np.where(sec, g.altitude_m, np.where(borrowed, group_h[g.group] if ng else np.nan, np.nan))
         height_sigma = np.where(sec | borrowed, cfg.height_sigma_m, cfg.default_height_sigma_m)
         vel = track_velocity(g.track_id, g.time_s, g.enu)
-        return g, radar, ng, height, height_sigma, vel
+        return g, radar, ng, z, height_sigma, vel
 
     # ------------------------------------------------------------------ estimate
     def _estimate(self, data: EstimatorInput) -> EstimateResult:
@@ -452,25 +458,29 @@ class NonparametricEstimator(Estimator):
         sites, frame = data.sites, data.frame
         m = len(sites)
         geo = SiteFrames(sites, frame)
-        g, radar, ng, height, height_sigma, vel = self._groups(data, geo)
+        g, radar, ng, z_place, height_sigma, vel = self._groups(data, geo)
         if ng == 0:
             return self._empty(sites)
         has_data = np.bincount(radar, minlength=m) > 0
         r_ref = np.array([max(g.range_m[radar == i].max(), 1.0) if has_data[i] else 1.0
                           for i in range(m)])
         span = (float(g.time_s.min()), float(g.time_s.max()))
-        layout = FieldLayout(self._bases(r_ref, span))
+        n_alt = nuisance_count(cfg.altitude_model, bool(np.isfinite(z_place).any()))
+        layout = FieldLayout(self._bases(r_ref, span), n_alt)
         weight = None
-        table_cols = dict(radar=radar, time_s=g.time_s, altitude_m=height)
         theta = np.zeros(layout.n)
+        theta_prev = theta.copy()
         beta_rows = np.zeros((len(g), 2))
         consistent = np.ones(ng, dtype=bool)
         passes, extra = 0, 0
+        alt_report, pinned_nuisance = {"model": "geometric"}, n_alt == 0
         while passes < cfg.iterations + extra:
             passes += 1
+            nu = theta[layout.nuisance_cols]
+            height, dnu = placement_heights(z_place, nu, cfg.default_height_m)
             corr = PlotTable.from_arrays(range_m=g.range_m - beta_rows[:, 0],
                                          azimuth_rad=np.mod(g.azimuth_rad - beta_rows[:, 1], 2 * np.pi),
-                                         **table_cols)
+                                         radar=radar, time_s=g.time_s, altitude_m=height)
             pos = plots_to_enu(sites, corr, frame, None, height)[0]
             # a row whose corrected range no longer reaches its height has no position:
             # it drops out of this pass (zero weight) instead of poisoning the system
@@ -480,8 +490,8 @@ class NonparametricEstimator(Estimator):
             pos[:, :2] += vel[:, :2] * dt[radar][:, None]  # y(tau) = x(tau) - v dt
             sens, plot_cov = position_sensitivity(geo, radar, pos, vel, np.zeros((len(g), 4)),
                                                   frame, [RANGE_OFFSET, AZIMUTH_OFFSET, TIME_OFFSET])
+            a_h = height_sensitivity(geo, radar, pos, frame)
             if weight is None:
-                a_h = height_sensitivity(geo, radar, pos, frame)
                 height_cov = height_sigma[:, None, None] ** 2 * np.einsum("ni,nj->nij", a_h, a_h)
                 weight = self._row_weights(sites, radar, plot_cov + height_cov)
             elif cfg.outlier_ratio > 0:
@@ -495,20 +505,46 @@ class NonparametricEstimator(Estimator):
                 sens[:, :, 2] = 0.0
             rho_rows, az_rows = geo.polar(radar, pos)[:2]
             beta_full = np.c_[beta_rows, dt[radar]]
-            y = pos[:, :2] + np.einsum("nij,nj->ni", sens, beta_full)   # total-bias form
+            # the placed height moves a row by a_h (dh/dnu) dnu: y - D beta + G nu = x
+            g_nu = a_h[:, :, None] * dnu[:, None, :]
+            y = pos[:, :2] + np.einsum("nij,nj->ni", sens, beta_full) - np.einsum("nij,j->ni", g_nu, nu)
             w_pass = np.where(solved[:, None, None], weight, 0.0)
             info, rhs = self._data_normal(layout, radar, rho_rows, az_rows, g.time_s, sens, y,
-                                          w_pass, g.group, ng)
+                                          w_pass, g.group, ng, -g_nu)
             prior = self._lipschitz(layout, geo, radar, pos, rho_rows, az_rows)
-            mat = self._system(info, prior, layout, has_data)
-            theta = self._solve(mat, rhs)
+            mat = self._system(info, prior, layout, has_data, pinned_nuisance)
+            theta_prev, theta = theta, self._solve(mat, rhs)
             # the common time offset is exactly unobservable: publish the sum-zero one
             tcols = layout.n_field + np.flatnonzero(has_data)
             theta[tcols] -= theta[tcols].mean()
+            if passes == 1 and n_alt:
+                # the altitude model (estimators/altitude.py): decided once, on the first pass
+                c_nu = self._covariance(mat)[np.ix_(layout.nuisance_cols, layout.nuisance_cols)]
+                model, w = choose_altitude_model(cfg.altitude_model, theta[layout.nuisance_cols],
+                                                 c_nu, cfg.altitude_test_probability)
+                fitted = nuisance_report(theta[layout.nuisance_cols], c_nu, "pressure")
+                alt_report = dict(fitted, wald_statistic=w) if model == "pressure" else \
+                    {"model": "geometric", "wald_statistic": w, "fitted": fitted}
+                if model == "geometric":
+                    pinned_nuisance = True
+                    theta[layout.nuisance_cols] = 0.0
+                    extra = max(extra, 1)      # one more pass at exact heights
             beta_rows = self._field_at(layout, theta, radar, rho_rows, az_rows, g.time_s)
-        result = self._result(sites, geo, layout, theta, mat, g, radar, ng, height)
+        if not pinned_nuisance:
+            c_nu = self._covariance(mat)[np.ix_(layout.nuisance_cols, layout.nuisance_cols)]
+            alt_report = dict(nuisance_report(theta[layout.nuisance_cols], c_nu, "pressure"),
+                              wald_statistic=alt_report.get("wald_statistic", 0.0))
+        terms = dict(sens=sens, y=y, weight=w_pass, rho=rho_rows, az=az_rows, extra=-g_nu)
+        result = self._result(sites, geo, layout, theta, mat, g, radar, ng, height, terms,
+                              theta - theta_prev, passes)
         result.info["inconsistent_groups"] = int(np.count_nonzero(~consistent))
+        result.info["altitude_model"] = alt_report
         return result
+
+    @staticmethod
+    def _covariance(mat):
+        d = 1.0 / np.sqrt(np.maximum(np.diag(mat), 1e-300))
+        return np.linalg.inv(mat * np.outer(d, d)) * np.outer(d, d)   # Jacobi-scaled inverse
 
     def _row_weights(self, sites, radar, plot_cov):
         """Information of one grid row: the raw plots it stands for, not the smoothed
@@ -533,15 +569,18 @@ class NonparametricEstimator(Estimator):
                 for r in r_ref]
 
     @staticmethod
-    def _local_design(layout, i, rho, az, t, sens):
-        """Rows of radar i: M (n_i, 2, 2 size + 1), the horizontal displacement of the plot
-        per unit coefficient of its range field, azimuth field and time offset
-        (D_i Phi_i, and the dt column of D_i)."""
+    def _local_design(layout, i, rho, az, t, sens, extra=None):
+        """Rows of radar i: M (n_i, 2, 2 size + 1 + n_alt), the horizontal displacement of
+        the plot per unit coefficient of its range field, azimuth field, time offset and the
+        altitude nuisance (D_i Phi_i, the dt column of D_i, -G_i)."""
         phi = layout.bases[i].values(rho, az, t)
-        return np.concatenate([sens[:, :, 0, None] * phi[:, None, :],
-                               sens[:, :, 1, None] * phi[:, None, :], sens[:, :, 2:3]], axis=2)
+        blocks = [sens[:, :, 0, None] * phi[:, None, :], sens[:, :, 1, None] * phi[:, None, :],
+                  sens[:, :, 2:3]]
+        if layout.n_alt:
+            blocks.append(extra if extra is not None else np.zeros((len(rho), 2, layout.n_alt)))
+        return np.concatenate(blocks, axis=2)
 
-    def _data_normal(self, layout, radar, rho, az, t, sens, y, weight, group, ng):
+    def _data_normal(self, layout, radar, rho, az, t, sens, y, weight, group, ng, extra=None):
         """Sum over groups of Q_g, x eliminated:
         N = sum_rows M^T W M - sum_g U_g^T S_g^-1 U_g,  U_g = sum_{rows of g} W M;
         h = sum_rows M^T W y - sum_g U_g^T S_g^-1 sum_{rows of g} W y."""
@@ -554,8 +593,9 @@ class NonparametricEstimator(Estimator):
             if not sel.size:
                 continue
             cols = np.r_[layout.cols(i, RANGE_FIELD), layout.cols(i, AZIMUTH_FIELD),
-                         layout.time_col(i)]
-            loc = self._local_design(layout, i, rho[sel], az[sel], t[sel], sens[sel])
+                         layout.time_col(i), layout.nuisance_cols]
+            loc = self._local_design(layout, i, rho[sel], az[sel], t[sel], sens[sel],
+                                     None if extra is None else extra[sel])
             wm = np.einsum("nij,njp->nip", weight[sel], loc)
             info[np.ix_(cols, cols)] += np.einsum("nip,niq->pq", loc, wm)
             rhs[cols] += np.einsum("nip,ni->p", loc, wy[sel])
@@ -597,7 +637,7 @@ class NonparametricEstimator(Estimator):
                 prior[np.ix_(c, c)] += form / self.config.lipschitz_sigma ** 2
         return prior
 
-    def _system(self, info, prior, layout, has_data):
+    def _system(self, info, prior, layout, has_data, pinned_nuisance=False):
         """Normal matrix: data + Lipschitz prior + time gauge (sum of dt over the radars
         with data is zero; others pinned at zero) + a whisper of ridge for radars without
         data."""
@@ -616,6 +656,10 @@ class NonparametricEstimator(Estimator):
         for i in np.flatnonzero(~has_data):
             c = np.r_[layout.cols(i, RANGE_FIELD), layout.cols(i, AZIMUTH_FIELD)]
             ridge[c] = 1.0
+        if layout.n_alt:
+            # exact heights chosen: the nuisance held at zero; else a whisper of prior
+            ridge[layout.nuisance_cols] += (1e3 * np.maximum(diag[layout.nuisance_cols], 1.0)
+                                            if pinned_nuisance else 1.0 / NUISANCE_PRIOR_SIGMA[:layout.n_alt] ** 2)
         return mat + np.diag(ridge)
 
     @staticmethod
@@ -644,7 +688,54 @@ class NonparametricEstimator(Estimator):
                 out[sel, 1] = phi @ theta[layout.cols(i, AZIMUTH_FIELD)]
         return out
 
-    def _result(self, sites, geo, layout, theta, mat, g, radar, ng, height):
+    def _scores_and_chi2(self, layout, theta, g, radar, ng, terms):
+        """Per aircraft, the gradient of its groups' quadratic forms at theta (C, n): with
+        e = y - M theta - x_g per row (x_g its group's weighted mean), -sum M^T W e; and per
+        radar the residual chi^2 sum e^T W e with its degrees of freedom (a group of k rows
+        has 2 (k - 1), shared by its rows, times the plots a row stands for)."""
+        m = len(layout.bases)
+        sens, y, w = terms["sens"], terms["y"], terms["weight"]
+        fitted = np.zeros_like(y)
+        locs = {}
+        for i in range(m):
+            sel = np.flatnonzero(radar == i)
+            if not sel.size:
+                continue
+            cols = np.r_[layout.cols(i, RANGE_FIELD), layout.cols(i, AZIMUTH_FIELD),
+                         layout.time_col(i), layout.nuisance_cols]
+            loc = self._local_design(layout, i, terms["rho"][sel], terms["az"][sel], g.time_s[sel],
+                                     sens[sel], terms["extra"][sel])
+            fitted[sel] = np.einsum("nip,p->ni", loc, theta[cols])
+            locs[i] = (sel, cols, loc)
+        r = y - fitted
+        s_g = np.zeros((ng, 2, 2))
+        np.add.at(s_g, g.group, w)
+        wr = np.einsum("nij,nj->ni", w, r)
+        sy = np.zeros((ng, 2))
+        np.add.at(sy, g.group, wr)
+        det = np.linalg.det(s_g)
+        live = det > 1e-300 * np.maximum(np.einsum("gii->g", s_g) ** 2, 1e-300)
+        x_g = np.zeros((ng, 2))
+        x_g[live] = np.linalg.solve(s_g[live], sy[live][..., None])[..., 0]
+        e = r - x_g[g.group]
+        _, air = np.unique(g.aircraft_id, return_inverse=True)
+        air = air.ravel()
+        scores = np.zeros((int(air.max()) + 1 if air.size else 0, layout.n))
+        we = np.einsum("nij,nj->ni", w, e)
+        for i, (sel, cols, loc) in locs.items():
+            contrib = -np.einsum("nip,ni->np", loc, we[sel])
+            part = np.zeros((scores.shape[0], cols.size))
+            np.add.at(part, air[sel], contrib)
+            scores[:, cols] += part
+        chi = np.einsum("ni,ni->n", e, we)
+        rows_in_group = np.bincount(g.group, minlength=ng)[g.group]
+        live_row = np.einsum("nii->n", w) > 0
+        dof_row = np.where(live_row, 2.0 * (rows_in_group - 1) / np.maximum(rows_in_group, 1), 0.0)
+        # a row stands for step / T plots (its weight's factor): chi^2 and dof on that scale
+        return scores, np.bincount(radar, chi, minlength=m), np.bincount(radar, dof_row, minlength=m)
+
+    def _result(self, sites, geo, layout, theta, mat, g, radar, ng, height, terms=None,
+                step_theta=None, passes=0):
         cfg = self.config
         m = len(sites)
         gpos = np.zeros((ng, 2))
@@ -656,8 +747,7 @@ class NonparametricEstimator(Estimator):
         support = np.asarray((kern @ onehot).todense())    # (nodes, m)
         supported = support >= cfg.min_support
         nodes = np.c_[grid.positions(), np.full(grid.n, float(np.median(height)))]
-        d = 1.0 / np.sqrt(np.maximum(np.diag(mat), 1e-300))
-        cov = np.linalg.inv(mat * np.outer(d, d)) * np.outer(d, d)   # Jacobi-scaled inverse
+        cov = self._covariance(mat)
         field = np.zeros((m, 2, grid.n))
         sigma = np.zeros((m, 2, grid.n))
         # linear maps theta -> published (range offset, range gain, azimuth mean, time offset):
@@ -685,6 +775,23 @@ class NonparametricEstimator(Estimator):
             funcs[layout.time_col(i), 4 * i + 3] = 1.0
         cov_all = funcs.T @ cov @ funcs
         means = funcs.T @ theta
+        checks = [RadarCheck(iterations=int(passes)) for _ in sites]
+        inflation = np.ones(4 * m)
+        if terms is not None:
+            scores, chi2, dof = self._scores_and_chi2(layout, theta, g, radar, ng, terms)
+            q = scores @ cov @ funcs                       # scores mapped onto the published values
+            c = q.shape[0]
+            if c >= 3:
+                sand = np.sum(q ** 2, axis=0) * c / (c - 1.0)
+                clusters = (np.abs(q) > 1e-12 * np.sqrt(np.maximum(np.diag(cov_all), 1e-300))).sum(axis=0)
+                inflation = significant_inflation(np.diag(cov_all), sand, clusters)
+                cov_all = cov_all * np.outer(inflation, inflation)
+            sig_all = np.sqrt(np.maximum(np.diag(cov_all), 0.0))
+            step_pub = np.abs(funcs.T @ step_theta) / np.where(sig_all > 0, sig_all, np.inf)
+            for i, ck in enumerate(checks):
+                ck.chi2, ck.dof = float(chi2[i]), float(dof[i])
+                ck.step_sigma = float(np.max(step_pub[4 * i:4 * i + 4]))
+                ck.covariance_scale = float(np.max(inflation[4 * i:4 * i + 4]))
         biases = []
         limits = cfg.max_sigmas
         params = [0, 1, 2, 3] if cfg.estimate_time else [0, 1, 2]
@@ -717,7 +824,8 @@ class NonparametricEstimator(Estimator):
         if cfg.field_path:
             save_field(bf, cfg.field_path)
         est = [RANGE_OFFSET, RANGE_GAIN, AZIMUTH_OFFSET] + ([TIME_OFFSET] if cfg.estimate_time else [])
-        info = {"field": bf,
+        verdict = apply_checks(biases, checks, cfg, est)
+        info = {"field": bf, **verdict,
                 "field_sigma": {"range_offset_m": sigma[:, RANGE_FIELD].reshape(shape),
                                 "azimuth_offset_rad": sigma[:, AZIMUTH_FIELD].reshape(shape)},
                 "coefficients": theta[:layout.n_field].tolist(),
@@ -726,6 +834,7 @@ class NonparametricEstimator(Estimator):
                 "estimated_parameters": [BIAS_PARAMETERS[k] for k in est]}
         return EstimateResult(self.name, biases, info, 0.0)
 
-    def _empty(self, sites):
+    def _empty(self, sites, reason="no group of simultaneous plots of two radars"):
+        checks = {s.radar_id: RadarCheck(valid=False, reason=reason).to_dict() for s in sites}
         return EstimateResult(self.name, [RadarBias(s.radar_id, valid=False) for s in sites],
-                              {"field": None, "groups": 0}, 0.0)
+                              {"field": None, "groups": 0, "checks": checks}, 0.0)

@@ -43,6 +43,7 @@ class BoundResult:
     condition_number: float         # of the (diagonally scaled, constrained) information
     information: np.ndarray         # S over (radar, estimated parameter), radar-major
     plots_used: np.ndarray          # (n_radars,)
+    nuisance_sigma: np.ndarray | None = None   # altitude nuisance (a, dT) sigmas, when fitted
 
     def sigma_of(self, radar_id: str) -> dict:
         i = self.radar_ids.index(radar_id)
@@ -84,7 +85,8 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
          spline_degree: int = 3, estimate_gain: bool = True, estimate_time: bool = True,
          altitude_sigma_m: float = 8.0, max_gap_s: float = 60.0, accel_sigma_mps2: float = 50.0,
          frame: LocalFrame | None = None, positions: np.ndarray | None = None,
-         biases: list[RadarBias] | None = None, chunk_plots: int = 20_000) -> BoundResult:
+         biases: list[RadarBias] | None = None, chunk_plots: int = 20_000,
+         altitude_nuisance: bool = False, nuisance=None) -> BoundResult:
     """CRLB of the bias parameters (see the module docstring for the model).
 
     ``positions`` (n, 3): true positions of the plots in ``frame`` (ENU), e.g. from the
@@ -92,6 +94,11 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
     removing ``biases`` (true or estimated; zeros when None). ``biases`` also sets the point
     at which gain and time-offset derivatives are evaluated. ``chunk_plots``: the problem
     is built and reduced over groups of whole track segments of about this many plots.
+
+    ``altitude_nuisance``: True for reported altitudes that are pressure altitudes, whose
+    relation to the height, h = z + a + dT F(z) (``estimators.altitude``), has its two
+    parameters as nuisance, as the estimators fit them (``nuisance`` their value, default
+    0); False (default) for altitudes that are the heights themselves.
     """
     from radar_bias.estimators.base import (EstimatorConfig, SiteFrames, TrackBiasProblem,
                                             TrajectoryModelConfig, bias_matrix,
@@ -118,35 +125,45 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
         # Track segments are independent given the biases (the track block of the normal
         # equations is block diagonal), so S is the sum of S over groups of whole segments:
         # computed group by group, memory is bounded by the group, not by the bag.
+        any_alt = np.any(np.isfinite(plots.altitude_m[segment >= 0])
+                         & geo.reports_altitude[plots.radar[segment >= 0]])
+        n_alt = 2 if (altitude_nuisance and any_alt) else 0
+        s_full = np.zeros((m * n_e + n_alt, m * n_e + n_alt))
         for rows in segment_groups(segment, max_plots=chunk_plots):
             rows = np.sort(rows)
-            prob = TrackBiasProblem(geo, plots.select(rows), segment[rows], est, model, fixed_biases=b_all)
+            prob = TrackBiasProblem(geo, plots.select(rows), segment[rows], est, model, fixed_biases=b_all,
+                                    n_alt=n_alt)
             if positions is not None:
                 pos = np.asarray(positions, float)[rows]
                 t_true = prob.plots.time_s - b_all[prob.plots.radar, 3]
                 ctrl = prob.traj.fit(prob.segment, t_true, pos, accel_sigma=accel_sigma_mps2)
-                x = np.concatenate([ctrl.ravel(), prob.bias_vector(b_all)])
+                x = np.concatenate([ctrl.ravel(), prob.bias_vector(b_all, nuisance)])
             else:
                 # one Gauss-Newton step from the linear fit of the converted plots: the
                 # bound moves by < 2e-5 relative with more (default.yaml: 1.7e-5 after 1
                 # step against 3, 9e-2 with none)
-                x = prob.solve_trajectory(prob.initial_state(b_all), iterations=1)
+                x = prob.solve_trajectory(prob.initial_state(b_all, nuisance), iterations=1)
             s, *_ = prob.reduced_normal(x)       # banded track block (estimators.normal)
-            gidx = (prob.radar_slots[:, None] * n_e + np.arange(n_e)).ravel()
+            gidx = prob.global_index(m)
             s_full[np.ix_(gidx, gidx)] += s
             used[prob.radar_slots] += np.bincount(prob.slot, minlength=prob.radar_slots.size)
             del prob
+    else:
+        n_alt = 0
     out, cinfo = biases_from_information(sites, np.arange(m), est, s_full,
-                                         estimate=np.zeros(m * n_e), config=cfg, plots_used=used)
+                                         estimate=np.zeros(m * n_e + n_alt), config=cfg,
+                                         plots_used=used, n_nuisance=n_alt)
     # observable = determined by the estimators' criterion (sigma within the EUROCONTROL
     # bounds, EstimatorConfig); the sigmas themselves are reported regardless
     determined, _ = biases_from_information(
-        sites, np.arange(m), est, s_full, estimate=np.zeros(m * n_e),
-        config=EstimatorConfig(estimate_gain=estimate_gain, estimate_time=estimate_time))
+        sites, np.arange(m), est, s_full, estimate=np.zeros(m * n_e + n_alt),
+        config=EstimatorConfig(estimate_gain=estimate_gain, estimate_time=estimate_time),
+        n_nuisance=n_alt)
     cov = np.array([b.covariance for b in out])
     sigma = np.sqrt(np.maximum(np.einsum("mii->mi", cov), 0.0))
     return BoundResult(radar_ids=[s.radar_id for s in sites],
                        estimated_parameters=[BIAS_PARAMETERS[i] for i in est],
                        covariance=cov, sigma=sigma, observable=np.array([b.valid for b in determined]),
                        condition_number=cinfo["condition_number"], information=s_full,
-                       plots_used=used)
+                       plots_used=used, nuisance_sigma=np.sqrt(np.maximum(np.diag(
+                           cinfo.get("nuisance_covariance", np.zeros((0, 0)))), 0.0)))

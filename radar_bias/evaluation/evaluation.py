@@ -173,11 +173,13 @@ def run_tracking(sites, plots, trk_params: dict | None = None):
     return track_plots(sites, plots, tracking_config(trk_params))
 
 
-def bound_for(sites, tracked, config, biases):
+def bound_for(sites, tracked, config, biases, altitude_nuisance: bool = False):
     """CRLB for the traffic of ``tracked`` with the trajectory model of ``config`` (an
-    estimator config), evaluated at ``biases`` (the valid ones)."""
+    estimator config), evaluated at ``biases`` (the valid ones); ``altitude_nuisance`` when
+    the estimator took the altitudes as pressure altitudes (its ``altitude_model``)."""
     from radar_bias.evaluation.bound import crlb
     return crlb(sites, tracked.plots, tracked.aircraft_id,
+                altitude_nuisance=altitude_nuisance,
                 grid_step_s=getattr(config, "grid_step_s", 10.0),
                 spline_degree=getattr(config, "spline_degree", 3),
                 altitude_sigma_m=getattr(config, "altitude_sigma_m", 8.0),
@@ -204,7 +206,9 @@ def estimate_on_tracked(sites, tracked, method, est_params: dict | None = None,
     estimator = make_method(method, est_params) if isinstance(method, str) else method
     data = EstimatorInput(sites, tracked.plots, tracked.aircraft_id, frame=tracked.frame)
     result = estimator.estimate(data)
-    bound = bound_for(sites, tracked, estimator.config, result.biases) if with_bound else None
+    alt = result.info.get("altitude_model", {}) if isinstance(result.info, dict) else {}
+    bound = bound_for(sites, tracked, estimator.config, result.biases,
+                      altitude_nuisance=alt.get("model") == "pressure") if with_bound else None
     return result, bound, estimator.config
 
 
@@ -226,8 +230,15 @@ def run_offline(sites, plots, method: str, est_params: dict | None = None,
 def estimate_json(run: OfflineRun) -> dict:
     """The ``radar-bias estimate --json`` document of a run."""
     out = run.result.to_dict()
+    checks = run.result.info.get("checks", {}) if isinstance(run.result.info, dict) else {}
     out["estimates"] = [{k: e[k] for k in ("radar_id", "valid", *BIAS_PARAMETERS, "covariance")}
-                        | {"plots_used": e["plots_used"]} for e in out["estimates"]]
+                        | {"plots_used": e["plots_used"],
+                           "reason": checks.get(e["radar_id"], {}).get("reason", "")}
+                        for e in out["estimates"]]
+    # the estimator's self-checks per radar (estimators/checks.py) and its altitude model
+    out["checks"] = checks
+    if isinstance(run.result.info, dict) and "altitude_model" in run.result.info:
+        out["altitude_model"] = run.result.info["altitude_model"]
     out["crlb"] = run.bound.to_dict()
     out["seconds"] = float(run.seconds)
     out["estimator_seconds"] = float(run.result.seconds)

@@ -137,6 +137,13 @@ def _f_integral(hp):
     return _F_BASE[k] + inside
 
 
+def height_per_isa_kelvin_m(pressure_altitude_m):
+    """F(H_p) = int_0^H_p dH / T_isa(H): metres of true altitude per kelvin of ISA
+    deviation at a pressure altitude (about 35 m/K at FL330), the shape of the
+    temperature term of the hypsometric relation (module docstring)."""
+    return _f_integral(np.asarray(pressure_altitude_m, dtype=float))
+
+
 def geopotential_from_geometric(z_m):
     """Geopotential altitude H = r0 z / (r0 + z) of a geometric height above MSL z."""
     z = np.asarray(z_m, dtype=float)
