@@ -13,6 +13,13 @@ subset for both), and peak memory (tracemalloc) of each method.
 
     python bench/bench_estimators.py [--seeds 20] [--scenarios all | default,paris-adsb,...]
         [--methods all] [--duration-s S] [--hj-aircraft 20] [--out FILE]
+        [--labels truth|chain] [--primary RADAR,...] [--params k=v,...] [--first-seed N]
+
+``--labels chain`` runs each method on the tracking chain's labels (``radar-bias estimate``),
+``--primary`` makes radars primary (issue 12: default.yaml with SOUTH primary). The CRLB
+carries the altitude nuisance for scenarios that report pressure altitude. Also reported
+per method: RMS of error / published sigma per parameter (the covariance's honesty), the
+valid estimates beyond 5 of their sigmas, the altitude model chosen per seed.
 
 Scenarios (config/scenarios/<name>.yaml; ``--scenarios`` takes a comma list of them, or
 ``all``, the default): default, paris-adsb (the original two), paris-primary (two primary
@@ -62,8 +69,8 @@ def truth_of(sc, relative_time):
     return t
 
 
-def run_method(method, data, sc, bound, measure_memory=False):
-    est = make_estimator(method, params_for(method))
+def run_method(method, data, sc, bound, measure_memory=False, extra=None):
+    est = make_estimator(method, {**params_for(method), **(extra or {})})
     t0 = time.perf_counter()
     res = est.estimate(data)
     sec = time.perf_counter() - t0
@@ -76,20 +83,25 @@ def run_method(method, data, sc, bound, measure_memory=False):
     cfg = est.config
     names = [BIAS_PARAMETERS[i] for i in cfg.estimated_parameters]
     truth = truth_of(sc, "time_offset_s" in names)
-    z, z_param, z_radar, err_r, err_a = [], [], [], [], []
+    z, zs, z_param, z_radar, err_r, err_a = [], [], [], [], [], []
     for i, b in enumerate(res.biases):
         if not b.valid:
             continue
+        own = np.sqrt(np.maximum(np.diag(np.asarray(b.covariance).reshape(4, 4)), 0.0))
         for p in names:
             j = BIAS_PARAMETERS.index(p)
             if bound.sigma[i, j] > 0:
                 z.append((b.vector()[j] - truth[i, j]) / bound.sigma[i, j])
+                # error over the published sigma: the covariance's honesty
+                zs.append((b.vector()[j] - truth[i, j]) / own[j] if own[j] > 0 else float("nan"))
                 z_param.append(p)
                 z_radar.append(b.radar_id)
         err_r.append(abs(b.range_offset_m - truth[i, 0]))
         err_a.append(abs(np.degrees(b.azimuth_offset_rad - truth[i, 2])))
-    return {"seconds": sec, "peak_mib": peak, "z": z, "z_param": z_param, "z_radar": z_radar,
-            "valid": sum(b.valid for b in res.biases),
+    alt = res.info.get("altitude_model", {}).get("model") if isinstance(res.info, dict) else None
+    return {"seconds": sec, "peak_mib": peak, "z": z, "zs": zs, "z_param": z_param, "z_radar": z_radar,
+            "valid": sum(b.valid for b in res.biases), "altitude_model": alt,
+            "invalid": sum(not b.valid for b in res.biases),
             "max_range_err_m": max(err_r) if err_r else None,
             "max_azimuth_err_deg": max(err_a) if err_a else None}, res
 
@@ -132,9 +144,19 @@ def summarise(a):
     by_radar = {r: {p: rms(z[(rad == r) & (par == p)]) for p in by_param
                     if np.any((rad == r) & (par == p))} for r in dict.fromkeys(rad.tolist())}
     max_by_param = {p: float(np.max(np.abs(z[par == p]))) for p in by_param}
+    zs = np.asarray(a.get("zs", []), dtype=float)
+    sig_by_param = {p: rms(zs[(par == p) & np.isfinite(zs)]) for p in by_param} if zs.size else {}
+    models = a.get("altitude_models", [])
     return {"errors": a.get("errors", []),
             "rms_error_over_crlb": rms(z),
             "rms_error_over_crlb_by_parameter": by_param,
+            # honesty of the published covariance: RMS of error / published sigma, and how
+            # many valid estimates lie beyond 5 of their sigmas
+            "rms_error_over_sigma_by_parameter": sig_by_param,
+            "max_abs_error_over_sigma": float(np.nanmax(np.abs(zs))) if zs.size else None,
+            "valid_beyond_5_sigma": int(np.sum(np.abs(zs) > 5.0)) if zs.size else 0,
+            "invalid_radar_estimates": int(sum(a.get("invalid", []))),
+            "altitude_models": {m: models.count(m) for m in sorted(set(models), key=str)},
             "max_abs_z_by_parameter": max_by_param,
             "rms_error_over_crlb_by_radar": by_radar,
             "n_z": int(z.size), "max_abs_z": float(np.max(np.abs(z))) if z.size else None,
@@ -155,7 +177,16 @@ def main(argv=None):
     ap.add_argument("--hj-aircraft", type=int, default=20, help="0 = all aircraft")
     ap.add_argument("--no-hj", action="store_true")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--labels", choices=("truth", "chain"), default="truth",
+                    help="aircraft labels: the simulator's, or the tracking chain's (radar-bias estimate)")
+    ap.add_argument("--primary", default="", help="comma list of radar ids made primary (no altitude, no address)")
+    ap.add_argument("--params", default="", help="estimator parameters for every method, k=v,...")
+    ap.add_argument("--first-seed", type=int, default=0)
     args = ap.parse_args(argv)
+    extra = {}
+    for kv in filter(None, args.params.split(",")):
+        k, v = kv.split("=", 1)
+        extra[k] = v
     methods = sorted(ESTIMATORS) if args.methods == "all" else args.methods.split(",")
     report = {"methods": methods, "scenarios": {}}
     names = list(SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
@@ -163,18 +194,31 @@ def main(argv=None):
         cfg = load_scenario(ROOT / "config" / "scenarios" / f"{name}.yaml")
         if args.duration_s is not None:
             cfg.duration_s = float(args.duration_s)
+        for r in cfg.radars:
+            if r.radar_id in args.primary.split(","):
+                r.reports_altitude = False
+        pressure = getattr(cfg.altitude, "reported", "geometric") == "pressure"
         acc = {m: {"z": [], "z_param": [], "z_radar": [], "seconds": [], "peak_mib": None, "max_range_err_m": 0.0,
                    "max_azimuth_err_deg": 0.0, "valid": []} for m in methods}
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             sc = simulate(cfg, seed=seed)
             frame = centroid_frame(sc.sites)
-            data = EstimatorInput(sc.sites, sc.plots, sc.plots.truth_id, frame=frame)
-            bound = crlb(sc.sites, sc.plots, sc.plots.truth_id, frame=frame,
-                         positions=frame.ecef_to_enu(sc.true_ecef), biases=sc.true_biases,
-                         estimate_gain=True, estimate_time=True)
+            plots, labels, true_ecef = sc.plots, sc.plots.truth_id, sc.true_ecef
+            if args.labels == "chain":
+                from radar_bias.tracking.chain import track_plots
+                tracked = track_plots(sc.sites, sc.plots, frame=frame)
+                order = np.lexsort((sc.plots.time_s, sc.plots.radar))    # the chain's row order
+                plots, labels, true_ecef = tracked.plots, tracked.aircraft_id, sc.true_ecef[order]
+            data = EstimatorInput(sc.sites, plots, labels, frame=frame)
+            # the bound of the model the altitudes call for: with the altitude nuisance for
+            # pressure altitudes, exact heights otherwise
+            bound = crlb(sc.sites, plots, plots.truth_id, frame=frame,
+                         positions=frame.ecef_to_enu(true_ecef), biases=sc.true_biases,
+                         estimate_gain=True, estimate_time=True, altitude_nuisance=pressure)
             for m in methods:
                 try:
-                    r, _ = run_method(m, data, sc, bound, measure_memory=(seed == 0))
+                    r, _ = run_method(m, data, sc, bound, measure_memory=(seed == args.first_seed),
+                                      extra=extra)
                 except Exception as exc:     # one method's failure must not hide the others
                     if tracemalloc.is_tracing():
                         tracemalloc.stop()
@@ -182,6 +226,9 @@ def main(argv=None):
                     continue
                 a = acc[m]
                 a["z"] += r["z"]
+                a.setdefault("zs", []).extend(r["zs"])
+                a.setdefault("invalid", []).append(r["invalid"])
+                a.setdefault("altitude_models", []).append(r["altitude_model"])
                 a["z_param"] += r["z_param"]
                 a["z_radar"] += r["z_radar"]
                 a["seconds"].append(r["seconds"])
@@ -192,7 +239,7 @@ def main(argv=None):
                     a["max_range_err_m"] = max(a["max_range_err_m"], r["max_range_err_m"])
                     a["max_azimuth_err_deg"] = max(a["max_azimuth_err_deg"], r["max_azimuth_err_deg"])
             print(f"# {name} seed {seed} done", file=sys.stderr, flush=True)
-            if seed == 0 and si == 0 and not args.no_hj and "parametric" in methods:
+            if seed == args.first_seed and si == 0 and not args.no_hj and "parametric" in methods:
                 report["hooke_jeeves_vs_gauss_newton"] = hooke_jeeves_comparison(sc, args.hj_aircraft)
         report["scenarios"][name] = {m: summarise(a) for m, a in acc.items()}
     text = json.dumps(report, indent=1)

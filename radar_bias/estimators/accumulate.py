@@ -72,8 +72,11 @@ class StreamAccumulator:
         self.geometry = SiteFrames(self.sites, frame)
         est = estimator.config.estimated_parameters
         self.n_e, m = len(est), len(self.sites)
-        self.s_sum = np.zeros((m * self.n_e, m * self.n_e))
-        self.eta_sum = np.zeros(m * self.n_e)
+        # the radars' parameters and, unless altitudes are exact heights, the shared altitude
+        # nuisance (estimators/altitude.py)
+        n_glob = estimator.global_size(m)
+        self.s_sum = np.zeros((n_glob, n_glob))
+        self.eta_sum = np.zeros(n_glob)
         self.used = np.zeros(m, np.int64)
         self.sums_time = -np.inf          # data time the forgetting weight of the sums refers to
         self.closed = 0
@@ -103,7 +106,12 @@ class StreamAccumulator:
         data = self.window.estimator_input(select)
         uniq = np.unique(labels[select & (labels >= 0)])
         start = self.current if self.config.start_from_estimate else None
-        out = self.estimator.aircraft_contributions(data, initial_biases=start, geometry=self.geometry)
+        # the current altitude nuisance too (zero: exact heights, until the sums say otherwise)
+        full = getattr(self.estimator, "last_full_estimate", None)
+        m_e = len(self.sites) * self.n_e
+        nu = full[m_e:] if (start is not None and full is not None and len(full) > m_e) else None
+        out = self.estimator.aircraft_contributions(data, initial_biases=start, geometry=self.geometry,
+                                                    initial_nuisance=nu)
         self.fits += len(out)
         return {int(uniq[c.aircraft_id]): c for c in out}
 

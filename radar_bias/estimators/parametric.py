@@ -237,7 +237,7 @@ class ParametricEstimator(Estimator):
                     break
                 b0, nu0 = self._start_from(combined, m, n_e, est, n_alt)
                 again = self.aircraft_contributions(data, initial_biases=b0, geometry=geo, n_alt=n_alt,
-                                                    initial_nuisance=nu0, only=retry)
+                                                    initial_nuisance=nu0, only=retry, robust_start=True)
                 by_id = {c.aircraft_id: c for c in again}
                 contributions = [by_id.get(c.aircraft_id, c) if c.status != "used" else c
                                  for c in contributions]
@@ -261,11 +261,10 @@ class ParametricEstimator(Estimator):
             info["linear_trend"] = self._fit_trend(sites, est, [c.trend for c in kept], biases)
         # for a joint fit started here (maximum likelihood): the estimate, the accepted plots
         # and the aircraft left out (not JSON: kept on the estimator, not in info)
-        self.start = {"estimate": cinfo.pop("_full_estimate"), "n_alt": n_alt,
+        self.start = {"estimate": self.last_full_estimate, "n_alt": n_alt,
                       "rows": [c.rows[c.active] for c in kept],
                       "rejected_aircraft": [c.aircraft_id for c in contributions if c.status != "used"],
                       "altitude_model": cinfo.get("altitude_model", {}).get("model", "geometric")}
-        info.pop("_full_estimate", None)
         return EstimateResult(self.name, biases, info, 0.0)
 
     def _test(self, sites, contributions):
@@ -291,13 +290,14 @@ class ParametricEstimator(Estimator):
     # estimators.accumulate, which sums them over a whole stream)
     def aircraft_contributions(self, data: EstimatorInput, initial_biases=None,
                                geometry: SiteFrames | None = None, n_alt: int | None = None,
-                               initial_nuisance=None, only=None) -> list["AircraftContribution"]:
+                               initial_nuisance=None, only=None,
+                               robust_start: bool = False) -> list["AircraftContribution"]:
         """Stage 1: one ``AircraftContribution`` (S_a, eta_a; trajectory eliminated) per
         aircraft with plots of two or more radars in overlap. ``initial_biases`` (n_sites,
         4) and ``initial_nuisance``: where the per-aircraft problems start (default zero
-        biases, exact heights); with a start, the track is first refitted robustly there and
-        the plots that do not fit it are rejected. ``only``: the aircraft (contributions)
-        to fit, by their ids."""
+        biases, exact heights); with ``robust_start`` (the second chance), the track is
+        first refitted robustly there and the plots that do not fit it are rejected.
+        ``only``: the aircraft (contributions) to fit, by their ids."""
         cfg = self.config
         sites, plots = data.sites, data.plots
         est = cfg.estimated_parameters
@@ -324,17 +324,18 @@ class ParametricEstimator(Estimator):
             sub = plots.select(rows)
             prob = TrackBiasProblem(geo, sub, segment[rows], est, cfg, n_alt=n_alt)
             out.append(self._fit(prob, int(data.aircraft_id[rows[0]]), rows, geo,
-                                 initial_biases, initial_nuisance))
+                                 initial_biases, initial_nuisance, robust_start))
         return out
 
-    def _fit(self, prob: TrackBiasProblem, aid: int, rows, geo, b0=None, nu0=None) -> AircraftContribution:
+    def _fit(self, prob: TrackBiasProblem, aid: int, rows, geo, b0=None, nu0=None,
+             robust_start=False) -> AircraftContribution:
         """Solve one aircraft's problem (the prior centred at the start, the nuisance held
         there), reject outlier plots and re-solve (``outlier_rounds``)."""
         cfg = self.config
         x0 = prob.initial_state(b0, nu0)
         prob.prior_centre = x0[prob.n_traj:].copy()
         prob.hold_nuisance = True
-        if b0 is not None and cfg.solver != "hooke-jeeves":
+        if robust_start and b0 is not None and cfg.solver != "hooke-jeeves":
             # at a combined estimate, plots of another aircraft stand out before this
             # aircraft's own biases can bend to them: reject them first
             xt = prob.solve_trajectory(x0, iterations=6, robust=True)
@@ -532,7 +533,7 @@ class ParametricEstimator(Estimator):
                               cinfo, np.zeros(n_glob) if step is None else step, m, n_e)
         verdict = apply_checks(biases, checks, cfg, est)
         info = dict(summary(cinfo), altitude_model=alt_report, **verdict)
-        info["_full_estimate"] = cinfo["full_estimate"]
+        self.last_full_estimate = cinfo["full_estimate"]     # radar-major, then the nuisance
         return biases, info
 
     @staticmethod
