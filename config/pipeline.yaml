@@ -66,6 +66,21 @@ estimator:
       range_gain: 0.0005399568034557236              # 1 m/NM
       azimuth_offset_rad: 0.0017453292519943296      # 0.1 deg
       time_offset_s: 0.1
+    # change detection on estimates of disjoint blocks of data (monitoring/change.py)
+    change:
+      enabled: true
+      block_s: 180.0              # data time of one block estimate [s]
+      settle_s: 90.0              # estimate a block once the data are this far past its end [s]
+      drift_sigma: 1.5
+      clip_sigma: 6.0
+      suspect_sigma: 4.0
+      confirm_sigma: 8.0
+      min_reference_blocks: 2
+      changed_hold_s: 1800.0
+      post_window_s: 3600.0       # after a confirmed change, the radar's estimate from this much data since
+      scale_blocks: 4             # tested blocks that only teach the scale of z (arming)
+      anomaly_sigma: 6.0          # a block where anomaly_radars radars deviate more than this is left out
+      anomaly_radars: 2
 corrector:
   ros__parameters:
     max_range_m: 1000000.0

@@ -21,6 +21,7 @@ COMMANDS = {
     "evaluate": "evaluate",
     "tune": "tune",
     "pipeline": "pipeline",
+    "chaos": "chaos",
     "param": "param",
     "demo": "demo",
     "hello": "hello",

@@ -103,6 +103,7 @@ def test_change_detector_finds_a_step_within_two_blocks():
     det = ChangeDetector("A", cfg)
     events = []
     for k, b in enumerate(_blocks(rng, 30, bias().vector(), block_sigma, step_at=13, step=step)):
+        # blocks 0, 1: reference; 2-5: arming (scale of z); tested from block 6 on
         e = det.add(b, 180.0 * k, 180.0 * (k + 1))
         if e:
             events.append((k, e))
@@ -191,3 +192,39 @@ def test_status_levels():
     assert st.level == WARN and "no valid estimate" in st.message
     st = radar_status("D", bias(rid="D"), lim, checks={"valid": False, "reason": "chi2/dof 4.2"})
     assert st.level == WARN and "chi2/dof" in st.message
+
+
+def test_overconfident_block_covariances_are_rescaled():
+    """Block estimates 2.5 times noisier than their covariance says: the learnt scale keeps
+    the detector quiet over 2,000 blocks, and a step is still found within two blocks."""
+    rng = np.random.default_rng(21)
+    det = ChangeDetector("A", ChangeConfig())
+    said = SIGMA * 5
+    for k in range(2000):
+        b = bias(bias().vector() + rng.normal(0, 2.5 * said), said)
+        assert det.add(b, 180.0 * k, 180.0 * (k + 1)) is None, (k, det.scale)
+    assert np.all(np.abs(det.scale - 2.5) < 0.3), det.scale
+    step = np.array([0.0, 0.0, 16 * 2.5 * said[2], 0.0])
+    kinds = [e.kind for k in range(2000, 2003)
+             if (e := det.add(bias(bias().vector() + step + rng.normal(0, 2.5 * said), said),
+                              180.0 * k, 180.0 * (k + 1)))]
+    assert kinds[:2] == ["suspected", "confirmed"], kinds
+
+
+def test_a_block_where_several_radars_deviate_is_left_out():
+    mon = NetworkMonitor()
+    rng = np.random.default_rng(4)
+    ids = ("A", "B", "C")
+    base = bias().vector()
+    for k in range(8):
+        mon.add_block([bias(base + rng.normal(0, SIGMA * 5), SIGMA * 5, rid=r) for r in ids], 180.0 * k, 180.0 * (k + 1))
+    far = np.array([200.0, 0, 0, 0])                       # 40 block sigmas
+    bad = [bias(base + far, SIGMA * 5, rid="A"), bias(base - far, SIGMA * 5, rid="B"),
+           bias(base, SIGMA * 5, rid="C")]
+    assert mon.add_block(bad, 1440.0, 1620.0) == []
+    assert mon.anomalous_blocks == [(1440.0, 1620.0, ["A", "B"])]
+    assert all(d.state == "none" and d.blocks_seen == 8 for d in mon.detectors.values())
+    # one radar alone deviating is a change of that radar, not an anomaly
+    ev = mon.add_block([bias(base + far, SIGMA * 5, rid="A"), bias(base, SIGMA * 5, rid="B"),
+                        bias(base, SIGMA * 5, rid="C")], 1620.0, 1800.0)
+    assert [(e.radar_id, e.kind) for e in ev] == [("A", "suspected")]

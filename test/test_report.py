@@ -107,6 +107,24 @@ def test_report_figures_from_a_recording(small, tmp_path):
     # estimates within 5 CRLB sigma (least squares is near the bound on this traffic)
     ratios = [r["ratio"] for r in s["rows"] if np.isfinite(r["ratio"])]
     assert len(ratios) == 12 and max(abs(x) for x in ratios) < 5.0
+    # monitoring: without /diagnostics in the recording, the status from the final estimate
+    # against the EUROCONTROL limits (B: range offset -120 m over 100 m; C_PSR: 0.18 deg over 0.1)
+    mon = {r["radar_id"]: r for r in s["monitoring"]}
+    assert mon["B"]["level"] == "WARN" and "range_offset_m" in mon["B"]["message"]
+    assert mon["C_PSR"]["level"] == "WARN" and "azimuth_offset_rad" in mon["C_PSR"]["message"]
+    assert "## Monitoring" in md and "|bias| / limit" in md
+
+
+def test_report_monitoring_shows_the_recorded_statuses(small):
+    path, bag, _ = small
+    statuses = {"radar_bias/estimator/A": (2, "estimate rejected by the safety gate: range_offset_m = 5000 m "
+                                               "outside the plausible bound", {"gate": "rejected (bounds)",
+                                                                                "change_state": "none"}),
+                "radar_bias/corrector/A": (0, "correcting", {"estimate_age_s": "12.5"})}
+    rows = {r["radar_id"]: r for r in report.monitoring_rows(["A", "B"], bag.truth_biases, statuses)}
+    assert rows["A"]["level"] == "ERROR" and "safety gate" in rows["A"]["message"]
+    assert rows["A"]["source"] == "/diagnostics" and rows["A"]["corrector_estimate_age_s"] == "12.5"
+    assert rows["B"]["source"] == "final estimate"
 
 
 def test_field_figure(tmp_path):

@@ -164,7 +164,7 @@ def run(args) -> int:
     summary = report.build_report(out, bag, final, method, rec.estimates, rec.corrected,
                                   est_params, trk_params, field=field,
                                   title=f"radar_bias demo: {bag_path.name}",
-                                  log=lambda s: print(s, flush=True))
+                                  log=lambda s: print(s, flush=True), statuses=rec.statuses)
     summary["pipeline_seconds"] = t_pipeline
     summary["diagnostics_messages"] = rec.diagnostics
     print()

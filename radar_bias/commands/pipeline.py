@@ -99,12 +99,14 @@ def add_parser(subparsers):
                    help="restarts of a node tolerated within --restart-window (default 5)")
     p.add_argument("--restart-window", type=float, default=120.0,
                    help="seconds over which restarts are counted (default 120)")
-    p.add_argument("--restart-backoff", type=float, default=0.5,
+    p.add_argument("--restart-backoff", type=float, default=0.2,
                    help="first restart delay, doubled per failure in the window, at most 10 s")
     p.add_argument("--watchdog-silence", type=float, default=60.0,
                    help="a node without a /diagnostics heartbeat this long is restarted [s]")
     p.add_argument("--watchdog-stall", type=float, default=120.0,
                    help="a node whose input waits without progress this long is restarted [s]")
+    p.add_argument("--record-input", action="store_true",
+                   help="also record every /radar/<id>/plots (to compare input and corrected output)")
     p.add_argument("--no-supervision", action="store_true",
                    help="stop the pipeline at the first node exit (no restart, no watchdog)")
     p.add_argument("--association-shards", type=int, default=1, metavar="N",
@@ -280,11 +282,12 @@ def run(args) -> int:
     log_dir.mkdir(parents=True)
     corrected = [f"/radar/{r}/plots_corrected" for r in radar_ids]
     topics = ["/bias/estimates", *corrected, "/diagnostics"]
+    record_topics = topics + ([f"/radar/{r}/plots" for r in radar_ids] if args.record_input else [])
     # the estimator restores this file on a restart, the corrector starts from it
     state_file = args.state_file or str(log_dir / "estimator-state.json")
     supervised = not args.no_supervision
     overrides = {
-        "record": {"output": str(out), "topics": topics, "end_stages": ["estimator", "corrector"],
+        "record": {"output": str(out), "topics": record_topics, "end_stages": ["estimator", "corrector"],
                    "storage": args.storage},
         "estimator": {"state_file": state_file},
         "tracker": {}, "association": {}, "corrector": {"radar_ids": radar_ids, "state_file": state_file},

@@ -614,6 +614,7 @@ class PipelineRecord:
     corrected: object           # PlotTable
     diagnostics: int
     topics: dict                # topic -> message count
+    statuses: dict = field(default_factory=dict)   # status name -> (level, message, {key: value}), the last
 
 
 def read_record(path, sites) -> PipelineRecord:
@@ -632,6 +633,7 @@ def read_record(path, sites) -> PipelineRecord:
     est_log, cor_log, cor_data = [], [], []
     counts = {}
     diagnostics = 0
+    statuses = {}
     for topic, msgtype, log_ns, raw in iter_raw(path):
         counts[topic] = counts.get(topic, 0) + 1
         if topic == ESTIMATES_TOPIC and msgtype == BIAS_ARRAY:
@@ -648,6 +650,12 @@ def read_record(path, sites) -> PipelineRecord:
             cor_data.append(stamp_to_s(msg.header.stamp))
         elif topic == DIAGNOSTICS_TOPIC:
             diagnostics += 1
+            try:
+                for st in store.deserialize_cdr(raw, msgtype).status:
+                    level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+                    statuses[st.name] = (level, st.message, {kv.key: kv.value for kv in st.values})
+            except Exception:   # noqa: BLE001 - a bad diagnostics message does not spoil the record
+                pass
     stamps = np.asarray(times, float)
     data_t = stamps
     if cor_log and est_log:
@@ -661,7 +669,7 @@ def read_record(path, sites) -> PipelineRecord:
     corrected = PlotTable.concat(parts) if parts else PlotTable.empty()
     if len(corrected):
         corrected = corrected.select(np.lexsort((corrected.time_s, corrected.radar)))
-    return PipelineRecord(history, corrected, diagnostics, counts)
+    return PipelineRecord(history, corrected, diagnostics, counts, statuses)
 
 
 def match_plots(raw, corrected, max_time_s: float = 1.0, max_shift_m: float = 1500.0) -> np.ndarray:

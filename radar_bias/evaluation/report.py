@@ -331,9 +331,56 @@ def true_field_on_grid(bag, field, time_s: float, height_m: float = 8000.0):
     return rng_out, az_out
 
 
+def monitoring_rows(ids, final_biases, statuses=None) -> list[dict]:
+    """Per radar, what /diagnostics said of it last (the estimator's ``radar_bias/estimator/<id>``
+    status and the corrector's estimate age: monitoring.status), or, without a recording of
+    /diagnostics, the same status computed from the final estimate against the EUROCONTROL
+    limits."""
+    from radar_bias.monitoring.limits import LimitsConfig
+    from radar_bias.monitoring.status import LEVEL_NAMES, radar_status
+    statuses = statuses or {}
+    by_id = {b.radar_id: b for b in final_biases if b.valid}
+    rows = []
+    for rid in ids:
+        st = statuses.get(f"radar_bias/estimator/{rid}")
+        if st is None:
+            s = radar_status(rid, by_id.get(rid), LimitsConfig())
+            level, message, values, source = s.level, s.message, s.values, "final estimate"
+        else:
+            (level, message, values), source = st, "/diagnostics"
+        corr = statuses.get(f"radar_bias/corrector/{rid}")
+        rows.append({"radar_id": rid, "level": LEVEL_NAMES.get(level, str(level)), "message": message,
+                     "values": dict(values), "source": source,
+                     "corrector_estimate_age_s": corr[2].get("estimate_age_s") if corr else None,
+                     "corrector_level": LEVEL_NAMES.get(corr[0], str(corr[0])) if corr else None})
+    return rows
+
+
+def monitoring_section(summary) -> str:
+    rows = []
+    for r in summary["monitoring"]:
+        v = r["values"]
+        margins = ", ".join(f"{LABELS[p]} {v[f'limit_margin_{p}']}" for p in
+                            ("range_offset_m", "range_gain", "azimuth_offset_rad", "time_offset_s")
+                            if f"limit_margin_{p}" in v)
+        rows.append([r["radar_id"], r["level"], r["message"], margins or "-",
+                     v.get("change_state", "-"), v.get("last_change", "-"), v.get("gate", "-"),
+                     r["corrector_estimate_age_s"] or "-"])
+    body = markdown_table(["radar", "status", "message", "|bias| / limit", "change", "last change",
+                           "gate", "estimate age [s]"], rows)
+    src = {r["source"] for r in summary["monitoring"]}
+    body += ("\n\nPer radar as `/diagnostics` gives it (`radar_bias/estimator/<id>`: OK; WARN when a "
+             "bias exceeds its EUROCONTROL limit (100 m, 1 m/NM, 0.1°, 100 ms; a margin above 1), a "
+             "change is suspected or was confirmed; ERROR when the safety gate rejected the newest "
+             "estimate); estimate age: the corrector's."
+             + ("" if src == {"/diagnostics"} else " Without a recording of /diagnostics the status is "
+                "computed from the final estimate against the limits."))
+    return body
+
+
 def build_report(out_dir, bag, final_biases, method: str, history=None, corrected=None,
                  est_params=None, trk_params=None, crlb_points: int = 6, field=None,
-                 title="radar_bias demo", log=print) -> dict:
+                 title="radar_bias demo", log=print, statuses=None) -> dict:
     """Everything the demo writes, from a scenario or user bag (``BagContents``) and the
     pipeline's output: ``final_biases`` (the estimate the corrector applies at the end),
     ``history`` (``EstimateHistory`` of /bias/estimates) and ``corrected`` (PlotTable of the
@@ -353,7 +400,8 @@ def build_report(out_dir, bag, final_biases, method: str, history=None, correcte
     biases = [by_id.get(r, ev.RadarBias(r, valid=False)) for r in ids]
     rows = ev.comparison_rows(biases, bound, bag.truth_biases)
     summary = {"method": method, "radars": ids, "estimated_parameters": est_names,
-               "rows": rows, "has_truth": has_truth, "figures": {}}
+               "rows": rows, "has_truth": has_truth, "figures": {},
+               "monitoring": monitoring_rows(ids, final_biases, statuses)}
     if has_truth:
         summary["accuracy"] = ev.accuracy_summary(rows)
 
@@ -534,6 +582,8 @@ def _sections(summary, bag):
     if summary["has_truth"] and "time_offset_s" in summary["estimated_parameters"]:
         body += " True time offsets are shown relative (summing to zero over the valid radars)."
     secs.append(("Final estimates", body))
+    if summary.get("monitoring"):
+        secs.append(("Monitoring", monitoring_section(summary)))
     m = summary["misalignment"]
     names = {"raw": "raw plots", "corrected_final": "corrected with the final estimate",
              "pipeline_output": "pipeline output (`plots_corrected`)"}

@@ -33,6 +33,20 @@ needs |z| > 5.5 to raise a suspicion and two blocks need z1 + z2 > 11 to confirm
 (Gaussian tail probabilities below 1e-7 per block); a step of d sigma of a block
 (d >= 6) is suspected after the first block that contains it and confirmed after the
 second.
+
+Two defences against block estimates that are not N(0, C) (a short block is a small fit:
+an aircraft grouped wrongly, a primary radar's heights, can move it far more than its
+covariance says; measured over 20 seeds of default.yaml, bench/bench_monitoring.py):
+
+* the scale of z is learnt: the first ``scale_blocks`` tested blocks after the start (or a
+  confirmed change) only arm the detector, and each parameter's z is divided by
+  max(1, 1.4826 median |z|) of the radar's tested blocks (the median is indifferent to a
+  few outliers, and a step comes after them). The detector is armed once
+  ``min_reference_blocks`` + ``scale_blocks`` blocks are in (18 minutes by default);
+* a block in which ``anomaly_radars`` or more radars deviate by more than ``anomaly_sigma``
+  at once is an estimation failure of that block, not a step of one radar's bias (a step
+  moves the other radars' block estimates only a little): ``NetworkMonitor`` leaves it out
+  of every detector and counts it.
 """
 from __future__ import annotations
 
@@ -56,10 +70,15 @@ class ChangeConfig:
     confirm_sigma: float = 8.0
     min_reference_blocks: int = 2    # blocks in the reference before testing
     changed_hold_s: float = 1800.0   # a confirmed change is shown (WARN) this long [s, data time]
+    post_window_s: float = 3600.0    # after a change, the radar's estimate from this much data since [s]
+    enabled: bool = True             # block estimates and change detection in the estimator node
+    scale_blocks: int = 4            # tested blocks that only teach the scale of z (arming)
+    anomaly_sigma: float = 6.0       # a block where several radars deviate more than this ...
+    anomaly_radars: int = 2          # ... (this many) is left out of every detector
 
     def validate(self) -> "ChangeConfig":
         for k in ("block_s", "settle_s", "drift_sigma", "clip_sigma", "suspect_sigma", "confirm_sigma",
-                  "changed_hold_s"):
+                  "changed_hold_s", "post_window_s"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"change.{k} must be finite and >= 0 (got {v!r})")
@@ -69,6 +88,14 @@ class ChangeConfig:
             raise ValueError("change.clip_sigma must exceed change.drift_sigma")
         if not 0 < self.suspect_sigma <= self.confirm_sigma:
             raise ValueError("need 0 < change.suspect_sigma <= change.confirm_sigma")
+        if not isinstance(self.enabled, bool):
+            raise ValueError("change.enabled must be true or false")
+        if not (isinstance(self.scale_blocks, int) and self.scale_blocks >= 1):
+            raise ValueError("change.scale_blocks must be an integer >= 1")
+        if not (isinstance(self.anomaly_radars, int) and self.anomaly_radars >= 2):
+            raise ValueError("change.anomaly_radars must be an integer >= 2")
+        if not self.anomaly_sigma > 0:
+            raise ValueError("change.anomaly_sigma must be > 0")
         if not (isinstance(self.min_reference_blocks, int) and self.min_reference_blocks >= 1):
             raise ValueError("change.min_reference_blocks must be an integer >= 1")
         return self
@@ -117,6 +144,8 @@ class ChangeDetector:
         self.last_suspected: ChangeEvent | None = None
         self.newest_s = -math.inf
         self.blocks_seen = 0
+        self.z_history: list = []            # raw z of the tested blocks since the last change
+        self.scale = np.ones(4)
 
     # -- the reference
     def _reference_end(self) -> int:
@@ -144,26 +173,62 @@ class ChangeDetector:
     def statistic(self) -> float:
         return float(max(self.s_pos.max(), self.s_neg.max()))
 
-    def add(self, block: RadarBias, t0: float, t1: float) -> ChangeEvent | None:
-        """One block estimate (``valid`` ones only count). Returns a new event, if any."""
-        self.newest_s = max(self.newest_s, float(t1))
-        if self.state == "confirmed" and self.last_change is not None and \
-                t1 - self.last_change.detected_at_s > self.config.changed_hold_s:
-            self.state = "none"
+    def _normalised(self, block: RadarBias):
+        """(value, variance, raw z, scaled z, tested mask, reference) of a block, or None if
+        the block does not count (the last four None while there is no reference yet)."""
         if not block.valid:
             return None
         value = block.vector()
         var = np.diag(np.asarray(block.covariance, float).reshape(4, 4)).copy()
         if not (np.all(np.isfinite(value)) and np.all(np.isfinite(var))):
             return None
+        if self._reference_end() < self.config.min_reference_blocks:
+            return value, var, None, None, None, None
+        ref, ref_var = self.reference()
+        s2 = var + ref_var
+        test = (var > 0) & np.isfinite(ref) & (s2 > 0)
+        z = np.where(test, (value - np.nan_to_num(ref)) / np.sqrt(np.where(test, s2, 1.0)), 0.0)
+        return value, var, z, z / self.scale, test, ref
+
+    def _learn_scale(self):
+        if len(self.z_history) >= self.config.scale_blocks:
+            with np.errstate(all="ignore"):
+                med = np.nanmedian(np.abs(np.array(self.z_history[-200:])), axis=0)
+            self.scale = np.maximum(1.0, np.where(np.isfinite(med), 1.4826 * med, 1.0))
+
+    @property
+    def armed(self) -> bool:
+        return len(self.z_history) >= self.config.scale_blocks
+
+    def deviation(self, block: RadarBias) -> float:
+        """Largest |scaled z| the block would have (0 if it would not be tested)."""
+        n = self._normalised(block)
+        if n is None or n[3] is None:
+            return 0.0
+        return float(np.max(np.abs(np.where(n[4], n[3], 0.0))))
+
+    def add(self, block: RadarBias, t0: float, t1: float) -> ChangeEvent | None:
+        """One block estimate (``valid`` ones only count). Returns a new event, if any."""
+        self.newest_s = max(self.newest_s, float(t1))
+        if self.state == "confirmed" and self.last_change is not None and \
+                t1 - self.last_change.detected_at_s > self.config.changed_hold_s:
+            self.state = "none"
+        n = self._normalised(block)
+        if n is None:
+            return None
+        value, var, z_raw, z, test, ref = n
         self.blocks_seen += 1
         cfg = self.config
         event = None
-        if self._reference_end() >= cfg.min_reference_blocks:
-            ref, ref_var = self.reference()
-            s2 = var + ref_var
-            test = (var > 0) & np.isfinite(ref) & (s2 > 0)
-            z = np.where(test, (value - np.nan_to_num(ref)) / np.sqrt(np.where(test, s2, 1.0)), 0.0)
+        if z is not None and len(self.z_history) < cfg.scale_blocks:
+            # arming: the first tested blocks only teach the scale of z
+            self.z_history.append(np.where(test, z_raw, np.nan))
+            self._learn_scale()
+            self.blocks.append(_Block(t0, t1, value, var))
+            return None
+        if z is not None:
+            self.z_history.append(np.where(test, z_raw, np.nan))
+            self._learn_scale()
             self.last_z = np.where(test, z, np.nan)
             zc = np.clip(z, -cfg.clip_sigma, cfg.clip_sigma)
             k = len(self.blocks)            # index this block will have
@@ -215,6 +280,8 @@ class ChangeDetector:
         self.s_neg[:] = 0.0
         self.start_pos[:] = np.nan
         self.start_neg[:] = np.nan
+        self.z_history = []
+        self.scale = np.ones(4)
         self.state = "confirmed"
         self.epoch += 1
         self.last_change = event

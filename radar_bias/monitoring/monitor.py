@@ -35,6 +35,7 @@ class NetworkMonitor:
         self.detectors: dict[str, ChangeDetector] = {}
         self.checks: dict[str, dict] = {}
         self.held: dict[str, int] = {}
+        self.anomalous_blocks: list = []       # (t0, t1, radars) left out of the detectors
 
     def configure(self, gate: GateConfig, limits: LimitsConfig, change: ChangeConfig) -> None:
         """New settings at run time (the state of every radar is kept)."""
@@ -66,6 +67,13 @@ class NetworkMonitor:
         return self.guard.review(candidates, self.epochs())
 
     def add_block(self, biases, t0: float, t1: float) -> list[ChangeEvent]:
+        """Feed one block's estimates to the detectors; a block where several radars deviate
+        strongly at once is an estimation failure and is left out (change.py)."""
+        cfg = self.change_config
+        deviating = [b.radar_id for b in biases if self.detector(b.radar_id).deviation(b) > cfg.anomaly_sigma]
+        if len(deviating) >= cfg.anomaly_radars:
+            self.anomalous_blocks.append((t0, t1, deviating))
+            return []
         events = []
         for b in biases:
             e = self.detector(b.radar_id).add(b, t0, t1)

@@ -38,7 +38,7 @@ from pathlib import Path
 class RestartPolicy:
     attempts: int = 5                 # failures tolerated within window_s
     window_s: float = 120.0
-    backoff_initial_s: float = 0.5
+    backoff_initial_s: float = 0.2
     backoff_max_s: float = 10.0
     backoff_factor: float = 2.0
 

@@ -73,6 +73,8 @@ class Corrector(Node):
         self.applied_since = {}              # radar -> wall time the applied estimate was accepted
         self.source = {}                     # radar -> "topic" | "state_file"
         self.epochs = {}                     # radar -> last confirmed change (/bias/changes)
+        self.candidates = {}                 # radar -> its newest valid estimate on the topic
+        self.candidate_stamp = (0.0,)
         self.method = ""
         self.pubs, self.subs, self.out_topics = {}, {}, {}
         self.received, self.published = {}, {}
@@ -159,13 +161,25 @@ class Corrector(Node):
             self.diag.count("bad_change_messages")
             self.get_logger().error(f"malformed {qos.CHANGES_TOPIC} message: {msg.data[:200]!r}")
             return
+        newer = [r for r, e in epochs.items() if e > self.epochs.get(r, 0.0)]
         for r, e in epochs.items():
             self.epochs[r] = max(self.epochs.get(r, 0.0), e)
+        # an estimate of the new bias may have come first (another topic) and been held back
+        again = [self.candidates[r] for r in newer if r in self.candidates]
+        if again:
+            self._apply_candidates(again, *self.candidate_stamp)
 
     def on_estimates(self, msg):
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        now = time.time()
         candidates = [b for b in convert.estimates_from_msg(msg) if b.valid]
+        self.candidates.update({b.radar_id: b for b in candidates})
+        self.candidate_stamp = (stamp,)
+        self._apply_candidates(candidates, stamp)
+        self.method = msg.method
+        self.diag.count("estimate_updates")
+
+    def _apply_candidates(self, candidates, stamp):
+        now = time.time()
         for b in self.gate.review(candidates, self.epochs):
             old = self.biases.get(b.radar_id)
             if old is None or not np.array_equal(old.vector(), b.vector()):
@@ -180,8 +194,6 @@ class Corrector(Node):
                                         f"{st.last_decision.reason}")
             elif not st.error:
                 st.logged = None
-        self.method = msg.method
-        self.diag.count("estimate_updates")
 
     def on_plots(self, raw, rid, topic):
         """One serialized PlotBatch in, one out (io.cdr: no message objects on the fast path).

@@ -25,6 +25,17 @@ every change is logged. The header stamp is the wall time of the newest accepted
 The valid estimates are saved to ``state_file`` after each run and restored (and published
 at once) on start.
 
+Monitoring (``change.*``; monitoring/change.py, estimators/blocks.py): every ``change.block_s``
+of data time (on a fixed grid), once the data are ``change.settle_s`` past the block, the
+method is also run on that block's rows alone, in the same worker; the change detector of
+each radar compares it with the earlier blocks. While a radar's change is *suspected* its
+published estimate is held; once *confirmed*, the change is announced on ``/bias/changes``
+(std_msgs/String JSON, latched: ``{"epochs": {radar: data time of its last confirmed
+change}, "changes": [...]}``; the corrector lets that radar's estimate jump once), and the
+radar's estimate comes from the rows since the change (every radar's, at most
+``change.post_window_s``) instead of the accumulated or windowed one, which mixes the old
+bias with the new.
+
 /diagnostics: besides the node's own status, one status per radar,
 ``radar_bias/estimator/<radar_id>`` (``monitoring.status``): ERROR while its newest estimate
 stands rejected by the gate (with the reason), WARN when a bias exceeds its EUROCONTROL
@@ -167,10 +178,21 @@ class Estimator(Node):
         self.last_method = ""
         self.worker = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         self.future = None
+        # monitoring jobs (block estimates, estimates since a change) on the same worker
+        self.blocks = None
+        self.mon_queue = []
+        self.mon_future = None
+        self.block_runs = 0
+        self.post_final_done = False
+        self.final_waiting = False
+        self.changes = []
         self.final_pending = False
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status, rate_keys=("rows_in",),
                                 substatus=self._radar_statuses, heartbeat=self._heartbeat)
         self.pub = self.create_publisher(BiasEstimateArray, qos.ESTIMATES_TOPIC, qos.LATCHED)
+        from std_msgs.msg import String
+        self._string = String
+        self.changes_pub = self.create_publisher(String, qos.CHANGES_TOPIC, qos.LATCHED)
         self.end = EndOfStream(self, "estimator", timeout_s=self.p["end_timeout_s"])
         self.journal = None
         if self.p["state_file"] and self.p["journal_period_s"] > 0:
@@ -231,6 +253,9 @@ class Estimator(Node):
             self.get_logger().info(f"method {old_method} -> {v['method']}")
         if any(k.split(".")[0] in ("gate", "limits", "change") for k in changed):
             self.monitor.configure(*monitoring_configs(v))
+            c = self.monitor.change_config
+            if self.blocks is not None:
+                self.blocks.configure(c.block_s, c.settle_s, c.post_window_s)
 
     # -- the journal of the messages taken (a restart rebuilds the data from it)
     JOURNAL_SMOOTHED, JOURNAL_AIRCRAFT = 1, 2
@@ -311,6 +336,8 @@ class Estimator(Node):
         self.aircraft = (tracks.copy(), labels.copy())
         if self.window is not None:
             self.window.aircraft.update(*self.aircraft)
+        if self.blocks is not None:
+            self.blocks.update_aircraft(*self.aircraft)
         if self.accumulator is not None:
             with self.acc_lock:
                 self.acc_pending.append(("map", self.aircraft))
@@ -340,6 +367,7 @@ class Estimator(Node):
             return
         a = self._fresh_rows(msg, a)
         n = len(a["time_s"])
+        self._monitor_rows(list(msg.radar_ids), a)
         if self._accumulating():
             if self.accumulator is None:
                 self.accumulator = self._make_accumulator(self.window.frame)
@@ -439,7 +467,117 @@ class Estimator(Node):
         self.last_error = f"{method}: {type(exc).__name__}: {exc}"
         self.get_logger().error(f"estimation failed: {self.last_error}\n{traceback.format_exc(limit=3)}")
 
+    # -- monitoring: block estimates, change detection, estimates since a change
+    def _change_config(self):
+        return self.monitor.change_config
+
+    def _monitor_rows(self, radar_ids, a):
+        cfg = self._change_config()
+        if not cfg.enabled:
+            return
+        if self.blocks is None:
+            from radar_bias.estimators.blocks import BlockWindows
+            self.blocks = BlockWindows(self.sites, self.window.frame, cfg.block_s, cfg.settle_s,
+                                       cfg.post_window_s)
+            if self.aircraft is not None:
+                self.blocks.update_aircraft(*self.aircraft)
+        self.blocks.add(radar_ids, a["radar_index"], a)
+        for t0, t1 in self.blocks.due():
+            self.mon_queue.append(("block", (t0, t1)))
+
+    def _poll_monitor(self, final=False):
+        """Take a finished monitoring job, start the next one."""
+        if self.mon_future is not None and self.mon_future.done():
+            fut, self.mon_future = self.mon_future, None
+            try:
+                kind, meta, result, seconds = fut.result()
+            except Exception as exc:
+                self._failed(f"{self.last_method} (monitoring)", exc)
+            else:
+                if kind == "block":
+                    self._on_block(meta, result)
+                elif kind == "after":
+                    self._on_after_change(meta, result)
+        if self.mon_future is None and self.mon_queue:
+            kind, meta = self.mon_queue.pop(0)
+            method = self.p["method"]
+            try:
+                estimator = make_estimator(method, method_params(self._values(), method))
+                data = (self.blocks.block_input(*meta) if kind == "block"
+                        else self.blocks.after_change_input(meta))
+            except Exception as exc:
+                self._failed(f"{method} (monitoring)", exc)
+                return
+            if data is not None:
+                self.mon_future = self.worker.submit(self._mon_job, kind, meta, estimator, data)
+
+    @staticmethod
+    def _mon_job(kind, meta, estimator, data):
+        t0 = time.perf_counter()
+        return kind, meta, estimator.estimate(data), time.perf_counter() - t0
+
+    def _on_block(self, meta, result):
+        t0, t1 = meta
+        self.block_runs += 1
+        for e in self.monitor.add_block(result.biases, t0, t1):
+            step = e.step if e.parameter != "azimuth_offset_rad" else np.degrees(e.step)
+            unit = {"azimuth_offset_rad": " deg", "range_offset_m": " m", "time_offset_s": " s"}.get(e.parameter, "")
+            if e.kind == "suspected":
+                self.get_logger().warning(f"{e.radar_id}: bias change suspected in {e.parameter} "
+                                          f"(step {step:+.4g}{unit}, statistic {e.statistic:.1f}, block "
+                                          f"ending at data time {t1:.0f}); its estimate is held")
+                self.diag.count("changes_suspected")
+            else:
+                n = self.blocks.start_after_change(e.radar_id, e.change_time_s)
+                self.get_logger().warning(f"{e.radar_id}: bias change confirmed in {e.parameter} "
+                                          f"(step {step:+.4g}{unit}) at data time {e.change_time_s:.0f}, "
+                                          f"detected at {t1:.0f}; its estimate now comes from the "
+                                          f"data since the change ({n} rows so far)")
+                self.diag.count("changes_confirmed")
+                self.changes.append(e)
+                self.state.epochs = {**self.state.epochs, **self.monitor.epochs()}
+                self._publish_changes()
+                self.mon_queue.append(("after", e.radar_id))
+
+    def _on_after_change(self, radar_id, result):
+        mine = [b for b in result.biases if b.radar_id == radar_id]
+        changes = self.state.merge(result.method, self.monitor.guard.review(mine, self.monitor.epochs()))
+        for rid, old, new in changes:
+            if old is None or not np.array_equal(old.vector(), new.vector()):
+                self.get_logger().info(describe_change(rid, old, new) + " (data since its change)")
+        st = self.monitor.guard.state.get(radar_id)
+        if st is not None and st.error and st.logged != st.last_decision.reason:
+            st.logged = st.last_decision.reason
+            self.get_logger().error(f"{radar_id}: estimate since the change not applied: "
+                                    f"{st.last_decision.reason}")
+        if changes:
+            self._save_state()
+            self.publish()
+
+    def _publish_changes(self):
+        import json
+        doc = {"epochs": self.monitor.epochs(),
+               "changes": [{"radar_id": e.radar_id, "parameter": e.parameter, "step": e.step,
+                            "change_time_s": e.change_time_s, "detected_at_s": e.detected_at_s}
+                           for e in self.changes]}
+        self.changes_pub.publish(self._string(data=json.dumps(doc)))
+
+    def _save_state(self):
+        if self.p["state_file"] and self.state.current:
+            try:
+                self.state.save(self.p["state_file"])
+            except OSError as exc:
+                self.diag.count("state_save_errors")
+                self.get_logger().error(f"cannot save state: {exc}")
+
     def poll(self):
+        self._poll_monitor()
+        if self.final_waiting and self.future is None and not self.mon_queue and self.mon_future is None \
+                and not self.end.sent:
+            self.final_pending = self.final_waiting = False
+            self.diag.publish()     # the final estimate's statuses before the recorder stops
+            self.end.send(dict(self.published), runs=self.runs,
+                          rows=0 if self.window is None else len(self.window))
         if self.future is not None and self.future.done():
             fut, self.future = self.future, None
             try:
@@ -465,18 +603,22 @@ class Estimator(Node):
                         self.diag.count("state_save_errors")
                         self.get_logger().error(f"cannot save state: {exc}")
                 self.publish()
+            if self.final_pending and self.blocks is not None and self.blocks.after and \
+                    not self.post_final_done:
+                # the radars that changed: their final estimate from the data since the change
+                self.post_final_done = True
+                self.mon_queue.extend(("after", r) for r in self.blocks.after)
             if self.final_pending:
-                self.final_pending = False
-                self.diag.publish()     # the final estimate's statuses before the recorder stops
-                self.end.send(dict(self.published), runs=self.runs,
-                              rows=0 if self.window is None else len(self.window))
+                self.final_waiting = True      # the marker once the monitoring jobs are done
         self._check_end()
 
     def _gated(self, result):
         """The estimates of a run that pass the monitor (safety gate, held changes); each
         new rejection is logged at ERROR with its reason."""
-        accepted = self.monitor.review(result.biases, radar_checks(result.info))
-        for b in result.biases:
+        after = set(self.blocks.after) if self.blocks is not None else set()
+        biases = [b for b in result.biases if b.radar_id not in after]
+        accepted = self.monitor.review(biases, radar_checks(result.info))
+        for b in biases:
             st = self.monitor.guard.state.get(b.radar_id)
             if st is not None and st.error and st.last_decision.reason != st.logged:
                 st.logged = st.last_decision.reason
@@ -490,8 +632,9 @@ class Estimator(Node):
         """(progress, input waiting): rows taken plus runs finished; input waits once the
         tracker's marker is in and no run is in flight (a long estimation is not a stall:
         it runs in the worker thread while this thread keeps beating)."""
-        waiting = self.end.pending("tracker") and self.future is None and not self.final_pending
-        return self.diag.counters.get("rows_in", 0) + self.runs + self.failures, waiting
+        waiting = (self.end.pending("tracker") and self.future is None and self.mon_future is None
+                   and not self.final_pending)
+        return self.diag.counters.get("rows_in", 0) + self.runs + self.failures + self.block_runs, waiting
 
     def _radar_statuses(self):
         ids = list(self.state.radar_ids) + [r for r in self.monitor.guard.state if r not in self.state.radar_ids]
@@ -516,6 +659,11 @@ class Estimator(Node):
                                 [self.smoothed_sub])
         if state == "waiting":
             return
+        if self.blocks is not None:
+            for t0, t1 in self.blocks.due(final=True):     # the last complete blocks
+                self.mon_queue.append(("block", (t0, t1)))
+        if self.mon_queue or self.mon_future is not None:
+            return                                          # their results first
         # the last map: the association's (or, with association shards, the tracker's merge)
         maps = max([m.get(qos.TRACK_AIRCRAFT_TOPIC, 0) for m in self.end.markers.values()] or [0])
         if self.received[qos.TRACK_AIRCRAFT_TOPIC] < maps:
@@ -546,6 +694,8 @@ class Estimator(Node):
                  "accumulator_rows": self.acc_info.get("held_rows", 0),
                  "received_batches": self.received[qos.TRACK_SMOOTHED_TOPIC]}
         extra["gate_rejections"] = self.monitor.guard.rejected_total()
+        extra["block_runs"] = self.block_runs
+        extra["changes_confirmed"] = len(self.changes)
         if self.end.incomplete():
             extra["incomplete"] = str(self.end.incomplete())
             return ERROR, f"stream incomplete: {self.end.incomplete()}", extra

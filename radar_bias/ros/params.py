@@ -185,4 +185,11 @@ CHANGE_DOC = {
     "min_reference_blocks": ("change detection: blocks in the reference before testing", (1, 10000)),
     "changed_hold_s": ("change detection: a confirmed change is shown this long [s, data time]",
                        (0.0, 1e7)),
+    "enabled": ("change detection on estimates of disjoint blocks of data", None),
+    "scale_blocks": ("change detection: tested blocks that only teach the scale of z (arming)", (1, 10000)),
+    "anomaly_sigma": ("change detection: a block where several radars deviate more than this is "
+                      "left out [sigma]", (0.1, 1e4)),
+    "anomaly_radars": ("change detection: ... this many radars", (2, 1000)),
+    "post_window_s": ("after a confirmed change, the radar's estimate comes from at most this much "
+                      "data since the change [s, data time]", (60.0, 1e7)),
 }

@@ -195,6 +195,13 @@ def simulate_radar(radar: RadarConfig, radar_index: int, traffic: TrafficSamples
     d_range = d_az = 0.0
     if bias_field is not None:
         d_range, d_az = bias_field(radar_index, rng_true, az_true, t_true)
+    if bias.steps:      # steps of the biases during the scenario (BiasConfig.steps)
+        s_dr, s_g, s_da, s_dt = bias.step_offsets(t_true - start_time_s)
+        d_range = d_range + s_dr + s_g * rng_true
+        d_az = d_az + s_da
+        t_true_reported = t_true + s_dt
+    else:
+        t_true_reported = t_true
     z_r = ((1.0 + bias.range_gain) * rng_true + bias.range_offset_m + d_range
            + rng.normal(0.0, radar.range_sigma_m, n))
     z_az = np.mod(az_true + bias.azimuth_offset_rad + d_az
@@ -210,7 +217,7 @@ def simulate_radar(radar: RadarConfig, radar_index: int, traffic: TrafficSamples
         z_h = np.full(n, np.nan)
         address = np.zeros(n, dtype=np.uint32)
 
-    det = RadarDetections(time_s=t_true + bias.time_offset_s, range_m=z_r, azimuth_rad=z_az,
+    det = RadarDetections(time_s=t_true_reported + bias.time_offset_s, range_m=z_r, azimuth_rad=z_az,
                           altitude_m=z_h, target_address=address, truth_id=aircraft,
                           true_time_s=t_true, true_ecef=pos,
                           sector=np.floor(beam_turns(radar, t_true, start_time_s)

@@ -39,6 +39,7 @@ import datetime as _dt
 import os
 import re
 from dataclasses import dataclass, field, fields
+from dataclasses import field as dataclass_field   # BiasConfig has a field named "field"
 from pathlib import Path
 from typing import Any
 
@@ -159,8 +160,21 @@ class BiasDriftConfig:
 
 
 @dataclass
+class BiasStepConfig:
+    """A step of a radar's biases (antenna work, a time-server change): from ``at_s``
+    seconds after the scenario start on, these are added to the constant biases."""
+
+    at_s: float
+    range_offset_m: float = 0.0
+    range_gain: float = 0.0
+    azimuth_offset_rad: float = 0.0
+    time_offset_s: float = 0.0
+
+
+@dataclass
 class BiasConfig:
-    """The true biases of one radar (docs/design.md section 1)."""
+    """The true biases of one radar (docs/design.md section 1). ``steps``: changes during
+    the scenario (``/bias/truth`` holds the biases before any step)."""
 
     range_offset_m: float = 0.0
     range_gain: float = 0.0
@@ -168,12 +182,25 @@ class BiasConfig:
     time_offset_s: float = 0.0
     field: BiasFieldConfig | None = None
     drift: BiasDriftConfig | None = None
+    steps: list = dataclass_field(default_factory=list)
 
     @classmethod
     def from_dict(cls, d, where):
         return _build(cls, d, where, nested={
             "field": lambda v, w: _build(BiasFieldConfig, v, w),
-            "drift": lambda v, w: _build(BiasDriftConfig, v, w)})
+            "drift": lambda v, w: _build(BiasDriftConfig, v, w),
+            "steps": lambda v, w: [_build(BiasStepConfig, x, f"{w}[{i}]") for i, x in enumerate(v)]})
+
+    def step_offsets(self, time_s):
+        """(range offset, gain, azimuth offset, time offset) added by the steps at true times
+        ``time_s`` (seconds after the scenario start): arrays, or zeros without steps."""
+        t = np.asarray(time_s, float)
+        out = [np.zeros(t.shape) for _ in range(4)]
+        for st in self.steps:
+            on = t >= st.at_s
+            for k, name in enumerate(("range_offset_m", "range_gain", "azimuth_offset_rad", "time_offset_s")):
+                out[k] = out[k] + getattr(st, name) * on
+        return out
 
 
 @dataclass

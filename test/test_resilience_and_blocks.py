@@ -1,0 +1,91 @@
+"""Without DDS: the estimator's block windows (estimators/blocks.py), the chaos run's
+judgement (evaluation/resilience.py) and the simulator's bias steps."""
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+
+from radar_bias.evaluation import resilience as rs
+
+
+def test_output_gaps_are_judged_against_the_input():
+    # input every 0.1 s, with its own 3 s pause (input stopped) at t = 5
+    t_in = np.r_[np.arange(0, 5, 0.1), np.arange(8, 12, 0.1)]
+    # output follows, but the corrector is down from 10 to 11.5 while input waits
+    t_out = [t + 0.01 for t in t_in if not (10.05 <= t < 11.55)]
+    streams = {"in": [(t, "A", (int(round(t * 10)), 0), 5) for t in t_in],
+               "out": [(t, "A", (int(round((t - 0.01) * 10)), 0), 5) for t in t_out]}
+    g = rs.output_gaps(streams)
+    assert abs(g["longest_gap_s"] - 3.1) < 1e-6                 # the input's own pause
+    assert abs(g["longest_gap_with_input_waiting_s"] - 1.5) < 0.11
+    faults = [{"time_s": 10.02, "node": "corrector", "signal": "SIGKILL"}]
+    r, = rs.corrector_restarts(faults, t_out)
+    assert abs(r["restart_s"] - 1.59) < 0.02
+    down = int(np.sum((t_in >= 10.05) & (t_in < 11.55)))
+    c = rs.completeness(streams, faults)
+    assert c["missing_batches"] == down and c["missing_while_corrector_down"] == down
+    assert c["missing_while_corrector_live"] == 0
+    c = rs.completeness(streams, [])                           # no fault explains them
+    assert c["missing_while_corrector_live"] == down
+
+
+def test_estimate_differences_in_reference_sigmas():
+    from radar_bias.model.types import RadarBias
+    a = RadarBias("A", 10.0, 1e-4, 0.001, 0.1, covariance=np.diag([4.0, 1e-12, 1e-8, 1e-4]))
+    b = RadarBias("A", 11.0, 1e-4, 0.001, 0.1, covariance=np.diag([4.0, 1e-12, 1e-8, 1e-4]))
+    d = rs.estimate_differences([a], [b])
+    assert d["sigmas"]["A"]["range_offset_m"] == 0.5 and d["largest_abs_sigma"] == 0.5
+
+
+def _rows(t, radar=0, track=1):
+    n = len(t)
+    cols = {c: np.zeros(n) for c in ("range_m", "azimuth_rad", "altitude_m", "east_m", "north_m", "up_m",
+                                     "east_mps", "north_mps", "up_mps", "smoothed_range_m",
+                                     "smoothed_azimuth_rad", "smoothed_altitude_m")}
+    cols.update(time_s=np.asarray(t, float), target_address=np.zeros(n, np.uint32),
+                track_number=np.zeros(n, np.uint32), track_id=np.full(n, track, np.int64),
+                aircraft_id=np.full(n, track, np.int64), position_covariance=np.ones(6 * n))
+    return ["A", "B"], np.full(n, radar), cols
+
+
+def test_block_windows_grid_and_change():
+    from radar_bias.estimators.blocks import BlockWindows
+    from radar_bias.model.geodesy import LocalFrame
+    from radar_bias.model.types import RadarSite
+    sites = [RadarSite("A", 47.0, 2.0, 0.0, 50.0, 1e-3, 4.0), RadarSite("B", 47.5, 2.5, 0.0, 50.0, 1e-3, 4.0)]
+    frame = LocalFrame(math.radians(47.2), math.radians(2.2), 0.0)
+    bw = BlockWindows(sites, frame, block_s=100.0, settle_s=20.0, post_window_s=1000.0)
+    bw.add(*_rows(np.arange(1050.0, 1200.0, 1.0)))
+    # grid from floor(1050 / 100) * 100 = 1000: [1000, 1100) is due once data reach 1120
+    assert bw.due() == [(1000.0, 1100.0)] and bw.due() == []
+    bw.add(*_rows(np.arange(1200.0, 1215.0, 1.0)))
+    assert bw.due() == [] and bw.due(final=True) == [(1100.0, 1200.0)]
+    sel = bw.block_input(1100.0, 1200.0)
+    assert len(sel.plots) == 100 and sel.plots.time_s.min() >= 1100.0
+    n = bw.start_after_change("A", 1150.0)
+    assert n == 65 and len(bw.after["A"][1]) == 65
+    bw.add(*_rows(np.arange(1215.0, 1230.0, 1.0), radar=1, track=2))
+    assert len(bw.after_change_input("A").plots) == 80
+
+
+def test_simulated_bias_step():
+    from radar_bias.sim.scenario import load_scenario
+    from radar_bias.sim.simulation import simulate
+    cfg = load_scenario("config/scenarios/small.yaml")
+    cfg.duration_s = 300.0
+    stepped = copy.deepcopy(cfg)
+    from radar_bias.sim.scenario import BiasStepConfig
+    stepped.radars[0].bias.steps = [BiasStepConfig(at_s=150.0, azimuth_offset_rad=math.radians(0.08),
+                                                   range_offset_m=5.0)]
+    a, b = simulate(cfg, seed=3), simulate(stepped, seed=3)
+    assert len(a.plots) == len(b.plots)
+    m = a.plots.radar == 0
+    t = a.true_time_s[m] - a.start_time_s if hasattr(a, "true_time_s") else a.plots.time_s[m] - a.start_time_s
+    d_az = np.angle(np.exp(1j * (b.plots.azimuth_rad[m] - a.plots.azimuth_rad[m])))
+    d_r = b.plots.range_m[m] - a.plots.range_m[m]
+    late, early = t > 151.0, t < 149.0
+    assert np.allclose(np.degrees(d_az[late]), 0.08, atol=1e-9) and np.allclose(d_r[late], 5.0, atol=1e-6)
+    assert np.allclose(d_az[early], 0.0) and np.allclose(d_r[early], 0.0)
+    assert np.array_equal(a.plots.azimuth_rad[~m], b.plots.azimuth_rad[~m])
