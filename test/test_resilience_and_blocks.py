@@ -61,7 +61,7 @@ def test_block_windows_grid_and_change():
     # grid from floor(1050 / 100) * 100 = 1000: [1000, 1100) is due once data reach 1120
     assert bw.due() == [(1000.0, 1100.0)] and bw.due() == []
     bw.add(*_rows(np.arange(1200.0, 1215.0, 1.0)))
-    assert bw.due() == [] and bw.due(final=True) == [(1100.0, 1200.0)]
+    assert bw.due() == [] and bw.due(final=True) == [(1100.0, 1200.0), (1200.0, 1300.0)]
     sel = bw.block_input(1100.0, 1200.0)
     assert len(sel.plots) == 100 and sel.plots.time_s.min() >= 1100.0
     n = bw.start_after_change("A", 1150.0)

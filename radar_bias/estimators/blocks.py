@@ -4,9 +4,13 @@
 
 * the rows of the last few blocks (``block_s`` of data time each, on a fixed grid of data
   time, so that the blocks do not depend on the replay rate or on restarts): a block is
-  *due* once the newest row is ``settle_s`` past its end (the tracker publishes a row some
-  tens of seconds after its plot), and ``block_input(t0, t1)`` is the EstimatorInput of its
-  rows alone: the block estimates of monitoring/change.py are made of disjoint data;
+  *due* once the newest row is past its end by the settle time, the larger of ``settle_s``
+  and 1.25 times the lateness of the rows seen so far (how far behind the newest row a
+  message's oldest row came: the tracker publishes a row tens of seconds after its plot in
+  real time, but up to its ``step_data_s`` + ``lag_s`` later in a fast replay), and
+  ``block_input(t0, t1)`` is the EstimatorInput of its rows alone: the block estimates of
+  monitoring/change.py are made of disjoint data; at the end of the stream every block
+  with data is due (the last one partial);
 * after a confirmed change of a radar's bias at data time t_c (``start_after_change``), the
   rows of every radar since t_c (at most ``post_window_s``): the estimate of that radar
   then comes from ``after_change_input(radar)``, since the accumulated or windowed estimate
@@ -32,9 +36,10 @@ class BlockWindows:
         self.after: dict[str, tuple] = {}         # radar -> (t_c, EstimateWindow)
         self.next_block = None                    # start of the next block to estimate
         self.newest = -math.inf
+        self.lateness_s = 0.0                     # how far behind the newest row rows came
 
     def _recent_s(self) -> float:
-        return 4 * self.block_s + self.settle_s
+        return 4 * self.block_s + max(self.settle_s, 1.25 * getattr(self, "lateness_s", 0.0))
 
     def configure(self, block_s: float, settle_s: float, post_window_s: float) -> None:
         if block_s != self.block_s:
@@ -45,6 +50,12 @@ class BlockWindows:
             w.window_s = self.post_window_s
 
     def add(self, radar_ids, radar_index, columns: dict) -> None:
+        t = np.asarray(columns["time_s"], float)
+        if len(t) and np.isfinite(self.newest) and np.isfinite(t).any():
+            late = self.newest - float(np.nanmin(t))
+            if late > self.lateness_s:
+                self.lateness_s = late
+                self.recent.window_s = self._recent_s()   # the recent rows must outlast the settle
         kept = self.recent.add(radar_ids, radar_index, columns)
         for _, w in self.after.values():
             w.add(radar_ids, radar_index, columns)
@@ -66,9 +77,10 @@ class BlockWindows:
         out = []
         if self.next_block is None:
             return out
+        settle = max(self.settle_s, 1.25 * self.lateness_s)
         while True:
             t0, t1 = self.next_block, self.next_block + self.block_s
-            if not (self.newest >= t1 + self.settle_s or (final and self.newest >= t1)):
+            if not (self.newest >= t1 + settle or (final and self.newest > t0)):
                 return out
             out.append((t0, t1))
             self.next_block = t1
