@@ -124,12 +124,11 @@ class ShardMerge:
         self.min_shared = int(min_shared)
         self.edges = None if edges is None else np.asarray(edges, float)
         self.overlap_m = float(overlap_m)
-        self._owned_k = np.zeros(0, dtype=plot_keys([], [], []).dtype)
-        self._owned_t = np.zeros(0, np.int64)
-        self._border_k = self._owned_k.copy()
+        self._chunks = []                              # sorted (owned keys, their tracks)
+        self._border_k = np.zeros(0, dtype=plot_keys([], [], []).dtype)
         self._border_t = np.zeros(0, np.int64)
-        self.edges_a = np.zeros(0, np.int64)
-        self.edges_b = np.zeros(0, np.int64)
+        self.pairs = np.zeros((2, 0), np.int64)       # (border track, owner track) seen sharing plots
+        self.support = np.zeros(0, np.int64)          # ... how many
         self.maps = {}
         self.owned_tracks = np.zeros(0, np.int64)     # tracks with at least one owned row
         self._alias_nodes = np.zeros(0, np.int64)
@@ -142,41 +141,51 @@ class ShardMerge:
             d = np.min(np.abs(np.asarray(east, float)[:, None] - self.edges[None, :]), axis=1)
             near = ~(d > self.overlap_m)               # NaN east (shard 0's): kept
             keys, track_id = keys[near], track_id[near]
-        self._owned_k = np.concatenate([self._owned_k, keys])
-        self._owned_t = np.concatenate([self._owned_t, track_id])
-        self._match()
+        if not len(keys):
+            return
+        order = np.argsort(keys, order=("r", "t", "m"))
+        keys, track_id = keys[order], track_id[order]
+        # the border copies already waiting for these rows
+        if len(self._border_k):
+            self._match_against(keys, track_id)
+        self._chunks.append((keys, track_id))
+        if len(self._chunks) > 8:                      # few sorted chunks: amortised merges
+            k = np.concatenate([c[0] for c in self._chunks])
+            t = np.concatenate([c[1] for c in self._chunks])
+            o = np.argsort(k, order=("r", "t", "m"), kind="stable")
+            self._chunks = [(k[o], t[o])]
 
     def add_border(self, keys, track_id):
         self._border_k = np.concatenate([self._border_k, keys])
         self._border_t = np.concatenate([self._border_t, np.asarray(track_id, np.int64)])
-        self._match()
+        for k, t in list(self._chunks):
+            if not len(self._border_k):
+                break
+            self._match_against(k, t)
 
-    def _match(self):
-        """Border copies whose owned row is in: an edge each (then the copy is done)."""
-        if not len(self._border_k) or not len(self._owned_k):
-            return
-        order = np.argsort(self._owned_k, order=("r", "t", "m"))
-        ok = self._owned_k[order]
-        j = np.searchsorted(ok, self._border_k)
-        j = np.minimum(j, len(ok) - 1)
+    def _match_against(self, ok, ot):
+        """Border copies found among the sorted owned keys ``ok`` (their tracks ``ot``): an
+        edge each, and the copy is done."""
+        j = np.minimum(np.searchsorted(ok, self._border_k), len(ok) - 1)
         hit = ok[j] == self._border_k
         if hit.any():
-            a = self._border_t[hit]
-            b = self._owned_t[order[j[hit]]]
-            self.edges_a = np.concatenate([self.edges_a, a])
-            self.edges_b = np.concatenate([self.edges_b, b])
+            self._add_edges(self._border_t[hit], ot[j[hit]])
             self._border_k, self._border_t = self._border_k[~hit], self._border_t[~hit]
             self._rebuild_alias()
+
+    def _add_edges(self, a, b):
+        """Shared plots counted per distinct (border track, owner track) pair."""
+        pairs = np.concatenate([self.pairs, np.stack([a, b])], axis=1)
+        weight = np.concatenate([self.support, np.ones(len(a), np.int64)])
+        self.pairs, inv = np.unique(pairs, axis=1, return_inverse=True)
+        self.support = np.bincount(inv.ravel(), weight, minlength=self.pairs.shape[1]).astype(np.int64)
 
     def _rebuild_alias(self):
         """Two tracks are one when they share at least ``min_shared`` plots: a single shared
         plot is as often one plot the two shards gave to different tracks (dense traffic in
         the band) as a real continuation."""
-        if not len(self.edges_a):
-            self._alias_nodes, self._alias = np.zeros(0, np.int64), np.zeros(0, np.int64)
-            return
-        pairs, support = np.unique(np.stack([self.edges_a, self.edges_b]), axis=1, return_counts=True)
-        a, b = pairs[0][support >= self.min_shared], pairs[1][support >= self.min_shared]
+        strong = self.support >= self.min_shared
+        a, b = self.pairs[0][strong], self.pairs[1][strong]
         nodes = np.unique(np.concatenate([a, b]))
         self._alias_nodes, self._alias = nodes, union_labels(nodes, a, b)
 
@@ -218,20 +227,23 @@ class ShardMerge:
     def forget_before(self, t: float):
         """Drop the keys of plots older than ``t`` (their matches are made by then)."""
         lim = np.float64(t)
-        for name in ("_owned", "_border"):
-            k, tid = getattr(self, name + "_k"), getattr(self, name + "_t")
+        chunks = []
+        for k, tid in self._chunks:
             keep = k["t"].view(np.float64) >= lim
-            setattr(self, name + "_k", k[keep])
-            setattr(self, name + "_t", tid[keep])
+            if keep.any():
+                chunks.append((k[keep], tid[keep]))
+        self._chunks = chunks
+        keep = self._border_k["t"].view(np.float64) >= lim
+        self._border_k, self._border_t = self._border_k[keep], self._border_t[keep]
 
     def forget_tracks(self, keep_tracks):
         """Keep the identities of tracks still in use only."""
         self.owned_tracks = self.owned_tracks[np.isin(self.owned_tracks, keep_tracks)]
-        if not len(self.edges_a):
+        if not self.pairs.shape[1]:
             return
-        keep = np.isin(self.edges_a, keep_tracks) | np.isin(self.edges_b, keep_tracks)
+        keep = np.isin(self.pairs[0], keep_tracks) | np.isin(self.pairs[1], keep_tracks)
         if not keep.all():
-            self.edges_a, self.edges_b = self.edges_a[keep], self.edges_b[keep]
+            self.pairs, self.support = self.pairs[:, keep], self.support[keep]
             self._rebuild_alias()
 
 
