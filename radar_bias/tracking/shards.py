@@ -3,8 +3,8 @@
 A network too large for one association process is cut into N strips of the common ENU
 frame along east, at the quantiles of the radar sites' east coordinates (so that each
 strip holds about as many radars' coverage); strip k is [e_k, e_{k+1}) with e_0 = -inf
-and e_N = +inf. Shard k (``ShardRegion``) processes the plots whose position (the plot's
-own range, azimuth and height or pseudo height, in the common frame) lies in its strip
+and e_N = +inf. Shard k (``ShardRegion``) processes the plots whose east coordinate (``plot_east``: a
+flat ground projection of the plot's own range and azimuth from its site) lies in its strip
 widened by ``overlap_m`` on each side, and *owns* those inside its strip: the strips
 partition the plane, so every plot is owned by exactly one shard, and published once.
 
@@ -40,12 +40,7 @@ def strip_edges(frame, sites, count: int) -> np.ndarray:
     sites' east coordinates."""
     if count < 1:
         raise ValueError("shard count must be >= 1")
-    lat = np.radians([s.latitude_deg for s in sites])
-    lon = np.radians([s.longitude_deg for s in sites])
-    h = np.array([s.height_m for s in sites], float)
-    from radar_bias.model.geodesy import geodetic_to_ecef
-    east = frame.ecef_to_enu(geodetic_to_ecef(lat, lon, h))[..., 0]
-    return np.quantile(np.atleast_1d(east), np.arange(1, count) / count)
+    return np.quantile(_site_east(frame, sites), np.arange(1, count) / count)
 
 
 class ShardRegion:
@@ -290,17 +285,25 @@ def sharded_track_plots(sites, plots: PlotTable, config, count: int, overlap_m: 
 
 
 def plot_east(sites, frame, config, plots: PlotTable) -> np.ndarray:
-    """East coordinate (m, common frame) of each plot from its own measurement (range,
-    azimuth, reported or pseudo height): what decides its shard. NaN where unreachable."""
-    from radar_bias.tracking.ekf import MultiRadarModel
+    """East coordinate (m, common frame) that decides a plot's shard: the site's east plus
+    the plot's slant range times sin(azimuth), a flat-earth ground projection. It only has
+    to be the same function of the plot's own values in every shard and in the merger (a
+    few kilometres of projection error move a border, not a plot's ownership between
+    shards), and it costs a few operations per plot instead of the height-dependent
+    elevation. NaN for an unknown radar or a non-finite plot."""
     if len(plots) == 0:
         return np.zeros(0)
-    model = MultiRadarModel(sites, frame, config.filter_params())
+    site_east = _site_east(frame, sites)
     radar = plots.radar.astype(np.int64)
     ok = (radar >= 0) & (radar < len(sites))
     east = np.full(len(plots), np.nan)
-    if ok.any():
-        z, _ = model.measurement(plots.range_m[ok], plots.azimuth_rad[ok], plots.altitude_m[ok], radar[ok])
-        with np.errstate(invalid="ignore"):
-            east[ok] = model.plot_positions(z, radar[ok])[:, 0]
+    east[ok] = site_east[radar[ok]] + plots.range_m[ok] * np.sin(plots.azimuth_rad[ok])
     return east
+
+
+def _site_east(frame, sites) -> np.ndarray:
+    from radar_bias.model.geodesy import geodetic_to_ecef
+    lat = np.radians([s.latitude_deg for s in sites])
+    lon = np.radians([s.longitude_deg for s in sites])
+    h = np.array([s.height_m for s in sites], float)
+    return np.atleast_1d(frame.ecef_to_enu(geodetic_to_ecef(lat, lon, h))[..., 0])
