@@ -1,4 +1,4 @@
-"""Whole-stream accumulation (estimators/accumulate.py) against the batch parametric fit.
+"""Whole-stream accumulation (estimators/live/accumulate.py) against the batch parametric fit.
 
 Tracks a bag offline (``tracking.chain.track_plots``, the labels ``radar-bias estimate``
 uses), then feeds the tracked plots to a ``StreamAccumulator`` in time order, ``--piece-s``
@@ -60,7 +60,7 @@ def main():
     ap.add_argument("--window-s", type=float, default=3600.0)
     a = ap.parse_args()
     from radar_bias.estimators import EstimatorInput, make_estimator
-    from radar_bias.estimators.accumulate import StreamAccumulator
+    from radar_bias.estimators.live.accumulate import StreamAccumulator
     from radar_bias.sim.scenario_bag import read_scenario_bag
     from radar_bias.tracking.chain import track_plots
 

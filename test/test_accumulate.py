@@ -1,4 +1,4 @@
-"""The whole-stream accumulator (estimators/accumulate.py) without DDS: fed a stream in
+"""The whole-stream accumulator (estimators/live/accumulate.py) without DDS: fed a stream in
 pieces, its final estimate equals the parametric method over the whole stream (within
 numerical noise); what it holds and fits per period does not grow with the stream; the
 per-aircraft outlier test of the method applies to it; forgetting down-weights the past."""
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from radar_bias.estimators import make_estimator
-from radar_bias.estimators.accumulate import AccumulatorConfig, StreamAccumulator
+from radar_bias.estimators.live.accumulate import AccumulatorConfig, StreamAccumulator
 from radar_bias.estimators.base import EstimatorInput, centroid_frame
 
 from _tracking_fixture import small_sim

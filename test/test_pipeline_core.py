@@ -1,6 +1,6 @@
 """Core of the live pipeline without DDS: message-level intake checks, the streaming chain,
 windowed smoothing, the estimator window and the stable estimate state (tracking/intake.py,
-tracking/stream.py, tracking/window.py, estimators/window.py, io/estimate_state.py)."""
+tracking/stream.py, tracking/window.py, estimators/live/window.py, io/estimate_state.py)."""
 from __future__ import annotations
 
 import json
@@ -14,7 +14,7 @@ from radar_bias.model.types import PlotTable, RadarBias
 from radar_bias.tracking.smoothing import smooth_tracks
 from radar_bias.io.estimate_state import EstimateState, describe_change
 from radar_bias.tracking.stream import StickyLabels, StreamingChain, aircraft_labels
-from radar_bias.estimators.window import EstimateWindow
+from radar_bias.estimators.live.window import EstimateWindow
 from radar_bias.tracking.window import SmoothingWindow, cov_to_upper, upper_to_cov
 
 from _tracking_fixture import small_sim

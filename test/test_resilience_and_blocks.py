@@ -1,4 +1,4 @@
-"""Without DDS: the estimator's block windows (estimators/blocks.py), the chaos run's
+"""Without DDS: the estimator's block windows (estimators/live/blocks.py), the chaos run's
 judgement (evaluation/resilience.py) and the simulator's bias steps."""
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def _rows(t, radar=0, track=1):
 
 
 def test_block_windows_grid_and_change():
-    from radar_bias.estimators.blocks import BlockWindows
+    from radar_bias.estimators.live.blocks import BlockWindows
     from radar_bias.model.geodesy import LocalFrame
     from radar_bias.model.types import RadarSite
     sites = [RadarSite("A", 47.0, 2.0, 0.0, 50.0, 1e-3, 4.0), RadarSite("B", 47.5, 2.5, 0.0, 50.0, 1e-3, 4.0)]

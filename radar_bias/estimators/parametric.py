@@ -37,7 +37,7 @@ is raised to the sandwich over aircraft where they scatter more than it says; pe
 self-checks in ``info["checks"]``.
 
 The contribution API (``aircraft_contributions``, ``contribution_outliers``, ``combine``)
-is also what ``estimators.accumulate`` sums over a live stream.
+is also what ``estimators.live.accumulate`` sums over a live stream.
 """
 from __future__ import annotations
 
@@ -282,12 +282,12 @@ class ParametricEstimator(Estimator):
 
     def global_size(self, n_sites: int) -> int:
         """Length of the combined vector (radar-major biases, then the nuisance) that sums
-        over a stream need (``estimators.accumulate``)."""
+        over a stream need (``estimators.live.accumulate``)."""
         n_alt = 0 if self.config.altitude_model == "geometric" else 2
         return n_sites * len(self.config.estimated_parameters) + n_alt
 
     # --- the per-aircraft contributions and their combination (also used by
-    # estimators.accumulate, which sums them over a whole stream)
+    # estimators.live.accumulate, which sums them over a whole stream)
     def aircraft_contributions(self, data: EstimatorInput, initial_biases=None,
                                geometry: SiteFrames | None = None, n_alt: int | None = None,
                                initial_nuisance=None, only=None,

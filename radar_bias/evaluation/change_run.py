@@ -1,5 +1,5 @@
 """The change detector over a whole bag, offline: what the estimator node's monitoring does
-live (estimators/blocks.py, monitoring/change.py), on the offline tracking chain.
+live (estimators/live/blocks.py, monitoring/change.py), on the offline tracking chain.
 
 ``block_estimates(sites, tracked, method)``: the method on the plots of each ``block_s`` of
 data time alone (the live node's fixed grid of data time). ``detect(blocks, config)``: the

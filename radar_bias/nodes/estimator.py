@@ -2,7 +2,7 @@
 
 With ``method: parametric`` and ``accumulate: true`` (the default) the node sums every
 aircraft's contribution to the normal equations over the whole stream
-(``estimators.accumulate.StreamAccumulator``: an aircraft is fitted once, when it has been
+(``estimators.live.accumulate.StreamAccumulator``: an aircraft is fitted once, when it has been
 silent for ``close_after_s``; each period solves the sums plus the open aircraft; optional
 forgetting ``forget_s``), so the final estimate of a long stream is the offline one and a
 period costs the same after 24 hours as after one. Otherwise (another method, or
@@ -10,7 +10,7 @@ period costs the same after 24 hours as after one. Otherwise (another method, or
 switch from accumulating, that window starts filling at the switch.
 
 Subscribes ``/tracks/smoothed`` (TrackSmoothed) and ``/tracks/aircraft`` (latched), keeps
-the last ``window_s`` seconds in a ``estimators.window.EstimateWindow`` and every ``period_s``
+the last ``window_s`` seconds in a ``estimators.live.window.EstimateWindow`` and every ``period_s``
 (wall clock) runs the method named by ``method`` (parametric | geometric | nonparametric |
 least-squares | maximum-likelihood; each method's own settings are parameters
 ``<method with _>.<field>``, e.g. ``least_squares.iterations``). The estimation runs in a
@@ -25,7 +25,7 @@ every change is logged. The header stamp is the wall time of the newest accepted
 The valid estimates are saved to ``state_file`` after each run and restored (and published
 at once) on start.
 
-Monitoring (``change.*``; monitoring/change.py, estimators/blocks.py): every ``change.block_s``
+Monitoring (``change.*``; monitoring/change.py, estimators/live/blocks.py): every ``change.block_s``
 of data time (on a fixed grid), once the data are ``change.settle_s`` past the block, the
 method is also run on that block's rows alone, in the same worker; the change detector of
 each radar compares it with the earlier blocks. While a radar's change is *suspected* its
@@ -59,7 +59,7 @@ from rclpy.node import Node
 
 from radar_bias.model.geodesy import LocalFrame
 from radar_bias.io.estimate_state import EstimateState, describe_change
-from radar_bias.estimators.window import EstimateWindow
+from radar_bias.estimators.live.window import EstimateWindow
 from radar_bias.estimators import ESTIMATORS, METHODS, make_estimator
 from radar_bias.ros import convert
 from radar_bias.ros import qos
@@ -126,7 +126,7 @@ class Estimator(Node):
             "diagnostics_period_s": declare(self, "diagnostics_period_s", 1.0, "diagnostics period [s]",
                                             value_range=(0.05, 3600.0)),
             "accumulate": declare(self, "accumulate", True, "parametric: sum every aircraft's "
-                                  "contribution over the whole stream (estimators.accumulate) "
+                                  "contribution over the whole stream (estimators.live.accumulate) "
                                   "instead of refitting the window"),
             "close_after_s": declare(self, "close_after_s", 600.0, "accumulate: an aircraft without "
                                      "a row this long before the newest is closed [s, data time]",
@@ -220,7 +220,7 @@ class Estimator(Node):
 
     # -- parameters
     def _check(self, v):
-        from radar_bias.estimators.accumulate import AccumulatorConfig
+        from radar_bias.estimators.live.accumulate import AccumulatorConfig
         AccumulatorConfig(close_after_s=v["close_after_s"], forget_s=v["forget_s"],
                           relinearise_sigma=v["relinearise_sigma"]).validate()
         if v["method"] not in ESTIMATORS:
@@ -389,12 +389,12 @@ class Estimator(Node):
         return self.p["method"] == "parametric" and self.p["accumulate"]
 
     def _make_accumulator(self, frame):
-        from radar_bias.estimators.accumulate import AccumulatorConfig, StreamAccumulator
+        from radar_bias.estimators.live.accumulate import AccumulatorConfig, StreamAccumulator
         est = make_estimator("parametric", method_params(self._values(), "parametric"))
         return StreamAccumulator(self.sites, frame, est, self._acc_config())
 
     def _acc_config(self):
-        from radar_bias.estimators.accumulate import AccumulatorConfig
+        from radar_bias.estimators.live.accumulate import AccumulatorConfig
         return AccumulatorConfig(close_after_s=self.p["close_after_s"], forget_s=self.p["forget_s"],
                                  relinearise_sigma=self.p["relinearise_sigma"]).validate()
 
@@ -476,7 +476,7 @@ class Estimator(Node):
         if not cfg.enabled:
             return
         if self.blocks is None:
-            from radar_bias.estimators.blocks import BlockWindows
+            from radar_bias.estimators.live.blocks import BlockWindows
             self.blocks = BlockWindows(self.sites, self.window.frame, cfg.block_s, cfg.settle_s,
                                        cfg.post_window_s)
             if self.aircraft is not None:

@@ -37,7 +37,7 @@ import numpy as np
 
 from radar_bias.estimators.base import EstimateResult, SiteFrames
 from radar_bias.estimators.parametric import ParametricEstimator
-from radar_bias.estimators.window import EstimateWindow
+from radar_bias.estimators.live.window import EstimateWindow
 from radar_bias.model.types import BIAS_PARAMETERS
 
 

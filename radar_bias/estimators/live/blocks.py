@@ -16,7 +16,7 @@
   then comes from ``after_change_input(radar)``, since the accumulated or windowed estimate
   mixes the old bias with the new one.
 
-Rows are those of ``EstimateWindow`` (estimators/window.py), with its aircraft map.
+Rows are those of ``EstimateWindow`` (estimators/live/window.py), with its aircraft map.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from radar_bias.estimators.window import EstimateWindow
+from radar_bias.estimators.live.window import EstimateWindow
 
 
 class BlockWindows:
