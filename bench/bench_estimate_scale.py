@@ -77,8 +77,14 @@ def child(bag: str, method: str) -> dict:
         _reset_peak()
         rss0 = _status_kib("VmRSS")
         t0, c0 = time.perf_counter(), time.process_time()
+        k0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         out = fn()
+        k1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        # forked workers (estimators.parallel): their CPU, and the largest one's peak RSS
+        # (it counts the pages it shares with this process, so parent + workers over-counts)
         stages[name] = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+                        "worker_cpu_seconds": (k1.ru_utime + k1.ru_stime) - (k0.ru_utime + k0.ru_stime),
+                        "worker_peak_rss_mib": k1.ru_maxrss / 1024.0 if k1.ru_utime > k0.ru_utime else 0.0,
                         "peak_rss_mib": _status_kib("VmHWM") / 1024.0,
                         "rss_before_mib": rss0 / 1024.0, "rss_after_mib": _status_kib("VmRSS") / 1024.0}
         return out
@@ -101,7 +107,8 @@ def child(bag: str, method: str) -> dict:
                  and "error" in r]
     n = len(bag_data.plots)
     return {"plots": n, "radars": len(sites), "stages": stages, "seconds": total,
-            "cpu_seconds": sum(st["cpu_seconds"] for st in stages.values()),
+            "cpu_seconds": sum(st["cpu_seconds"] + st["worker_cpu_seconds"] for st in stages.values()),
+            "workers": getattr(estimator.config, "workers", 1),
             "peak_rss_mib": peak, "bytes_per_plot": peak * 2 ** 20 / max(n, 1),
             "stage_peak_resettable": resettable,
             "valid_radars": int(sum(b.valid for b in result.biases)),

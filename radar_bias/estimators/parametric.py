@@ -53,6 +53,7 @@ from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConf
                                         marginalise_nuisance, overlap_mask, register_estimator,
                                         resolve_biases, segment_tracks, summary, TIME_OFFSET)
 from radar_bias.estimators.checks import RadarCheck, apply_checks, step_in_sigmas
+from radar_bias.estimators.parallel import map_tasks
 from radar_bias.model.types import BIAS_PARAMETERS
 
 SOLVERS = ("gauss-newton", "hooke-jeeves")
@@ -76,6 +77,9 @@ class ParametricConfig(EstimatorConfig, TrajectoryModelConfig):
     outlier_rounds: int = 4
     aircraft_probability: float = 1e-4    # consistency test of each aircraft against the rest
     refine_passes: int = 1                # rejected aircraft re-solved at the combined estimate
+    # processes fitting aircraft in parallel (estimators.parallel; 0 = one per available
+    # CPU). The estimator node keeps 1 (a forked child of a threaded process can deadlock)
+    workers: int = 1
 
     def validate(self):
         super().validate()
@@ -91,6 +95,8 @@ class ParametricConfig(EstimatorConfig, TrajectoryModelConfig):
             raise ValueError("outlier_probability and aircraft_probability must be in (0, 1)")
         if self.outlier_rounds < 0 or self.refine_passes < 0:
             raise ValueError("outlier_rounds and refine_passes must be >= 0")
+        if self.workers < 0:
+            raise ValueError("workers must be >= 0 (0 = one per available CPU)")
 
 
 def hooke_jeeves(fun, x0, step, min_step, max_evaluations=4000, shrink=0.5):
@@ -312,7 +318,7 @@ class ParametricEstimator(Estimator):
         aircraft = data.aircraft_id[rows_all]
         order = rows_all[np.argsort(aircraft, kind="stable")]
         bounds = np.flatnonzero(np.diff(data.aircraft_id[order])) + 1
-        out = []
+        tasks = []
         for rows in np.split(order, bounds):
             if rows.size == 0:
                 continue
@@ -320,12 +326,14 @@ class ParametricEstimator(Estimator):
             ok_radar = counts >= cfg.min_plots_per_radar
             if ok_radar.sum() < 2:
                 continue
-            rows = rows[ok_radar[plots.radar[rows]]]
-            sub = plots.select(rows)
-            prob = TrackBiasProblem(geo, sub, segment[rows], est, cfg, n_alt=n_alt)
-            out.append(self._fit(prob, int(data.aircraft_id[rows[0]]), rows, geo,
-                                 initial_biases, initial_nuisance, robust_start))
-        return out
+            tasks.append(rows[ok_radar[plots.radar[rows]]])
+
+        def fit(rows):
+            prob = TrackBiasProblem(geo, plots.select(rows), segment[rows], est, cfg, n_alt=n_alt)
+            return self._fit(prob, int(data.aircraft_id[rows[0]]), rows, geo,
+                             initial_biases, initial_nuisance, robust_start)
+        # aircraft are independent given the start: the same fits, in order, on every core
+        return map_tasks(fit, tasks, workers=cfg.workers)
 
     def _fit(self, prob: TrackBiasProblem, aid: int, rows, geo, b0=None, nu0=None,
              robust_start=False) -> AircraftContribution:

@@ -86,7 +86,7 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
          altitude_sigma_m: float = 8.0, max_gap_s: float = 60.0, accel_sigma_mps2: float = 50.0,
          frame: LocalFrame | None = None, positions: np.ndarray | None = None,
          biases: list[RadarBias] | None = None, chunk_plots: int = 20_000,
-         altitude_nuisance: bool = False, nuisance=None) -> BoundResult:
+         altitude_nuisance: bool = False, nuisance=None, workers: int = 1) -> BoundResult:
     """CRLB of the bias parameters (see the module docstring for the model).
 
     ``positions`` (n, 3): true positions of the plots in ``frame`` (ENU), e.g. from the
@@ -98,8 +98,10 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
     ``altitude_nuisance``: True for reported altitudes that are pressure altitudes, whose
     relation to the height, h = z + a + dT F(z) (``estimators.altitude``), has its two
     parameters as nuisance, as the estimators fit them (``nuisance`` their value, default
-    0); False (default) for altitudes that are the heights themselves.
+    0); False (default) for altitudes that are the heights themselves. ``workers``: processes
+    reducing the groups (``estimators.parallel``; 0 = one per available CPU).
     """
+    from radar_bias.estimators.parallel import map_tasks
     from radar_bias.estimators.base import (EstimatorConfig, SiteFrames, TrackBiasProblem,
                                             TrajectoryModelConfig, bias_matrix,
                                             biases_from_information, centroid_frame,
@@ -129,7 +131,8 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
                          & geo.reports_altitude[plots.radar[segment >= 0]])
         n_alt = 2 if (altitude_nuisance and any_alt) else 0
         s_full = np.zeros((m * n_e + n_alt, m * n_e + n_alt))
-        for rows in segment_groups(segment, max_plots=chunk_plots):
+
+        def reduce_group(rows):
             rows = np.sort(rows)
             prob = TrackBiasProblem(geo, plots.select(rows), segment[rows], est, model, fixed_biases=b_all,
                                     n_alt=n_alt)
@@ -144,10 +147,13 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
                 # step against 3, 9e-2 with none)
                 x = prob.solve_trajectory(prob.initial_state(b_all, nuisance), iterations=1)
             s, *_ = prob.reduced_normal(x)       # banded track block (estimators.normal)
-            gidx = prob.global_index(m)
+            return (prob.global_index(m), s, prob.radar_slots.copy(),
+                    np.bincount(prob.slot, minlength=prob.radar_slots.size))
+        # groups summed in order: the same sum whatever the number of workers
+        for gidx, s, slots, counts in map_tasks(reduce_group, list(segment_groups(segment, max_plots=chunk_plots)),
+                                                workers=workers, min_tasks_per_worker=2):
             s_full[np.ix_(gidx, gidx)] += s
-            used[prob.radar_slots] += np.bincount(prob.slot, minlength=prob.radar_slots.size)
-            del prob
+            used[slots] += counts
     else:
         n_alt = 0
     out, cinfo = biases_from_information(sites, np.arange(m), est, s_full,

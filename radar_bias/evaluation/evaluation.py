@@ -186,15 +186,22 @@ def bound_for(sites, tracked, config, biases, altitude_nuisance: bool = False):
                 # what the method really estimates (geometric is time-free whatever its flag)
                 estimate_gain=BIAS_PARAMETERS.index("range_gain") in config.estimated_parameters,
                 estimate_time=BIAS_PARAMETERS.index("time_offset_s") in config.estimated_parameters,
-                frame=tracked.frame, biases=[b for b in biases if b.valid])
+                frame=tracked.frame, biases=[b for b in biases if b.valid],
+                workers=getattr(config, "workers", 1))
 
 
 def make_method(method: str, est_params: dict | None = None):
     """The registered estimator ``method`` configured from ``est_params`` (raises
     ValueError on an unknown method or parameter)."""
-    from radar_bias.estimators import make_estimator
+    from dataclasses import fields
+    from radar_bias.estimators import ESTIMATORS, make_estimator
     params = dict(est_params or {})
     params.pop("method", None)
+    cls = ESTIMATORS.get(method)
+    if cls is not None and "workers" in {f.name for f in fields(cls.config_class)} \
+            and not {"workers", f"{method}.workers"} & set(params):
+        # offline, no ROS node's threads to fork: every available core unless the user says
+        params["workers"] = 0
     return make_estimator(method, params)
 
 
