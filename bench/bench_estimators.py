@@ -14,6 +14,7 @@ subset for both), and peak memory (tracemalloc) of each method.
     python bench/bench_estimators.py [--seeds 20] [--scenarios all | default,paris-adsb,...]
         [--methods all] [--duration-s S] [--hj-aircraft 20] [--out FILE]
         [--labels truth|chain] [--primary RADAR,...] [--params k=v,...] [--first-seed N]
+        [--jobs N]
 
 ``--labels chain`` runs each method on the tracking chain's labels (``radar-bias estimate``),
 ``--primary`` makes radars primary (issue 12: default.yaml with SOUTH primary). The CRLB
@@ -51,6 +52,7 @@ from radar_bias.sim.scenario import load_scenario            # noqa: E402
 from radar_bias.sim.simulation import simulate               # noqa: E402
 from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator  # noqa: E402
 from radar_bias.estimators.base import centroid_frame        # noqa: E402
+from radar_bias.estimators.parallel import map_tasks        # noqa: E402
 
 FULL = {"estimate_gain": True, "estimate_time": True}
 SCENARIOS = ("default", "paris-adsb", "paris-primary", "alps", "paris-pressure", "network12")
@@ -182,6 +184,8 @@ def main(argv=None):
     ap.add_argument("--primary", default="", help="comma list of radar ids made primary (no altitude, no address)")
     ap.add_argument("--params", default="", help="estimator parameters for every method, k=v,...")
     ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--jobs", type=int, default=1, help="seeds run in this many forked processes "
+                    "(0 = one per CPU); per-method seconds then share the cores")
     args = ap.parse_args(argv)
     extra = {}
     for kv in filter(None, args.params.split(",")):
@@ -200,7 +204,8 @@ def main(argv=None):
         pressure = getattr(cfg.altitude, "reported", "geometric") == "pressure"
         acc = {m: {"z": [], "z_param": [], "z_radar": [], "seconds": [], "peak_mib": None, "max_range_err_m": 0.0,
                    "max_azimuth_err_deg": 0.0, "valid": []} for m in methods}
-        for seed in range(args.first_seed, args.first_seed + args.seeds):
+        def run_seed(seed):
+            """{method: result dict or the error text} of one seed (a forked worker's task)."""
             sc = simulate(cfg, seed=seed)
             frame = centroid_frame(sc.sites)
             plots, labels, true_ecef = sc.plots, sc.plots.truth_id, sc.true_ecef
@@ -215,14 +220,26 @@ def main(argv=None):
             bound = crlb(sc.sites, plots, plots.truth_id, frame=frame,
                          positions=frame.ecef_to_enu(true_ecef), biases=sc.true_biases,
                          estimate_gain=True, estimate_time=True, altitude_nuisance=pressure)
+            out = {}
             for m in methods:
                 try:
-                    r, _ = run_method(m, data, sc, bound, measure_memory=(seed == args.first_seed),
-                                      extra=extra)
+                    out[m], _ = run_method(m, data, sc, bound, measure_memory=(seed == args.first_seed),
+                                           extra=extra)
                 except Exception as exc:     # one method's failure must not hide the others
                     if tracemalloc.is_tracing():
                         tracemalloc.stop()
-                    acc[m].setdefault("errors", []).append(f"seed {seed}: {type(exc).__name__}: {exc}")
+                    out[m] = f"seed {seed}: {type(exc).__name__}: {exc}"
+            print(f"# {name} seed {seed} done", file=sys.stderr, flush=True)
+            return out
+
+        seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+        # seeds are independent: --jobs forked processes, results merged in seed order
+        for seed, per_method in zip(seeds, map_tasks(run_seed, seeds, workers=args.jobs,
+                                                      min_tasks_per_worker=1)):
+            for m in methods:
+                r = per_method[m]
+                if isinstance(r, str):
+                    acc[m].setdefault("errors", []).append(r)
                     continue
                 a = acc[m]
                 a["z"] += r["z"]
@@ -238,9 +255,9 @@ def main(argv=None):
                 if r["max_range_err_m"] is not None:
                     a["max_range_err_m"] = max(a["max_range_err_m"], r["max_range_err_m"])
                     a["max_azimuth_err_deg"] = max(a["max_azimuth_err_deg"], r["max_azimuth_err_deg"])
-            print(f"# {name} seed {seed} done", file=sys.stderr, flush=True)
-            if seed == args.first_seed and si == 0 and not args.no_hj and "parametric" in methods:
-                report["hooke_jeeves_vs_gauss_newton"] = hooke_jeeves_comparison(sc, args.hj_aircraft)
+        if si == 0 and not args.no_hj and "parametric" in methods:
+            sc = simulate(cfg, seed=args.first_seed)
+            report["hooke_jeeves_vs_gauss_newton"] = hooke_jeeves_comparison(sc, args.hj_aircraft)
         report["scenarios"][name] = {m: summarise(a) for m, a in acc.items()}
     text = json.dumps(report, indent=1)
     print(text)
