@@ -46,7 +46,7 @@ estimator:
     period_data_s: 1800.0         # ... and (accumulate) once the rows advanced this much [s, data time]
     window_s: 3600.0              # sliding window of smoothed tracks [s, data time]
     min_rows: 200
-    accumulate: true              # parametric: whole-stream sums of per-aircraft contributions (estimators/accumulate.py)
+    accumulate: true              # parametric: whole-stream sums of per-aircraft contributions (estimators/live/accumulate.py)
     close_after_s: 600.0          # ... an aircraft silent this long is fitted once and summed [s, data time]
     forget_s: 0.0                 # ... exponential forgetting of the sums (0 = off) [s, data time]
     relinearise_sigma: 0.5        # ... an open aircraft is refitted when the estimate moved this many sigma
