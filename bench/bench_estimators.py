@@ -184,6 +184,8 @@ def main(argv=None):
     ap.add_argument("--primary", default="", help="comma list of radar ids made primary (no altitude, no address)")
     ap.add_argument("--params", default="", help="estimator parameters for every method, k=v,...")
     ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--no-memory", action="store_true",
+                    help="skip the traced second run of each method on the first seed (slow on big scenarios)")
     ap.add_argument("--jobs", type=int, default=1, help="seeds run in this many forked processes "
                     "(0 = one per CPU); per-method seconds then share the cores")
     args = ap.parse_args(argv)
@@ -223,7 +225,7 @@ def main(argv=None):
             out = {}
             for m in methods:
                 try:
-                    out[m], _ = run_method(m, data, sc, bound, measure_memory=(seed == args.first_seed),
+                    out[m], _ = run_method(m, data, sc, bound, measure_memory=(seed == args.first_seed and not args.no_memory),
                                            extra=extra)
                 except Exception as exc:     # one method's failure must not hide the others
                     if tracemalloc.is_tracing():
