@@ -202,7 +202,7 @@ def test_numerical_failure_marks_radars_invalid(small, monkeypatch, caplog):
 
     def broken(*args, **kwargs):
         raise np.linalg.LinAlgError("singular matrix")
-    monkeypatch.setattr(gm, "biases_from_information", broken)
+    monkeypatch.setattr(gm, "combined_estimate", broken)
     res = _estimate(small)
     assert "singular" in res.info["failure"] and "numerical failure" in caplog.text
     for b in res.biases:

@@ -990,6 +990,20 @@ def marginalise_nuisance(information, eta, n_nuisance: int):
     return 0.5 * (s_red + s_red.T), e_red, k, nn_inv
 
 
+def combined_estimate(sites, est, info_mat, eta, config, n_alt: int, held: bool):
+    """(estimate vector, info) of the pairwise methods' normal equations ``info_mat x = eta``
+    over every radar's ``est`` parameters followed by ``n_alt`` altitude nuisance parameters;
+    ``held``: exact heights decided, the nuisance stays at 0 (its rows are left out)."""
+    m, nb = len(sites), len(sites) * len(est)
+    if held:
+        _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat[:nb, :nb],
+                                           eta=eta[:nb], config=config)
+        return np.concatenate([cinfo["estimate"], np.zeros(n_alt)]), cinfo
+    _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat, eta=eta,
+                                       config=config, n_nuisance=n_alt)
+    return np.concatenate([cinfo["estimate"], cinfo["nuisance"] if n_alt else np.zeros(0)]), cinfo
+
+
 def biases_from_information(sites: list[RadarSite], radar_slots, estimated: list[int],
                             information: np.ndarray, eta: np.ndarray | None = None,
                             estimate: np.ndarray | None = None, config: EstimatorConfig = None,

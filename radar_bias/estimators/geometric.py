@@ -63,7 +63,7 @@ from scipy.spatial import cKDTree
 from radar_bias.model.types import BIAS_PARAMETERS, PlotTable, RadarBias
 from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer,
-                                        biases_from_information, plots_to_enu,
+                                        combined_estimate, plots_to_enu,
                                         register_estimator, resolve_biases, summary, TIME_OFFSET)
 from radar_bias.estimators.altitude import choose_altitude_model, nuisance_count
 from radar_bias.estimators.checks import RadarCheck, apply_checks, newton_decrement, step_in_sigmas
@@ -407,14 +407,7 @@ class GeometricEstimator(Estimator):
                                            **{k_: v for k_, v in cells.items()
                                               if k_ not in ("points_used", "vertices_used")}))
             eta = info_mat @ x + grad
-            if held:    # exact heights decided: the nuisance stays at 0
-                _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat[:nb, :nb],
-                                                   eta=eta[:nb], config=cfg)
-                new = np.concatenate([cinfo["estimate"], np.zeros(n_alt)])
-            else:
-                _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat, eta=eta,
-                                                   config=cfg, n_nuisance=n_alt)
-                new = np.concatenate([cinfo["estimate"], cinfo["nuisance"] if n_alt else np.zeros(0)])
+            new, cinfo = combined_estimate(sites, est, info_mat, eta, cfg, n_alt, held)
             step, x_old, x = new - x, x, new
             if n_alt and decided is None and cfg.altitude_model == "auto" and (it >= 1 or last):
                 # the altitude model, decided once (estimators/altitude.py) on the second pass

@@ -46,7 +46,7 @@ from radar_bias.estimators.altitude import (altitude_design, choose_altitude_mod
                                             nuisance_count)
 from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConfig,
                                         EstimatorInput, SiteFrames, Timer, bias_matrix,
-                                        biases_from_information, plot_jacobians, plots_to_enu,
+                                        biases_from_information, combined_estimate, plot_jacobians, plots_to_enu,
                                         register_estimator, resolve_biases, summary)
 from radar_bias.estimators.checks import RadarCheck, apply_checks, newton_decrement, step_in_sigmas
 
@@ -271,14 +271,7 @@ class LeastSquaresEstimator(Estimator):
                 used[ra] += int(np.unique(ia).size)
                 used[rb] += int(np.unique(ib[keep].ravel()).size)
             eta = info_mat @ x + grad
-            if held:    # exact heights decided: the nuisance stays at 0
-                _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat[:nb, :nb],
-                                                   eta=eta[:nb], config=cfg)
-                new = np.concatenate([cinfo["estimate"], np.zeros(n_alt)])
-            else:
-                _, cinfo = biases_from_information(sites, np.arange(m), est, info_mat, eta=eta,
-                                                   config=cfg, n_nuisance=n_alt)
-                new = np.concatenate([cinfo["estimate"], cinfo["nuisance"] if n_alt else np.zeros(0)])
+            new, cinfo = combined_estimate(sites, est, info_mat, eta, cfg, n_alt, held)
             step, x_old, x = new - x, x, new
             if n_alt and decided is None and cfg.altitude_model == "auto" and (it >= 1 or last):
                 # the altitude model, decided once (estimators/altitude.py) on the second pass
