@@ -7,11 +7,13 @@ gets SIGKILL or SIGTERM, and the replay's input stops for 3 s and resumes
 * the corrected output never paused, with input waiting, for longer than the corrector's
   own restart (0.5 s of scheduling slack on a shared machine);
 * every input batch that reached a live corrector is in the corrected output;
-* the final estimates are those of the run without faults, to within what the plots lost to
-  the association's restarts explain: for a share f of the rows lost at random an estimate
-  moves by sqrt(f / (1 - f)) of its sigma (1 sigma), bounded here at 4 of those plus 0.05
-  (the restarts of the estimator and the tracker lose nothing; the 0.3 sigma target of the
-  issue is the hour-long bench's figure).
+* no restart loses a smoothed row: the estimator ends with as many rows as in the run
+  without faults (the estimator's journal, the tracker's and association's re-sent streams,
+  and the plot sources' re-sent window for a restarted association);
+* the final estimates are those of the run without faults, to within what rows lost would
+  explain: for a share f of the rows lost at random an estimate moves by sqrt(f / (1 - f))
+  of its sigma (1 sigma), bounded here at 4 of those plus 0.05 (the 0.3 sigma target of
+  the issue is the hour-long bench's figure).
 """
 from __future__ import annotations
 
@@ -68,6 +70,7 @@ def test_chaos_short(short_bag, tmp_path):
     assert c["corrected_batches"] + c["missing_batches"] == c["input_batches"]
     # final estimates: the run without faults, to within the rows lost (module docstring)
     rows = res["rows"]
+    assert rows["chaos"] == rows["reference"], rows
     f = max(0.0, 1.0 - rows["chaos"] / rows["reference"])
     tol = 4.0 * math.sqrt(f / (1.0 - f)) + 0.05
     assert res["estimates_vs_reference"]["largest_abs_sigma"] < tol, (res["estimates_vs_reference"], f)

@@ -1,5 +1,6 @@
 """Without DDS: the estimator's block windows (estimators/live/blocks.py), the chaos run's
-judgement (evaluation/resilience.py) and the simulator's bias steps."""
+judgement (evaluation/resilience.py), the simulator's bias steps and the tracker's handling
+of a restarted association's plots (tracking/dedup.py)."""
 from __future__ import annotations
 
 import copy
@@ -89,3 +90,40 @@ def test_simulated_bias_step():
     assert np.allclose(np.degrees(d_az[late]), 0.08, atol=1e-9) and np.allclose(d_r[late], 5.0, atol=1e-6)
     assert np.allclose(d_az[early], 0.0) and np.allclose(d_r[early], 0.0)
     assert np.array_equal(a.plots.azimuth_rad[~m], b.plots.azimuth_rad[~m])
+
+
+def test_a_restarted_associations_repeated_plots_are_dropped_and_its_tracks_continue_old_ones():
+    from radar_bias.tracking.dedup import RetrackedPlots, plot_ids
+    rng = np.random.default_rng(3)
+    # process 0: radar 0 tracks 5 and 6, radar 1 track 7, plots up to t = 50 (held)
+    radar = np.r_[np.zeros(40, int), np.ones(20, int)]
+    t = np.r_[np.sort(rng.uniform(0, 50, 40)), np.sort(rng.uniform(0, 50, 20))]
+    rng_m = rng.uniform(1e4, 2e5, 60)
+    tid = np.r_[np.where(np.arange(40) % 2, 5, 6), np.full(20, 7)]
+    held = (radar, t, rng_m, tid)
+    r = RetrackedPlots(2)
+    keep, out, grew = r.take(0, radar, t, rng_m, tid)
+    assert keep.all() and np.array_equal(out, tid) and not grew
+    # process 1 labels again the plots after t = 20 (new ids 1 << 40 ...), then new plots
+    base = 1 << 40
+    again = t > 20
+    new_tid = np.where(tid == 5, base + 9, np.where(tid == 6, base + 2, base + 4))
+    t_new = np.r_[60.0, 61.0, 62.0]
+    radar2 = np.r_[radar[again], 0, 0, 1]
+    t2 = np.r_[t[again], t_new]
+    rng2 = np.r_[rng_m[again], 1.0, 2.0, 3.0]
+    tid2 = np.r_[new_tid[again], base + 9, base + 2, base + 4]
+    keep, out, grew = r.take(1, radar2, t2, rng2, tid2, held=lambda: held)
+    assert grew and keep.sum() == 3 and not keep[:again.sum()].any()
+    assert r.dropped == again.sum()
+    np.testing.assert_array_equal(out[keep], [5, 6, 7])          # the old tracks go on
+    # a later message of process 1: renamed without asking for the held plots
+    keep, out, _ = r.take(1, np.r_[1], np.r_[70.0], np.r_[4.0], np.r_[base + 4])
+    assert keep.all() and out[0] == 7
+    # its map: tracks renamed; its label (one of its ids) takes the label the old tracks had
+    tracks, labels = r.rename_map(np.r_[base + 2, base + 4, base + 9], np.r_[base + 2, base + 2, base + 2],
+                                  lambda x: np.where(np.isin(x, [5, 6, 7]), 5, -1))
+    np.testing.assert_array_equal(tracks, [6, 7, 5])
+    np.testing.assert_array_equal(labels, [5, 5, 5])
+    # rows are known by plot, whatever the track: plot_ids ignore the track id
+    assert plot_ids(np.r_[0, 1], np.r_[5.0, 5.0])[0] != plot_ids(np.r_[0, 1], np.r_[5.0, 5.0])[1]

@@ -5,7 +5,10 @@
   association's silence logic, the jump by a rejection with a counter and a resync, in the
   association and the corrector; the estimates stay right;
 * a node that keeps failing stops the pipeline, named with its log, after the allowed
-  restarts.
+  restarts;
+* a restarted association gets the plots that were sent while it was down (the replay's
+  re-sent window on /radar/<id>/plots_resent, ros.resend.PlotResender): every plot of the
+  bag is on /tracks/plots, none twice from one process.
 """
 from __future__ import annotations
 
@@ -16,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ros_helpers import ROOT, require_ros, stop_session
+from ros_helpers import ROOT, node_cmd, processes, require_ros, stop_session, wait_for
 
 require_ros()
 
@@ -137,3 +140,59 @@ def test_a_node_that_keeps_failing_stops_the_pipeline(small_bag, tmp_path):
     assert re.search(r"node estimator restarted .*restart 2\)", text), text
     assert "node estimator exited with code 1 (failed 3 times within 120 s): stopping the pipeline" in text
     assert "unknown method" in text          # its log's tail
+
+
+def test_a_restarted_association_gets_the_plots_sent_while_it_was_down(small_bag, tmp_path):
+    import os
+    import signal
+    import time
+    from collections import Counter
+    store = typestore()
+    out = tmp_path / "rec"
+    lst = lambda xs: "[" + ",".join(f"'{x}'" for x in xs) + "]"   # noqa: E731
+    duration = 240.0                          # s of bag time, 24 s of wall clock at 10x
+    assoc = node_cmd("association")
+    replay = node_cmd("replay", f"bag:={small_bag}", "rate:=10.0", "wait_subscribers:=1",
+                      f"duration_s:={duration}", "wait_topics:=['/tracks/plots']", "exit_when_done:=false")
+    record = node_cmd("record", f"output:={out}", "topics:=['/tracks/plots']", "end_stages:=['association']",
+                      "end_timeout_s:=20.0")
+    with processes(record, assoc, replay) as procs:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 60:         # playing: then 6 s (60 s of data) and kill it
+            line = procs[2].stdout.readline()
+            if "playing" in line:
+                break
+        time.sleep(6.0)
+        os.killpg(procs[1].pid, signal.SIGKILL)
+        procs[1].wait(timeout=10)
+        time.sleep(4.0)                           # 40 s of plots while no association runs
+        env = dict(os.environ, RADAR_BIAS_INCARNATION="1")
+        with processes(assoc, env=env) as again:
+            assert wait_for(lambda: procs[0].poll() is not None, 120), "record did not finish"
+            assert procs[0].returncode == 0, procs[0].stdout.read()[-3000:]
+            log = again[0].stdout.read() if again[0].poll() is not None else ""
+    t_first = None
+    bag_plots = set()
+    for topic, mt, ts, raw in iter_raw(small_bag):
+        if not (topic.startswith("/radar/") and topic.endswith("/plots")):
+            continue
+        t_first = ts if t_first is None else t_first
+        if (ts - t_first) * 1e-9 > duration:
+            break
+        m = store.deserialize_cdr(raw, mt)
+        bag_plots |= {(m.radar_id, float(t)) for t in m.time_s}
+    from radar_bias.nodes.record import record_typestore
+    rstore = record_typestore()
+    per_process = {}
+    for _, mt, _, raw in iter_raw(out, ["/tracks/plots"]):
+        m = rstore.deserialize_cdr(raw, mt)
+        process = m.header.frame_id.split("/")[1]
+        per_process.setdefault(process, Counter()).update(
+            (m.radar_ids[i], float(t)) for i, t in zip(m.radar_index, m.time_s))
+    assert set(per_process) == {"0", "1"}, (per_process.keys(), log[-2000:])
+    for c in per_process.values():
+        assert max(c.values()) == 1                   # no plot twice from one process
+    tracked = set(per_process["0"]) | set(per_process["1"])
+    missing = bag_plots - tracked
+    # the window re-sent to the second process goes back 600 s: it holds the whole run
+    assert len(missing) == 0, (len(missing), len(bag_plots), sorted(missing)[:5])

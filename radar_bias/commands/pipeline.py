@@ -204,25 +204,8 @@ class Supervisor:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
     def stop(self, grace_s: float = 5.0):
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            alive = [p for p in self.procs.values() if p.poll() is None]
-            if not alive:
-                break
-            for p in alive:
-                try:
-                    os.killpg(p.pid, sig)
-                except ProcessLookupError:
-                    pass
-            deadline = time.monotonic() + grace_s
-            while time.monotonic() < deadline and any(p.poll() is None for p in alive):
-                time.sleep(0.05)
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.wait()
-            try:   # children of a node (none expected) go with its group
-                os.killpg(p.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
+        from radar_bias.monitoring.supervision import stop_process_groups
+        stop_process_groups(list(self.procs.values()), grace_s)
         for log in self.logs.values():
             log.close()
 

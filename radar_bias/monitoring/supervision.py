@@ -305,23 +305,30 @@ class ProcessSupervisor:
         """SIGINT, then SIGTERM, then SIGKILL to every node still running (no restarts)."""
         self.stopping = True
         procs = [self.nodes[name].proc for name in (order or list(self.nodes))]
-        procs = [p for p in procs if p is not None]
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            alive = [p for p in procs if p.poll() is None]
-            if not alive:
-                break
-            for p in alive:
-                try:
-                    os.killpg(p.pid, sig)
-                except ProcessLookupError:
-                    pass
-            deadline = time.monotonic() + grace_s
-            while time.monotonic() < deadline and any(p.poll() is None for p in alive):
-                time.sleep(0.05)
-        for p in procs:
-            if p.poll() is None:
-                p.wait()
+        stop_process_groups([p for p in procs if p is not None], grace_s)
+
+
+def stop_process_groups(procs, grace_s: float = 5.0) -> None:
+    """Stop processes that each lead their own process group (``start_new_session``):
+    SIGINT to the groups still running, then SIGTERM, then SIGKILL, each after up to
+    ``grace_s`` for them to exit; then wait for every one and SIGKILL what is left of its
+    group (a node's children, none expected)."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        alive = [p for p in procs if p.poll() is None]
+        if not alive:
+            break
+        for p in alive:
             try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
+                os.killpg(p.pid, sig)
+            except ProcessLookupError:
                 pass
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline and any(p.poll() is None for p in alive):
+            time.sleep(0.05)
+    for p in procs:
+        if p.poll() is None:
+            p.wait()
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass

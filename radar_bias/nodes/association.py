@@ -24,6 +24,16 @@ the newest time every live radar has reached; a radar whose batches stop arrivin
 others at most ``reorder_hold_s`` (wall clock), and one the replay's progress markers
 (/pipeline/progress) show as late in delivery holds them until it catches up. This makes
 the live tracks identical to the offline chain's at any replay rate.
+
+A restarted association loses nothing of the plot streams: the sources (replay, asterix_in)
+keep the last ``resend_s`` of every plot topic and send it again on the side topic
+``/radar/<id>/plots_resent`` when a reader joins it, ending with a marker batch
+(ros.resend.PlotResender). From its start until that marker (at most ``resend_wait_s``; at
+once when no source publishes the side topic) a radar's live batches are held; then the
+window goes through the chain oldest first, followed by the held live batches that are not
+in it (a batch is known by its bytes), so the chain sees each radar in time order and its
+tracks are rebuilt from the window's plots. After that the side topic is ignored (another
+shard or a later restart is being served).
 Diagnostics: received batches/plots per second, rejected plots by reason, silent radars.
 """
 from __future__ import annotations
@@ -132,6 +142,9 @@ class Association(Node):
                                      value_range=(0.1, 86400.0))
         p["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 1.0,
                                             "diagnostics period [s]", value_range=(0.05, 3600.0))
+        p["resend_wait_s"] = declare(self, "resend_wait_s", 10.0, "at start, hold the live plots at most this "
+                                     "long for the sources' re-sent window (/radar/<id>/plots_resent) "
+                                     "[s, wall]", value_range=(0.0, 3600.0), read_only=True)
         p["resend_s"] = declare(self, "resend_s", 600.0, "/tracks/plots of this much data are sent "
                                 "again to a reader that joins (a restarted tracker) [s, data time]",
                                 value_range=(0.0, 86400.0), read_only=True)
@@ -181,6 +194,9 @@ class Association(Node):
         self.stranded = 0             # batches taken by hand (ros.runtime.take_stranded)
         self.last_stranded_look = 0.0
         self.subs = {}
+        self.resent_subs = {}
+        self.catching_up = {}         # radar id -> (held live batches, ids taken) until its window came
+        self.catchup_t0 = time.monotonic()
         self.silent = set()
         self.announced = {}
         from std_msgs.msg import String
@@ -264,14 +280,80 @@ class Association(Node):
         self.intake = PlotIntake(sites, silence_scans=self.p["silence_scans"])
         self.buffer = ReorderBuffer(len(sites), self.p["reorder_hold_s"])
         self.radar_ids = [s.radar_id for s in sites]
+        self.catchup_t0 = time.monotonic()
         for rid in self.radar_ids:
             topic = qos.plots_topic(rid)
+            if self.p["resend_wait_s"] > 0:
+                self.catching_up[rid] = ([], set())
+                self.resent_subs[rid] = self.create_subscription(
+                    PlotBatch, qos.resent_topic(rid), lambda m, t=topic: self.on_resent(m, t), qos.STREAM,
+                    raw=True)
             self.subs[rid] = self.create_subscription(
                 PlotBatch, topic, lambda m, t=topic: self.on_plots(m, t), qos.STREAM, raw=True)
         self.get_logger().info(f"tracking {len(sites)} radars from {source}: {', '.join(self.radar_ids)}")
 
     # -- plots
     def on_plots(self, raw, topic):
+        if self.catching_up:
+            held = self.catching_up.get(topic.split("/")[2])
+            if held is not None:            # the re-sent window first (module docstring)
+                held[0].append(raw)
+                return
+        self._take(raw, topic)
+
+    def on_resent(self, raw, topic):
+        """A batch of the sources' re-sent window (ros.resend.PlotResender), for ``topic``."""
+        from radar_bias.ros.resend import RESEND_END, batch_id
+        rid = topic.split("/")[2]
+        held = self.catching_up.get(rid)
+        if held is None:
+            self.diag.count("resent_ignored")
+            return
+        try:
+            view = PlotBatchView(raw)
+        except ValueError:
+            self._take(raw, topic)          # counted and logged there
+            return
+        if view.n == 0 and view.frame_id == RESEND_END:
+            self._caught_up(rid, "window complete")
+            return
+        key = batch_id(raw)
+        if key in held[1]:
+            self.diag.count("duplicate_batches")
+            return
+        held[1].add(key)
+        self.diag.count("resent_batches")
+        self._take(raw, topic)
+
+    def _caught_up(self, rid, why):
+        """End of a radar's catch-up: its held live batches that the window did not have."""
+        from radar_bias.ros.resend import batch_id
+        held, seen = self.catching_up.pop(rid)
+        n_resent = len(seen)
+        topic = qos.plots_topic(rid)
+        dup = 0
+        for raw in held:
+            if batch_id(raw) in seen:
+                dup += 1
+                continue
+            self._take(raw, topic)
+        self.diag.count("duplicate_batches", dup)
+        self.get_logger().info(f"{topic}: {why}: {n_resent} batches re-sent, {len(held) - dup} live "
+                               f"ones held meanwhile ({dup} of them in the window)")
+
+    def _watch_catch_up(self):
+        """Give up waiting for a window that does not come: no source publishes the side
+        topic (after a second, for discovery), or ``resend_wait_s`` passed."""
+        waited = time.monotonic() - self.catchup_t0
+        for rid in list(self.catching_up):
+            if waited >= self.p["resend_wait_s"]:
+                self.get_logger().warning(f"{qos.resent_topic(rid)}: no complete re-sent window after "
+                                          f"{waited:.1f} s; going on without it")
+                self._caught_up(rid, "wait over")
+            elif waited >= 1.0 and self.count_publishers(qos.resent_topic(rid)) == 0:
+                self._caught_up(rid, "no source re-sends")
+
+    def _take(self, raw, topic):
         """One serialized PlotBatch (io.cdr views, no message object). A batch holds ~5
         plots, so the Python calls are the cost: the counters are bumped in place and
         ``PlotIntake.accept`` is told the common length the parse already checked."""
@@ -338,11 +420,14 @@ class Association(Node):
             self.announced[t] = max(self.announced.get(t, 0), int(n))
 
     def delayed(self):
-        """Per radar: batches announced by the replay's progress markers not yet received."""
-        return np.array([self.announced.get(t, 0) > self.received.get(t, 0)
-                         for t in map(qos.plots_topic, self.radar_ids)], bool)
+        """Per radar: batches announced by the replay's progress markers not yet received, or
+        its re-sent window not complete yet (its older plots are still to come)."""
+        return np.array([self.announced.get(qos.plots_topic(r), 0) > self.received.get(qos.plots_topic(r), 0)
+                         or r in self.catching_up for r in self.radar_ids], bool)
 
     def on_flush_timer(self):
+        if self.catching_up:
+            self._watch_catch_up()
         if self.buffer is not None and self.buffer.pending and \
                 time.monotonic() - self.pending_since >= 0.5 * self.p["max_delay_s"]:
             self.process()
@@ -469,7 +554,7 @@ class Association(Node):
 
     # -- end of stream
     def _check_end(self):
-        if self.end.sent or self.chain is None:
+        if self.end.sent or self.chain is None or self.catching_up:
             return
         topics = {qos.plots_topic(r) for r in self.radar_ids}
         state = self.end.settle(self.p["source_stage"], self.received, topics, list(self.subs.values()))

@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 
 from radar_bias.io.asterix.errors import AsterixError
 from radar_bias.io.asterix.sites import SiteTable
@@ -77,6 +78,9 @@ class AsterixIn(Node):
             "idle_end_s": d("idle_end_s", 0.0, "end the stream after this long without a datagram "
                             "(0 = never) [s]", value_range=(0.0, 86400.0)),
             "end_stage": d("end_stage", "asterix_in", "stage name of the end-of-stream marker", read_only=True),
+            "resend_s": d("resend_s", 600.0, "the last batches of each plot topic, this much data time, are "
+                          "sent again on /radar/<id>/plots_resent to a reader that joins (a restarted "
+                          "association) [s]", read_only=True, value_range=(0.0, 86400.0)),
         }
         self.guard = ParameterGuard(self, self._check, self._apply)
         try:
@@ -90,6 +94,7 @@ class AsterixIn(Node):
                                + (f" via {self.p['interface']}" if self.p["interface"] else ""))
         self.sites_pub = self.create_publisher(RadarSiteArray, qos.SITES_TOPIC, qos.LATCHED)
         self.pubs, self.rec_pubs, self.counts = {}, {}, {}
+        self.resenders = {}           # radar id -> ros.resend.PlotResender
         self.published_sites = None
         self.held = []
         self._wired = False
@@ -137,6 +142,9 @@ class AsterixIn(Node):
     def _publishers_for(self, rid):
         if rid not in self.pubs:
             self.pubs[rid] = self.create_publisher(PlotBatch, qos.plots_topic(rid), qos.STREAM)
+            if self.p["resend_s"] > 0:
+                from radar_bias.ros.resend import PlotResender
+                self.resenders[rid] = PlotResender(self, qos.plots_topic(rid), rid, self.p["resend_s"])
             self.counts.setdefault(qos.plots_topic(rid), 0)
             if self.p["publish_records"]:
                 self.rec_pubs[rid] = self.create_publisher(AsterixRecords, records_topic(rid), qos.STREAM)
@@ -214,7 +222,14 @@ class AsterixIn(Node):
             rec.trailer = _u8(b.trailer)
             self.rec_pubs[b.radar_id].publish(rec)
             self.counts[records_topic(b.radar_id)] += 1
-        pub.publish(msg)
+        resender = self.resenders.get(b.radar_id)
+        if resender is None:
+            pub.publish(msg)
+        else:
+            # the same bytes live and in the re-send window (a batch is known by its bytes)
+            raw = serialize_message(msg)
+            pub.publish(raw)
+            resender.keep(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, raw)
         self.counts[qos.plots_topic(b.radar_id)] += 1
         self.diag.count("batches")
         self.diag.count("plots", len(b))

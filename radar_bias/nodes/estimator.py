@@ -71,7 +71,7 @@ from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
 from radar_bias.ros.params import (CHANGE_DOC, GATE_DOC, LIMITS_DOC, ParameterGuard, declare,
                                    declare_config, prefixed)
 from radar_bias.ros.runtime import EndOfStream, spin_node
-from radar_bias.nodes.tracker import map_sequence
+from radar_bias.nodes.tracker import map_incarnation, map_sequence
 from radar_bias_msgs.msg import (BiasEstimate, BiasEstimateArray, RadarSiteArray, TrackAircraft,
                                  TrackSmoothed)
 
@@ -212,6 +212,10 @@ class Estimator(Node):
         self.smoothed_sub = self.create_subscription(TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC,
                                                      self.on_smoothed, qos.STREAM)
         self.create_subscription(TrackAircraft, qos.TRACK_AIRCRAFT_TOPIC, self.on_aircraft, qos.LATCHED)
+        # the tracker's renames after an association restart (tracking.dedup): that process's
+        # maps are read in the ids the rows carry
+        self.renames = (None, np.zeros(0, np.int64), np.zeros(0, np.int64))
+        self.create_subscription(TrackAircraft, qos.TRACK_RENAMES_TOPIC, self.on_renames, qos.LATCHED)
         self.timer = self.create_timer(self.p["period_s"], self.start_run)
         self.poll_timer = self.create_timer(0.05, self.poll)
         if self.journal is not None:
@@ -323,6 +327,19 @@ class Estimator(Node):
             self.received[qos.TRACK_SMOOTHED_TOPIC] -= 1       # counted when it came
             self.on_smoothed(m, journal=False, held=True)      # journaled when it came
 
+    def on_renames(self, msg):
+        try:
+            k = int(msg.header.frame_id.rpartition("/")[2])
+        except ValueError:
+            self.diag.count("rejected_renames")
+            return
+        new = np.frombuffer(msg.track_id, np.int64) if len(msg.track_id) else np.zeros(0, np.int64)
+        old = np.frombuffer(msg.aircraft_id, np.int64) if len(msg.aircraft_id) else np.zeros(0, np.int64)
+        if len(new) != len(old) or np.any(np.diff(new) <= 0):
+            self.diag.count("rejected_renames")
+            return
+        self.renames = (k, new.copy(), old.copy())
+
     def on_aircraft(self, msg, journal=True):
         if journal:
             self._journal(self.JOURNAL_AIRCRAFT, msg)
@@ -331,6 +348,12 @@ class Estimator(Node):
         if len(tracks) != len(labels):
             self.diag.count("rejected_aircraft_maps")
             return
+        k, new_ids, old_ids = self.renames
+        if k is not None and k == map_incarnation(msg) and len(new_ids):
+            from radar_bias.tracking.dedup import rename_aircraft_map
+            known = self.window.aircraft.lookup if self.window is not None else (lambda t: np.full(len(t), -1))
+            tracks, labels = rename_aircraft_map(tracks, labels, new_ids, old_ids, k, known)
+            self.diag.count("renamed_maps")
         self.received[qos.TRACK_AIRCRAFT_TOPIC] = max(self.received[qos.TRACK_AIRCRAFT_TOPIC],
                                                       map_sequence(msg))
         self.aircraft = (tracks.copy(), labels.copy())
@@ -418,15 +441,19 @@ class Estimator(Node):
         """The rows not held yet: a restarted tracker smooths again rows its predecessor
         published (its messages then come from a process with incarnation > 0)."""
         from radar_bias.ros.resend import message_id
+        from radar_bias.tracking.dedup import plot_ids
         mid = message_id(msg)
+        # rows by plot (radar, range, time), not by track: a tracker restarted after the
+        # association was may carry a plot under the association's newer track id
+        ids = plot_ids(a["radar_index"], a["range_m"])
         if mid is not None and mid[0] > 0:
-            fresh = self.recent_rows.fresh(a["track_id"], a["time_s"])
+            fresh = self.recent_rows.fresh(ids, a["time_s"])
             if not fresh.all():
                 self.diag.count("duplicate_rows", int((~fresh).sum()))
                 a = {k: (v.reshape(-1, 6)[fresh].ravel() if k == "position_covariance" else v[fresh])
                      for k, v in a.items()}
         else:
-            self.recent_rows.add(a["track_id"], a["time_s"])
+            self.recent_rows.add(ids, a["time_s"])
         return a
 
     # -- estimation
@@ -653,7 +680,9 @@ class Estimator(Node):
         self.published[qos.ESTIMATES_TOPIC] += 1
 
     def _check_end(self):
-        if self.end.sent or self.final_pending or self.future is not None:
+        if self.end.sent or self.final_pending or self.future is not None or \
+                (self.sites is None and (self.before_sites or self.end.incarnation > 0)):
+            # a restart near the end: the sites first (the re-sent rows wait for them)
             return
         state = self.end.settle("tracker", self.received, {qos.TRACK_SMOOTHED_TOPIC},
                                 [self.smoothed_sub])

@@ -6,7 +6,9 @@ fast as possible), ``topics`` (empty = every topic), ``clock`` (publish /clock f
 topic has that many matched subscribers), ``wait_topics`` (topics that must also show a
 publisher and a subscriber in the graph, e.g. the corrected topics a recorder reads),
 ``start_delay_s``, ``exit_when_done``, ``duration_s`` (play only the first seconds),
-``progress_every`` (progress markers for the consumers' reorder buffers).
+``progress_every`` (progress markers for the consumers' reorder buffers), ``resend_s`` (the
+last this many seconds of each plot topic are sent again, on its side topic
+``/radar/<id>/plots_resent``, to a joining association: ros.resend.PlotResender).
 
 Publishing is done from a timer in slices of at most ~50 ms of work, so the executor stays
 responsive; at a finite rate every message goes out when its bag time (relative to the
@@ -45,6 +47,10 @@ def _first_seconds(messages, duration_s):
         yield m
 
 
+def _is_plot_topic(topic: str) -> bool:
+    return topic.startswith("/radar/") and topic.endswith("/plots")
+
+
 class Replay(Node):
     def __init__(self, **node_kwargs):
         super().__init__("replay", **node_kwargs)
@@ -72,6 +78,10 @@ class Replay(Node):
             "progress_every": declare(self, "progress_every", 20, "publish a progress marker (messages "
                                       "sent per topic) every this many messages (0 = never)",
                                       value_range=(0, 10**6)),
+            "resend_s": declare(self, "resend_s", 600.0, "the last batches of each plot topic, this "
+                                "much bag time, are sent again on /radar/<id>/plots_resent to a "
+                                "reader that joins (a restarted association) [s]",
+                                value_range=(0.0, 86400.0), read_only=True),
         }
         self.guard = ParameterGuard(self, self._check, self._apply)
         if not self.p["bag"]:
@@ -80,6 +90,7 @@ class Replay(Node):
         if self.p["duration_s"] > 0:
             self.messages = _first_seconds(self.messages, self.p["duration_s"])
         self.pubs = {}
+        self.resenders = {}           # plot topic -> ros.resend.PlotResender
         self.counts = {}
         self.sent = 0
         from std_msgs.msg import String
@@ -132,6 +143,10 @@ class Replay(Node):
                 profile = qos.LATCHED if c.topic in LATCHED_TOPICS else PUBLISH_QOS
                 self.pubs[c.topic] = self.create_publisher(message_class(c.msgtype), c.topic, profile)
                 self.counts[c.topic] = 0
+                if _is_plot_topic(c.topic) and self.p["resend_s"] > 0:
+                    from radar_bias.ros.resend import PlotResender
+                    self.resenders[c.topic] = PlotResender(self, c.topic, c.topic.split("/")[2],
+                                                           self.p["resend_s"])
 
     def _progress(self):
         """Progress marker on /pipeline/progress: messages sent so far per plot topic. A
@@ -143,7 +158,7 @@ class Replay(Node):
 
     def _ready(self) -> bool:
         n = self.p["wait_subscribers"]
-        plots = [p for t, p in self.pubs.items() if t.endswith("/plots") and t.startswith("/radar/")]
+        plots = [p for t, p in self.pubs.items() if _is_plot_topic(t)]
         if any(p.get_subscription_count() < n for p in plots):
             return False
         for t in self.p["wait_topics"]:
@@ -178,7 +193,8 @@ class Replay(Node):
                     c.clock.sec, c.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
                     self.clock_pub.publish(c)
                 try:
-                    self.pubs[topic].publish(bytes(raw))
+                    raw = bytes(raw)
+                    self.pubs[topic].publish(raw)
                 except RCLError as exc:
                     # a reliable KEEP_ALL writer whose readers stall refuses the sample
                     # ("cannot publish data"): keep it and try again on the next tick, so
@@ -188,6 +204,9 @@ class Replay(Node):
                                               throttle_duration_sec=5.0)
                     break
                 self.counts[topic] += 1
+                resender = self.resenders.get(topic)
+                if resender is not None:
+                    resender.keep(stamp_ns * 1e-9, raw)
                 self.sent += 1
                 if self.p["progress_every"] and self.sent % self.p["progress_every"] == 0:
                     self._progress()

@@ -9,6 +9,11 @@ rows that became final (older than ``lag_s`` before their track's newest plot, o
 track once it has been silent for ``end_s``) on ``/tracks/smoothed`` (TrackSmoothed). The
 filter's noise settings are the tracking chain's (same parameter names as the association
 node) and can change at run time.
+
+A restarted association labels again, under new track ids, the plots of the re-sent window
+that its predecessor had sent already: those are dropped, and the new tracks and aircraft
+labels that continue old ones take the old ids (tracking.dedup.RetrackedPlots; one
+association, not shards), so a restart neither repeats rows nor splits tracks.
 """
 from __future__ import annotations
 
@@ -108,6 +113,8 @@ class Tracker(Node):
                                                    + self.diag.counters.get("rows_out", 0),
                                                    self.end.pending("association")))
         self.map_incarnation = 0
+        self.retracked = None             # tracking.dedup.RetrackedPlots (one association)
+        self.renames_pub = self.create_publisher(TrackAircraft, qos.TRACK_RENAMES_TOPIC, qos.LATCHED)
         from radar_bias.ros.resend import ResendingPublisher, SeenMessages
         self.pub = ResendingPublisher(self, TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC, qos.STREAM,
                                       resend_s=self.p["resend_s"])
@@ -176,6 +183,9 @@ class Tracker(Node):
             self.get_logger().error(f"bad /radar/sites message: {exc}")
             return
         self.index = {s.radar_id: i for i, s in enumerate(self.sites)}
+        if self.n_shards == 1:
+            from radar_bias.tracking.dedup import RetrackedPlots
+            self.retracked = RetrackedPlots(len(self.sites))
         self.get_logger().info(f"{len(self.sites)} radars: {', '.join(self.index)}")
         for m in self.waiting:
             self.on_tracks(m, counted=True)
@@ -218,12 +228,30 @@ class Tracker(Node):
         good = radar >= 0
         if not good.all():
             self.diag.count("rejected_unknown_radar", int((~good).sum()))
+        track_id = a["track_id"][good]
+        if self.retracked is not None:
+            from radar_bias.ros.resend import message_id
+            mid = message_id(msg)
+            keep, track_id, grew = self.retracked.take(
+                mid[0] if mid else 0, radar[good], a["time_s"][good], a["range_m"][good], track_id,
+                held=self._held_plots)
+            if grew:      # plots of the new ids already held (none in order) continue the old too
+                self.window.rename_tracks(self.retracked.rename)
+                self._publish_renames()
+                self.get_logger().info(f"association process {self.retracked.incarnation}: "
+                                       f"{len(self.retracked.new_ids)} of its tracks continue earlier ones "
+                                       f"({self.retracked.dropped} plots it sent again dropped)",
+                                       throttle_duration_sec=2.0)
+            if not keep.all():
+                self.diag.count("retracked_plots_dropped", int((~keep).sum()))
+                good = np.flatnonzero(good)[keep]
+                track_id = track_id[keep]
         plots = PlotTable.from_arrays(radar=radar[good], time_s=a["time_s"][good],
                                       range_m=a["range_m"][good], azimuth_rad=a["azimuth_rad"][good],
                                       altitude_m=a["altitude_m"][good],
                                       target_address=a["target_address"][good],
                                       track_number=a["track_number"][good])
-        self.window.add(plots, a["track_id"][good])
+        self.window.add(plots, track_id)
         if self.merge is not None:
             from radar_bias.tracking.shards import plot_east, plot_keys
             self.merge.add_owned(plot_keys(plots.radar, plots.time_s, plots.range_m), a["track_id"][good],
@@ -233,6 +261,21 @@ class Tracker(Node):
         # little is left for the final step
         if self.window.newest - self.last_step_data >= self.p["step_data_s"]:
             self.step()
+
+    def _publish_renames(self):
+        """The renames of the current association process, for the estimator (it reads
+        that process's maps in the ids the rows carry)."""
+        r = self.retracked
+        msg = TrackAircraft()
+        msg.header.frame_id = f"renames/{r.incarnation}"
+        msg.track_id = convert._to_array(r.new_ids, "q")
+        msg.aircraft_id = convert._to_array(r.old_ids, "q")
+        self.renames_pub.publish(msg)
+
+    def _held_plots(self):
+        w = self.window
+        w.rename_tracks(lambda t: t)          # consolidates the pieces
+        return w.plots.radar, w.plots.time_s, w.plots.range_m, w.track_id
 
     def on_aircraft(self, msg):
         tracks = np.frombuffer(msg.track_id, np.int64) if len(msg.track_id) else np.zeros(0, np.int64)
@@ -308,7 +351,11 @@ class Tracker(Node):
             # one track id per track across the shards' borders (ids learnt so far)
             self.window.rename_tracks(self.merge.canonical)
         if getattr(self, "aircraft", None) is not None:
-            self.window.set_aircraft(*self.aircraft, merge=self.map_incarnation > 0)
+            tracks, labels, stamp = self.aircraft
+            if self.retracked is not None and self.map_incarnation > 0:
+                # the restarted association's ids that continue old tracks and aircraft
+                tracks, labels = self.retracked.rename_map(tracks, labels, self.window.aircraft.lookup)
+            self.window.set_aircraft(tracks, labels, stamp, merge=self.map_incarnation > 0)
             self.aircraft = None
         if not final and self.window.newest - self.last_step_data < self.p["min_step_s"]:
             self._check_end()
@@ -341,7 +388,8 @@ class Tracker(Node):
             self._check_end()
 
     def _check_end(self):
-        if self.end.sent:
+        if self.end.sent or (self.sites is None and (self.waiting or self.end.incarnation > 0)):
+            # a restart near the end: the sites first (the re-sent plots wait for them)
             return
         subs = [self.tracks_sub]
         if self.n_shards > 1:

@@ -23,6 +23,12 @@ def plots_topic(radar_id: str) -> str:
 def corrected_topic(radar_id: str) -> str:
     return f"/radar/{radar_id}/plots_corrected"
 
+
+def resent_topic(radar_id: str) -> str:
+    """Internal side topic of /radar/<id>/plots: the source's recent batches sent again to a
+    joining association (ros.resend.PlotResender)."""
+    return f"/radar/{radar_id}/plots_resent"
+
 # internal streams of the live pipeline (and the plot subscriptions of its nodes): reliable
 # KEEP_ALL, so that a busy subscriber applies back-pressure instead of losing samples
 STREAM = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_ALL,
@@ -36,6 +42,9 @@ END_MARKERS = QoSProfile(depth=20, history=HistoryPolicy.KEEP_LAST,
 TRACK_PLOTS_TOPIC = "/tracks/plots"
 TRACK_AIRCRAFT_TOPIC = "/tracks/aircraft"
 TRACK_SMOOTHED_TOPIC = "/tracks/smoothed"
+# the tracker's renames after an association restart (TrackAircraft, latched: track_id = the
+# restarted association's ids, aircraft_id = the ids they continue; tracking.dedup)
+TRACK_RENAMES_TOPIC = "/tracks/renames"
 # association shards (tracking.shards): plots a shard tracked but does not own, and its maps
 TRACK_PLOTS_BORDER_TOPIC = "/tracks/plots_border"
 

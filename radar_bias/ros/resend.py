@@ -79,3 +79,83 @@ class SeenMessages:
             return True
         self.ids.add(mid)
         return False
+
+
+# -- the plot streams (/radar/<id>/plots): re-sent on a side topic
+#
+# The plot topics are public (docs/design.md section 4: exactly once per batch, frame_id =
+# radar_id), and the corrector and any outside consumer read them: a re-send there would be
+# corrected and delivered twice. The source (replay, asterix_in) therefore keeps the last
+# resend_s of each plot topic's batches (serialized bytes, bounded in count) and, when a
+# reader matches the internal side topic ``/radar/<id>/plots_resent`` (only the association
+# reads it), publishes them there, oldest first, followed by one empty PlotBatch whose
+# frame_id is RESEND_END: the joining reader knows it has the whole window. Batches are
+# identified by their bytes (``batch_id``): the same batch is the same bytes on both topics.
+
+RESEND_END = "resend/end"
+
+
+class PlotResender:
+    """Ring of one plot topic's recent batches (serialized PlotBatch bytes) and the writer of
+    its side topic; ``keep(stamp_s, raw)`` after each live publish."""
+
+    def __init__(self, node, topic: str, radar_id: str, resend_s: float = 600.0,
+                 max_messages: int = 20000):
+        from radar_bias.ros import qos
+        from radar_bias_msgs.msg import PlotBatch
+        self.node, self.radar_id = node, radar_id
+        self.resend_s = float(resend_s)
+        self.ring: deque = deque(maxlen=int(max_messages))
+        self.resent = 0
+        self.pending: deque = deque()   # bytes still to send to the joined reader
+        self.timer = None
+        self.pub = node.create_publisher(PlotBatch, qos.resent_topic(radar_id), qos.STREAM,
+                                         event_callbacks=PublisherEventCallbacks(matched=self._matched))
+        self.topic = topic
+
+    def keep(self, stamp_s: float, raw: bytes) -> None:
+        if self.resend_s <= 0:
+            return
+        ring = self.ring
+        ring.append((stamp_s, raw))
+        while ring and ring[0][0] < stamp_s - self.resend_s:
+            ring.popleft()
+
+    def _matched(self, info) -> None:
+        if info.current_count_change <= 0:
+            return
+        from radar_bias.io.cdr import encode_plot_batch
+        import numpy as np
+        window = [raw for _, raw in self.ring]
+        # the end of the window, also when it is empty (the reader stops waiting for it)
+        window.append(encode_plot_batch(self.radar_id, 0, 0, RESEND_END, np.zeros((4, 0)), np.zeros((2, 0))))
+        self.pending.extend(window)
+        self.resent += len(window) - 1
+        if len(window) > 1:
+            self.node.get_logger().info(f"a reader joined {self.pub.topic_name}: sending the last "
+                                        f"{len(window) - 1} batches of {self.topic} again")
+        self._drain()
+
+    def _drain(self) -> None:
+        """Publish what is pending, at most ~50 ms of it per call: a reliable KEEP_ALL writer
+        may refuse samples while its reader catches up; the rest goes on a short timer."""
+        import time
+        from rclpy._rclpy_pybind11 import RCLError
+        deadline = time.monotonic() + 0.05
+        while self.pending and time.monotonic() < deadline:
+            try:
+                self.pub.publish(self.pending[0])
+            except RCLError:
+                break
+            self.pending.popleft()
+        if self.pending and self.timer is None:
+            self.timer = self.node.create_timer(0.01, self._drain)
+        elif not self.pending and self.timer is not None:
+            self.node.destroy_timer(self.timer)
+            self.timer = None
+
+
+def batch_id(raw) -> bytes:
+    """Identity of a serialized plot batch: a 16-byte digest of its bytes."""
+    import hashlib
+    return hashlib.blake2b(raw, digest_size=16).digest()

@@ -1,5 +1,6 @@
-"""Rows a consumer already holds, by (track id, time): for a stream that may deliver a row
-twice (a restarted tracker smooths again what its predecessor published).
+"""Rows a consumer already holds, by (track id, time) or (``plot_ids``, time): for a stream
+that may deliver a row twice (a restarted tracker smooths again what its predecessor
+published, perhaps under other track ids).
 
 ``RecentRows.fresh(track_id, time_s)`` returns the mask of the rows not seen before (a row
 repeated inside one call counts once) and remembers them; ``add`` only remembers (for a
@@ -8,6 +9,19 @@ stream that cannot repeat itself yet, at a fraction of the cost); it remembers a
 and its time in microseconds (two different rows share a key with probability ~n^2 / 2^65,
 below 1e-8 for a million rows); the keys are kept as a sorted array plus a small unsorted
 tail merged into it now and then, so that a lookup is a binary search, not a Python set.
+
+``RetrackedPlots``: the labelled plots of a restarted association (tracker side). A
+restarted association rebuilds its tracks from the plot streams' re-sent window, so it
+labels again, under new track ids, plots its predecessor had already sent. Per radar, the
+plots of a newer association process at or before the newest plot time received from the
+earlier ones are those (an association publishes each radar's plots in time order): they
+are dropped, and matched (radar, time, range) with the plots the consumer still holds, so
+that each new track id that took the plots of an old track continues it under the old id
+(one to one, by the most plots in common), and each new aircraft label that groups old
+tracks takes their old label (``rename_map``). A restart then neither repeats plots nor
+splits the tracks and aircraft that run across it. The tracker publishes the renames (new ids -> old
+ids, /tracks/renames) so that the estimator reads the association's maps in the same ids
+(``rename_aircraft_map``).
 """
 from __future__ import annotations
 
@@ -21,6 +35,14 @@ def row_keys(track_id, time_s) -> np.ndarray:
     tid = np.asarray(track_id, np.int64).view(np.uint64)
     with np.errstate(over="ignore"):
         return (tid * _MIX) ^ t_us ^ (tid >> np.uint64(29))
+
+
+def plot_ids(radar, range_m) -> np.ndarray:
+    """An int64 per plot from its radar and its range's exact bits: with the plot's time, as
+    ``RecentRows``' (id, time), it names a plot whatever track carries it (a restarted
+    tracker may carry a plot under another track id than its predecessor did)."""
+    bits = np.ascontiguousarray(range_m, dtype=np.float64).view(np.int64)
+    return bits ^ (np.asarray(radar, np.int64) << 52)
 
 
 class RecentRows:
@@ -77,3 +99,123 @@ class RecentRows:
 
     def __len__(self):
         return len(self._sorted) + len(self._tail)
+
+
+class RetrackedPlots:
+    """Drops and relabels a restarted association's repeated plots (module docstring)."""
+
+    def __init__(self, n_radars: int):
+        self.incarnation = None
+        self.newest = np.full(n_radars, -np.inf)     # newest plot time per radar, every process
+        self.covered = np.full(n_radars, -np.inf)    # ... of the processes before the current one
+        self._pairs = np.zeros((0, 2), np.int64)     # (new id, old id) per matched plot
+        self.new_ids = np.zeros(0, np.int64)         # sorted; old_ids[i] continues new_ids[i]
+        self.old_ids = np.zeros(0, np.int64)
+        self.dropped = 0
+
+    def take(self, incarnation: int, radar, time_s, range_m, track_id, held=None):
+        """(mask of the plots to keep, their track ids renamed, whether the renames grew) for
+        one message of association process ``incarnation``; ``held()`` -> (radar, time_s,
+        range_m, track_id) of the plots the consumer holds, asked only when some repeat."""
+        radar = np.asarray(radar, np.int64)
+        time_s = np.asarray(time_s, float)
+        track_id = np.asarray(track_id, np.int64)
+        keep = np.ones(len(time_s), bool)
+        grew = False
+        if self.incarnation is None or incarnation > self.incarnation:
+            if self.incarnation is not None:          # a restart: what came before is covered
+                self.covered = self.newest.copy()
+                self._pairs = np.zeros((0, 2), np.int64)
+                self.new_ids = self.old_ids = np.zeros(0, np.int64)
+            self.incarnation = incarnation
+        elif incarnation < self.incarnation:          # a late message of an earlier process
+            self._note(radar, time_s)
+            return keep, track_id, False
+        if len(time_s) and np.isfinite(self.covered).any():
+            keep = ~(time_s <= self.covered[radar])
+            if not keep.all():
+                self.dropped += int((~keep).sum())
+                if held is not None:
+                    grew = self._learn(radar[~keep], time_s[~keep], np.asarray(range_m, float)[~keep],
+                                       track_id[~keep], held)
+        self._note(radar, time_s)
+        return keep, self.rename(track_id), grew
+
+    def _note(self, radar, time_s):
+        fin = np.isfinite(time_s)
+        np.maximum.at(self.newest, radar[fin], time_s[fin])
+
+    def _learn(self, radar, time_s, range_m, new_tid, held) -> bool:
+        from radar_bias.tracking.shards import plot_keys
+        h_radar, h_time, h_range, h_tid = held()
+        if not len(h_tid):
+            return False
+        hk = plot_keys(h_radar, h_time, h_range)
+        order = np.argsort(hk, kind="stable")
+        hk = hk[order]
+        k = plot_keys(radar, time_s, range_m)
+        j = np.clip(np.searchsorted(hk, k), 0, len(hk) - 1)
+        hit = hk[j] == k
+        if not hit.any():
+            return False
+        old_tid = np.asarray(h_tid, np.int64)[order[j[hit]]]
+        self._pairs = np.concatenate([self._pairs, np.stack([new_tid[hit], old_tid], axis=1)])
+        pairs, counts = np.unique(self._pairs, axis=0, return_counts=True)
+        # per new id its old id with the most plots, then per old id its new id with the most
+        # (ties: the smaller id); the pairs chosen both ways are the renames
+        best_old = pairs[np.lexsort((pairs[:, 1], -counts, pairs[:, 0]))]
+        first = np.r_[True, best_old[1:, 0] != best_old[:-1, 0]]
+        a = best_old[first]
+        c_a = dict(zip(map(tuple, pairs.tolist()), counts.tolist()))
+        cnt = np.array([c_a[(n, o)] for n, o in a.tolist()], np.int64)
+        by_old = np.lexsort((a[:, 0], -cnt, a[:, 1]))
+        b = a[by_old]
+        first = np.r_[True, b[1:, 1] != b[:-1, 1]]
+        chosen = b[first]
+        order = np.argsort(chosen[:, 0])
+        new_ids, old_ids = chosen[order, 0], chosen[order, 1]
+        grew = not np.array_equal(new_ids, self.new_ids) or not np.array_equal(old_ids, self.old_ids)
+        self.new_ids, self.old_ids = new_ids, old_ids
+        return grew
+
+    def rename(self, track_id) -> np.ndarray:
+        """Track ids with every learnt new id replaced by the old one it continues."""
+        return rename_ids(track_id, self.new_ids, self.old_ids)
+
+    def rename_map(self, tracks, labels, known_label):
+        """An aircraft map of the current process in the ids the consumer holds
+        (``rename_aircraft_map``), once a restart was seen."""
+        if not np.isfinite(self.covered).any():
+            return np.asarray(tracks, np.int64), np.asarray(labels, np.int64)
+        return rename_aircraft_map(tracks, labels, self.new_ids, self.old_ids, self.incarnation, known_label)
+
+
+def rename_ids(track_id, new_ids, old_ids) -> np.ndarray:
+    """``track_id`` with each of ``new_ids`` (sorted) replaced by its ``old_ids`` entry."""
+    track_id = np.asarray(track_id, np.int64)
+    if not len(new_ids) or not len(track_id):
+        return track_id
+    j = np.clip(np.searchsorted(new_ids, track_id), 0, len(new_ids) - 1)
+    return np.where(new_ids[j] == track_id, old_ids[j], track_id)
+
+
+def rename_aircraft_map(tracks, labels, new_ids, old_ids, incarnation: int, known_label):
+    """An aircraft map (tracks -> labels) of association process ``incarnation`` with its
+    tracks renamed (``rename_ids``) and each label that process made replaced by the old
+    label most of its renamed tracks had (``known_label(track ids)`` -> label or -1), where
+    they had one. A label is one of the process's track ids, whose high bits are its
+    incarnation (nodes/association.py), so a regrouping of older labels is left alone."""
+    tracks = rename_ids(tracks, new_ids, old_ids)
+    labels = np.asarray(labels, np.int64).copy()
+    if not len(tracks):
+        return tracks, labels
+    old = np.asarray(known_label(tracks), np.int64)
+    has = (old >= 0) & ((labels >> 40) == incarnation)
+    if has.any():
+        pairs, counts = np.unique(np.stack([labels[has], old[has]], axis=1), axis=0, return_counts=True)
+        best = pairs[np.lexsort((pairs[:, 1], -counts, pairs[:, 0]))]
+        first = np.r_[True, best[1:, 0] != best[:-1, 0]]
+        new_l, old_l = best[first, 0], best[first, 1]
+        j = np.clip(np.searchsorted(new_l, labels), 0, len(new_l) - 1)
+        labels = np.where(new_l[j] == labels, old_l[j], labels)
+    return tracks, labels
