@@ -165,8 +165,9 @@ def test_corrector_rejects_bad_bytes_and_corrects_byte_identically(ros, with_bia
 
 
 def test_association_rejects_bad_bytes_and_queues_the_columns(ros):
+    from rclpy.parameter import Parameter
     from radar_bias.nodes.association import Association
-    node = Association()
+    node = Association(parameter_overrides=[Parameter("resend_wait_s", value=0.0)])   # no catch-up hold
     try:
         node.on_sites(convert.fill_sites_msg(RadarSiteArray(), RadarSiteMsg, [SITE]))
         node.process = lambda flush=False: None

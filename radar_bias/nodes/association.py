@@ -32,8 +32,9 @@ keep the last ``resend_s`` of every plot topic and send it again on the side top
 once when no source publishes the side topic) a radar's live batches are held; then the
 window goes through the chain oldest first, followed by the held live batches that are not
 in it (a batch is known by its bytes), so the chain sees each radar in time order and its
-tracks are rebuilt from the window's plots. After that the side topic is ignored (another
-shard or a later restart is being served).
+tracks are rebuilt from the window's plots. After that the side topic is ignored (a later
+restart is being served). Association shards do not take the window (a restarted shard
+starts from the live stream).
 Diagnostics: received batches/plots per second, rejected plots by reason, silent radars.
 """
 from __future__ import annotations
@@ -283,7 +284,9 @@ class Association(Node):
         self.catchup_t0 = time.monotonic()
         for rid in self.radar_ids:
             topic = qos.plots_topic(rid)
-            if self.p["resend_wait_s"] > 0:
+            # a shard's re-tracked window would reach the tracker twice (it does not drop
+            # repeated plots of shards): a restarted shard starts from the live stream
+            if self.p["resend_wait_s"] > 0 and self.p["shard_count"] == 1:
                 self.catching_up[rid] = ([], set())
                 self.resent_subs[rid] = self.create_subscription(
                     PlotBatch, qos.resent_topic(rid), lambda m, t=topic: self.on_resent(m, t), qos.STREAM,
