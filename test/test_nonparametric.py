@@ -103,6 +103,16 @@ def test_relative_time_offsets(field_scenario, field_result):
     assert np.all(np.abs(est - truth) <= 4 * sd + 1e-3), (est, truth, sd)
 
 
+def test_harmonics_kept_only_where_the_data_call_for_them(field_result):
+    """Radars A and B have first-harmonic fields of 20-30 m and 0.03 deg: their harmonic
+    blocks pass the Wald test (15 min of traffic) and are kept; C_PSR has constant
+    biases, so a block of it is kept only by a false alarm (probability 1% each)."""
+    rep = field_result.info["harmonics"]
+    for r in ("A", "B"):
+        assert rep[r]["range"]["kept"] and rep[r]["azimuth"]["kept"], rep[r]
+    assert not rep["C_PSR"]["range"]["kept"] and not rep["C_PSR"]["azimuth"]["kept"], rep["C_PSR"]
+
+
 def test_constant_biases_recovered(field_result, field_scenario):
     """Radar C has no field: its mean equals dr + g * (mean range) within a few metres."""
     b = {x.radar_id: x for x in field_result.biases}

@@ -55,6 +55,12 @@ Lipschitz constant consistent with the data.
    dense symmetric system solved with scipy.linalg.solve after scaling; re-linearised at
    the solution and solved again (``iterations``).
 
+5. Model selection: after the first pass, each radar's block of azimuth harmonics in its
+   range field and in its azimuth field is kept only when a Wald test rejects "no
+   harmonics" (``harmonic_test_probability``; ``_select_harmonics``), else held at zero:
+   unneeded harmonics, correlated with the common-displacement directions, would scatter
+   the published summary values several Cramer-Rao sigmas.
+
 Output: ``info["field"]`` a ``BiasField`` (radar_bias.model.bias_field) on a regular grid of
 ``grid_spacing_m`` over the groups, written to ``field_path`` when set, with ``support`` the
 bilinear-kernel count of groups behind each node; ``info["field_sigma"]`` the standard
@@ -107,13 +113,22 @@ class NonparametricConfig(EstimatorConfig):
     # height of a plot's position: a secondary's smoothed altitude, or (primary plots) the
     # group's; its error moves the ground position by ~tan(elevation) x itself
     height_sigma_m: float = 30.0
-    default_height_sigma_m: float = 3000.0   # primary rows in groups without altitude
+    # primary rows in groups without altitude: their height error is common to the group and
+    # systematic (default height vs low traffic near a mountain radar), not independent noise,
+    # so such rows are given no information along their height direction (effectively unknown)
+    default_height_sigma_m: float = 1.0e5
     max_row_gap_scans: float = 1.0      # grid rows farther (scans) from a plot are dropped
     max_smoothing_residual_sigma: float = 6.0  # smoothed row vs its own plot, in plot sigmas
     # a group (one aircraft, one time) whose corrected positions disagree by more than this
     # many times the median group's chi-square per degree of freedom is a mis-association
     # (two aircraft under one label): it is left out of the next pass
     outlier_ratio: float = 25.0
+    # the azimuth harmonics of a radar's range field and of its azimuth field are kept only
+    # where the data call for them: a Wald test of "no harmonics" on the first pass, at this
+    # false-alarm probability (0: always kept). Unneeded harmonics cost much precision: a
+    # common displacement of all radars looks like cos/sin(az) terms, so their coefficients
+    # are poorly determined and their support-weighted mean scatters the published values
+    harmonic_test_probability: float = 0.01
     field_path: str = ""                # write the field here (.npz or .json) when set
 
     def validate(self):
@@ -125,6 +140,8 @@ class NonparametricConfig(EstimatorConfig):
             raise ValueError("grid_spacing_m, grid_step_s, lipschitz_sigma, max_row_gap_scans, "
                              "max_smoothing_residual_sigma must be > 0; position_sigma_floor_m, height_sigma_m, "
                              "default_height_sigma_m >= 0")
+        if not 0.0 <= self.harmonic_test_probability < 1.0:
+            raise ValueError("harmonic_test_probability must be in [0, 1)")
         if (self.iterations < 1 or self.azimuth_harmonics < 0 or self.range_degree < 0
                 or self.drift_degree < 0):
             raise ValueError("iterations must be >= 1; azimuth_harmonics, range_degree and "
@@ -395,6 +412,11 @@ class FieldLayout:
         start = self.offset[i] + kind * b.size
         return np.arange(start, start + b.size)
 
+    def harmonic_cols(self, i, kind):
+        """Columns of the cos/sin(k az) terms of radar i's field ``kind``."""
+        b = self.bases[i]
+        return self.cols(i, kind)[b.degree + 1:b.degree + 1 + 2 * b.harmonics]
+
     def time_col(self, i):
         return self.n_field + i
 
@@ -474,6 +496,8 @@ class NonparametricEstimator(Estimator):
         consistent = np.ones(ng, dtype=bool)
         passes, extra = 0, 0
         alt_report, pinned_nuisance = {"model": "geometric"}, n_alt == 0
+        pinned_cols = np.zeros(0, dtype=np.int64)
+        harmonics_report = {}
         while passes < cfg.iterations + extra:
             passes += 1
             nu = theta[layout.nuisance_cols]
@@ -512,7 +536,7 @@ class NonparametricEstimator(Estimator):
             info, rhs = self._data_normal(layout, radar, rho_rows, az_rows, g.time_s, sens, y,
                                           w_pass, g.group, ng, -g_nu)
             prior = self._lipschitz(layout, geo, radar, pos, rho_rows, az_rows)
-            mat = self._system(info, prior, layout, has_data, pinned_nuisance)
+            mat = self._system(info, prior, layout, has_data, pinned_nuisance, pinned_cols)
             theta_prev, theta = theta, self._solve(mat, rhs)
             # the common time offset is exactly unobservable: publish the sum-zero one
             tcols = layout.n_field + np.flatnonzero(has_data)
@@ -529,6 +553,11 @@ class NonparametricEstimator(Estimator):
                     pinned_nuisance = True
                     theta[layout.nuisance_cols] = 0.0
                     extra = max(extra, 1)      # one more pass at exact heights
+            if passes == 1 and cfg.harmonic_test_probability > 0 and cfg.azimuth_harmonics > 0:
+                pinned_cols, harmonics_report = self._select_harmonics(layout, theta, mat, has_data)
+                if pinned_cols.size:
+                    theta[pinned_cols] = 0.0
+                    extra = max(extra, 1)      # one more pass without them
             beta_rows = self._field_at(layout, theta, radar, rho_rows, az_rows, g.time_s)
         if not pinned_nuisance:
             c_nu = self._covariance(mat)[np.ix_(layout.nuisance_cols, layout.nuisance_cols)]
@@ -539,7 +568,38 @@ class NonparametricEstimator(Estimator):
                               theta - theta_prev, passes)
         result.info["inconsistent_groups"] = int(np.count_nonzero(~consistent))
         result.info["altitude_model"] = alt_report
+        result.info["harmonics"] = {sites[i].radar_id: v for i, v in harmonics_report.items()}
         return result
+
+    def _select_harmonics(self, layout, theta, mat, has_data):
+        """Columns of the harmonic blocks the data do not call for, and a report per radar.
+
+        Per radar and field the Wald statistic W = theta_h^T C_hh^-1 theta_h of its 2K
+        harmonic coefficients (C from the first pass's system) against chi^2 with 2K degrees
+        of freedom: below chi2.isf(harmonic_test_probability, 2K) the block is held at zero
+        for the remaining passes (the field is then range polynomial + drift in that
+        component), else kept."""
+        from scipy.stats import chi2
+        cfg = self.config
+        cov = self._covariance(mat)
+        pinned, report = [], {}
+        for i in np.flatnonzero(has_data):
+            entry = {}
+            for kind, label in ((RANGE_FIELD, "range"), (AZIMUTH_FIELD, "azimuth")):
+                c = layout.harmonic_cols(i, kind)
+                if not c.size:
+                    continue
+                th, cc = theta[c], cov[np.ix_(c, c)]
+                try:
+                    w = float(th @ np.linalg.solve(cc, th))
+                except np.linalg.LinAlgError:
+                    w = np.inf
+                keep = bool(not np.isfinite(w) or w > chi2.isf(cfg.harmonic_test_probability, c.size))
+                entry[label] = {"wald_statistic": w, "kept": keep}
+                if not keep:
+                    pinned.append(c)
+            report[int(i)] = entry
+        return (np.concatenate(pinned) if pinned else np.zeros(0, dtype=np.int64)), report
 
     @staticmethod
     def _covariance(mat):
@@ -637,7 +697,7 @@ class NonparametricEstimator(Estimator):
                 prior[np.ix_(c, c)] += form / self.config.lipschitz_sigma ** 2
         return prior
 
-    def _system(self, info, prior, layout, has_data, pinned_nuisance=False):
+    def _system(self, info, prior, layout, has_data, pinned_nuisance=False, pinned_cols=()):
         """Normal matrix: data + Lipschitz prior + time gauge (sum of dt over the radars
         with data is zero; others pinned at zero) + a whisper of ridge for radars without
         data."""
@@ -656,6 +716,10 @@ class NonparametricEstimator(Estimator):
         for i in np.flatnonzero(~has_data):
             c = np.r_[layout.cols(i, RANGE_FIELD), layout.cols(i, AZIMUTH_FIELD)]
             ridge[c] = 1.0
+        pinned_cols = np.asarray(pinned_cols, dtype=np.int64)
+        if pinned_cols.size:
+            # harmonics the data do not call for (_select_harmonics): held at zero
+            ridge[pinned_cols] += 1e3 * np.maximum(diag[pinned_cols], 1.0)
         if layout.n_alt:
             # exact heights chosen: the nuisance held at zero; else a whisper of prior
             ridge[layout.nuisance_cols] += (1e3 * np.maximum(diag[layout.nuisance_cols], 1.0)
