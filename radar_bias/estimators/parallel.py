@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 
 _TASK = None       # the function of the current map_tasks call, inherited by the children
 
@@ -32,6 +33,13 @@ def resolve_workers(workers: int) -> int:
     if workers < 0:
         raise ValueError("workers must be >= 0 (0 = one per available CPU)")
     return min(16, available_workers() if workers == 0 else workers)
+
+
+def _worker_init():
+    # a process with rclpy initialised (a test session, a node) has rclpy's SIGTERM handler,
+    # which the forked workers inherit: Pool.terminate() (the end of the ``with`` block)
+    # then never ends them and waits forever; the workers take the default action again
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _run_chunk(args):
@@ -53,7 +61,7 @@ def map_tasks(func, args: list, workers: int = 1, min_tasks_per_worker: int = 8)
     chunks = [args[a:b] for a, b in zip(edges[:-1], edges[1:])]
     _TASK = func
     try:
-        with multiprocessing.get_context("fork").Pool(n) as pool:
+        with multiprocessing.get_context("fork").Pool(n, initializer=_worker_init) as pool:
             parts = pool.map(_run_chunk, chunks, chunksize=1)
     finally:
         _TASK = None
