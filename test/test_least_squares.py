@@ -89,3 +89,30 @@ def test_aircraft_heights_from_secondary():
                                   altitude_m=np.array([1000., 2000., np.nan, np.nan]))
     h = aircraft_heights(plots, np.array([7, 7, 7, 8]), np.array([True, False]), 9000.0)
     assert np.allclose(h, [1000., 2000., 1500., 9000.])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_time_offset_unbiased_with_noisy_fast_radar(seed):
+    """Issue 12: with the interpolant's own derivative as the velocity, the residual and
+    the time-offset columns shared radar b's plot noise and the normal equations pulled
+    the fastest radar's time offset towards aligning the other radars' plots with its own
+    (small.yaml with 8x the plot noise: radar A's time offset 5-10 sigma off). The chord
+    of the outer plots keeps it within K published sigmas, and that sigma near the CRLB."""
+    from radar_bias.evaluation.bound import crlb
+    cfg = load_scenario(SCENARIOS / "small.yaml")
+    for r in cfg.radars:
+        r.range_sigma_m *= 8.0
+        r.azimuth_sigma_rad *= 8.0
+    scn = simulate(cfg, seed=seed)
+    data = EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame)
+    res = make_estimator("least-squares").estimate(data)
+    bound = crlb(scn.sites, scn.plots, scn.plots.truth_id, frame=scn.frame,
+                 positions=scn.frame.ecef_to_enu(scn.true_ecef), biases=scn.true_biases,
+                 estimate_gain=True, estimate_time=True)
+    t_mean = np.mean([b.time_offset_s for b in scn.true_biases])
+    for i, (b, t) in enumerate(zip(res.biases, scn.true_biases)):
+        assert b.valid, b.radar_id
+        sd = np.sqrt(b.covariance[3, 3])
+        assert abs(b.time_offset_s - (t.time_offset_s - t_mean)) <= K * sd, (b.radar_id, b.time_offset_s)
+        # an inflated sigma must not be what passes the test: within 2x of the bound
+        assert sd <= 2.0 * bound.sigma[i, 3], (b.radar_id, sd, bound.sigma[i, 3])

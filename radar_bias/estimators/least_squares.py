@@ -16,8 +16,19 @@ plot's computed position per unit bias: D = (H_pos^-1 H_bias)[:2], with H_pos, H
 Jacobians of the plot's prediction (range, azimuth, height) w.r.t. the true position and
 the bias parameters (``plot_jacobians``); for the time offset this is -v. The pair's
 weight is W = (C_a + sum_l c_l^2 C_b,l)^-1 with C the horizontal covariance of a plot's
-position from its range and azimuth noise. Gauss-Newton over all pairs of all radar pairs
-at once:
+position from its range and azimuth noise.
+
+The velocity v is the chord of b's two plots just outside the three (two before and two
+after the centre one), not the interpolant's derivative sum_l c_l' p_b,l: that
+derivative carries the same plot noise as the residual (Cov(e, v) = -sum_l c_l c_l' C_b,l
+= -1/2 d/dt (sum_l c_l^2) C_b, non-zero wherever the interpolation variance changes with
+t), so the normal equations then favour time offsets that move radar a's plots towards
+radar b's plot times, where the interpolation noise is smallest. With scan periods in
+simple ratios an aircraft keeps its phase between the two scans for minutes, the pull does
+not average out, and the fastest radar's time offset came out biased by 1-4 sigma (issue
+12). The chord is independent of e's noise, so the estimating equations stay unbiased; a
+pair needs those two outer plots too. Gauss-Newton over all pairs of all radar pairs at
+once:
 
     H = sum A^T W A,   g = sum A^T W e,   db = H^+ g,    cov = s^2 H^+
 
@@ -148,24 +159,29 @@ def lagrange3(t, t0, t1, t2):
 def pair_plots(key_a, key_b_sorted, t_b_sorted, max_dt, max_span):
     """For each plot of radar a (sort key ``aircraft * span + time``), the three plots of
     radar b (indices into the sorted arrays) nearest in time around it, of the same
-    aircraft. Returns (ok mask, (n, 3) indices)."""
+    aircraft, and the two plots of b just outside those three (the plots the velocity is
+    taken from). Returns (ok mask, (n, 3) indices, (n, 2) outer indices); ok requires the
+    outer plots too, of the same aircraft within 2 ``max_span`` of the plot."""
     n_b = key_b_sorted.size
     ok = np.zeros(key_a.size, dtype=bool)
     idx = np.zeros((key_a.size, 3), dtype=np.int64)
-    if n_b < 3 or key_a.size == 0:
-        return ok, idx
+    outer = np.zeros((key_a.size, 2), dtype=np.int64)
+    if n_b < 5 or key_a.size == 0:
+        return ok, idx, outer
     j = np.searchsorted(key_b_sorted, key_a)
     left = np.clip(j - 1, 0, n_b - 1)
     right = np.clip(j, 0, n_b - 1)
     near = np.where(np.abs(key_b_sorted[left] - key_a) <= np.abs(key_b_sorted[right] - key_a),
                     left, right)
-    centre = np.clip(near, 1, n_b - 2)
+    centre = np.clip(near, 2, n_b - 3)
     idx = centre[:, None] + np.arange(-1, 2)
+    outer = centre[:, None] + np.array([-2, 2])
     k = key_b_sorted[idx]
     # same aircraft: the key span separates aircraft by far more than max_span
     ok = (np.abs(key_b_sorted[near] - key_a) <= max_dt) & (k[:, 2] - k[:, 0] <= max_span) \
-        & (np.abs(k - key_a[:, None]) <= max_span).all(axis=1)
-    return ok, idx
+        & (np.abs(k - key_a[:, None]) <= max_span).all(axis=1) \
+        & (np.abs(key_b_sorted[outer] - key_a[:, None]) <= 2.0 * max_span).all(axis=1)
+    return ok, idx, outer
 
 
 # --------------------------------------------------------------------------- the estimator
@@ -336,20 +352,22 @@ class LeastSquaresEstimator(Estimator):
         good = (aircraft >= 0) & np.all(np.isfinite(pos), axis=1)
         ia = np.flatnonzero(good & (plots.radar == ra))
         ib = np.flatnonzero(good & (plots.radar == rb))
-        if ia.size == 0 or ib.size < 3:
+        if ia.size == 0 or ib.size < 5:
             return None
         key_b = aircraft[ib] * span + t_true[ib]
         order = np.argsort(key_b)
         ib, key_b = ib[order], key_b[order]
         key_a = aircraft[ia] * span + t_true[ia]
-        ok, idx = pair_plots(key_a, key_b, t_true[ib], cfg.max_pair_dt_s, cfg.max_interp_span_s)
+        ok, idx, outer = pair_plots(key_a, key_b, t_true[ib], cfg.max_pair_dt_s, cfg.max_interp_span_s)
         if not ok.any():
             return None
-        ia, jb = ia[ok], ib[idx[ok]]                      # jb: (n, 3) plot rows of radar b
+        ia, jb, ob = ia[ok], ib[idx[ok]], ib[outer[ok]]   # jb: (n, 3) plot rows of radar b
         tb = t_true[jb]
-        w, dw = lagrange3(t_true[ia], tb[:, 0], tb[:, 1], tb[:, 2])
+        w, _ = lagrange3(t_true[ia], tb[:, 0], tb[:, 1], tb[:, 2])
         p_b = np.einsum("nl,nlc->nc", w, pos[jb])
-        vel = np.einsum("nl,nlc->nc", dw, pos[jb])
+        # the velocity (the time-offset columns of A) from b's plots outside the three: the
+        # derivative of the interpolant would share their noise with e (see the docstring)
+        vel = (pos[ob[:, 1]] - pos[ob[:, 0]]) / (t_true[ob[:, 1]] - t_true[ob[:, 0]])[:, None]
         e = pos[ia, :2] - p_b[:, :2]
         n = ia.size
         d_a, c_a, h_a = position_sensitivity(geo, plots.radar[ia], pos[ia], vel, b[plots.radar[ia]],
