@@ -163,11 +163,10 @@ class RetrackedPlots:
         pairs, counts = np.unique(self._pairs, axis=0, return_counts=True)
         # per new id its old id with the most plots, then per old id its new id with the most
         # (ties: the smaller id); the pairs chosen both ways are the renames
-        best_old = pairs[np.lexsort((pairs[:, 1], -counts, pairs[:, 0]))]
+        by_new = np.lexsort((pairs[:, 1], -counts, pairs[:, 0]))
+        best_old = pairs[by_new]
         first = np.r_[True, best_old[1:, 0] != best_old[:-1, 0]]
-        a = best_old[first]
-        c_a = dict(zip(map(tuple, pairs.tolist()), counts.tolist()))
-        cnt = np.array([c_a[(n, o)] for n, o in a.tolist()], np.int64)
+        a, cnt = best_old[first], counts[by_new][first]
         by_old = np.lexsort((a[:, 0], -cnt, a[:, 1]))
         b = a[by_old]
         first = np.r_[True, b[1:, 1] != b[:-1, 1]]
