@@ -85,6 +85,8 @@ corrector:
   ros__parameters:
     max_range_m: 1000000.0
     state_file: ""                # the estimator's: estimates applied at start, before /bias/estimates
+    end_after_stage: ""           # "" = end marker after the plots; radar-bias pipeline and the launch
+                                  # file set estimator (after the final estimate too)
     gate:                         # the corrector's own safety gate (same meaning as the estimator's)
       max_range_offset_m: 1000.0
       max_range_gain: 0.01

@@ -111,7 +111,8 @@ def _nodes(context):
     processing = {"estimator": node("estimator", state, respawn=True),
                   "tracker": node("tracker", {"association_shards": shards} if shards > 1 else None,
                                   respawn=True),
-                  "corrector": node("corrector", {"radar_ids": ids, **state, **source}, respawn=True)}
+                  "corrector": node("corrector", {"radar_ids": ids, "end_after_stage": "estimator", **state,
+                                                      **source}, respawn=True)}
     if shards > 1:
         # shard k is node association_k: the file's association section, plus its shard
         with open(params) as fh:

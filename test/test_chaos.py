@@ -64,7 +64,7 @@ def test_chaos_short(short_bag, tmp_path):
     # the corrected output: never paused longer than the corrector's own restart
     restart = res["longest_corrector_restart_s"]
     assert restart > 0
-    assert res["output"]["longest_gap_with_input_waiting_s"] <= restart + 0.5, res["output"]
+    assert res["output"]["longest_gap_with_input_waiting_s"] <= restart + 0.5, (res["output"], res["corrector_restarts"])
     # every input batch that reached a live corrector was corrected and published
     c = res["completeness"]
     assert c["missing_while_corrector_live"] == 0, c

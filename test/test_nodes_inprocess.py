@@ -117,6 +117,41 @@ def test_corrector_applies_estimates_and_counts_bad_plots(ros):
         h.close()
 
 
+def test_corrector_ends_only_once_it_holds_the_final_estimate(ros):
+    # the estimator's end marker may overtake its final estimate (other topic): with
+    # end_after_stage the corrector's marker, and the statuses after it, wait for that estimate
+    from std_msgs.msg import String
+    from radar_bias.nodes.corrector import Corrector
+    corr = Corrector(parameter_overrides=[Parameter("end_after_stage", value="estimator"),
+                                          Parameter("radar_ids", value=["T1"])])
+    h = Harness(corr)
+    try:
+        h.listen(String, qos.END_TOPIC, qos.END_MARKERS)
+        est_pub = h.node.create_publisher(BiasEstimateArray, qos.ESTIMATES_TOPIC, qos.LATCHED)
+        end_pub = h.node.create_publisher(String, qos.END_TOPIC, qos.END_MARKERS)
+        plots_pub = h.node.create_publisher(PlotBatch, qos.plots_topic("T1"), qos.PLOTS)
+        assert h.spin_until(lambda: _matched(plots_pub)() and _matched(end_pub)() and _matched(est_pub)())
+        cov = np.diag([400.0, 1e-8, 1e-6, 1e-2])
+        first, final = (convert.fill_estimates_msg(BiasEstimateArray(), BiasEstimate, "test",
+                                                   [RadarBias("T1", range_offset_m=dr, covariance=cov)])
+                        for dr in (10.0, 30.0))
+        est_pub.publish(first)
+        plots_pub.publish(_batch(5, 1.7e9, 0)[1])
+        end_pub.publish(String(data=json.dumps({"stage": "replay", "counts": {qos.plots_topic("T1"): 1}})))
+        end_pub.publish(String(data=json.dumps({"stage": "estimator", "counts": {qos.ESTIMATES_TOPIC: 2},
+                                                "estimates_digest": convert.estimates_digest(final)})))
+        assert h.spin_until(lambda: "estimator" in corr.end.markers and corr.received[qos.plots_topic("T1")] == 1)
+        h.spin_until(lambda: corr.end.sent, timeout_s=1.0)
+        assert not corr.end.sent and corr.biases["T1"].range_offset_m == 10.0
+        est_pub.publish(final)
+        assert h.spin_until(lambda: corr.end.sent)
+        assert corr.biases["T1"].range_offset_m == 30.0
+        ends = h.got[qos.END_TOPIC]
+        assert h.spin_until(lambda: any(json.loads(m.data)["stage"] == "corrector" for m in ends))
+    finally:
+        h.close()
+
+
 def test_association_counts_bad_input_and_keeps_running(ros):
     from radar_bias.nodes.association import Association
     assoc = Association()

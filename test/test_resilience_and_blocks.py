@@ -32,6 +32,27 @@ def test_output_gaps_are_judged_against_the_input():
     assert c["missing_while_corrector_live"] == down
 
 
+def test_a_killed_correctors_last_message_is_not_its_restart():
+    # the killed process's last batch (input of t = 10.0) is recorded 0.5 ms after the kill
+    # (the CI failure: a "restart" of 1e-4 s against a 1.9 s pause); the new process is seen
+    # at 10.9 s and corrects again from the input of 11.6 s on
+    t_in = np.arange(0, 12, 0.1)
+    pairs = [(t + (0.0205 if abs(t - 10.0) < 1e-9 else 0.01), t) for t in t_in if not (10.05 <= t < 11.55)]
+    streams = {"in": [(t, "A", (int(round(t * 10)), 0), 5) for t in t_in],
+               "out": [(to, "A", (int(round(ti * 10)), 0), 5) for to, ti in pairs]}
+    t_out = [to for to, _ in pairs]
+    fault = {"time_s": 10.02, "node": "corrector", "signal": "SIGTERM", "pid": 7}
+    down = int(np.sum((t_in >= 10.05) & (t_in < 11.55)))
+    r, = rs.corrector_restarts([fault], t_out)
+    assert r["restart_s"] < 0.001                               # the old judgement
+    assert rs.completeness(streams, [fault])["missing_while_corrector_live"] == down
+    respawned = dict(fault, respawn_s=10.9)
+    r, = rs.corrector_restarts([respawned], t_out)
+    assert abs(r["restart_s"] - 1.59) < 0.02 and r["respawn_s"] == 10.9
+    c = rs.completeness(streams, [respawned])
+    assert c["missing_while_corrector_down"] == down and c["missing_while_corrector_live"] == 0
+
+
 def test_estimate_differences_in_reference_sigmas():
     from radar_bias.model.types import RadarBias
     a = RadarBias("A", 10.0, 1e-4, 0.001, 0.1, covariance=np.diag([4.0, 1e-12, 1e-8, 1e-4]))

@@ -106,6 +106,9 @@ def run(args) -> int:
                     pass
                 continue
             pids = _pids(log_dir)
+            for f in faults:            # when the supervisor's new process of a killed node shows
+                if "pid" in f and "respawn_s" not in f and pids.get(f["node"]) not in (None, f["pid"]):
+                    f["respawn_s"] = time.time()
             if pause_wall is not None and paused is None and now - t_play >= pause_wall and pids.get("replay"):
                 os.killpg(pids["replay"], signal.SIGSTOP)
                 paused = (time.time(), now)

@@ -7,8 +7,8 @@ estimates.
   the output lagged with input waiting, i.e. for each gap between two corrected messages
   the time from the first input message inside it to the end of the gap (a pause of the
   input itself is no pause of the corrector);
-* ``corrector_restarts``: for each kill of the corrector (fault log), the time to its next
-  corrected message;
+* ``corrector_restarts``: for each kill of the corrector (fault log), the time to the first
+  corrected message of the process that replaced it;
 * ``completeness``: every input batch (topic, header stamp) matched with its corrected one;
   the batches without one, and which of them arrived while no corrector was live (between a
   kill of the corrector and its next output);
@@ -43,17 +43,28 @@ def read_streams(record, radar_ids):
     return out
 
 
+def _first_output_of_restart(t_out, fault):
+    """Receive time of the first corrected message of the process that replaced the killed
+    one (None if none came). Messages the killed process had sent are still recorded for
+    a moment after the kill (a SIGTERM'd node flushes; in-flight samples arrive), so the
+    search starts where the fault log saw the new process (``respawn_s``, the supervisor's
+    pid file polled by ``radar-bias chaos``), else at the kill."""
+    start = max(fault["time_s"], fault.get("respawn_s") or 0.0)
+    j = np.searchsorted(t_out, start, side="right")
+    return float(t_out[j]) if j < len(t_out) else None
+
+
 def corrector_restarts(faults, out_times) -> list[dict]:
-    """[{"kill_s", "signal", "first_output_after_s", "restart_s"}] for each corrector fault."""
+    """[{"kill_s", "signal", "respawn_s", "first_output_after_s", "restart_s"}] for each
+    corrector fault: the time from the kill to the new process's first output."""
     t = np.asarray(out_times, float)
     res = []
     for f in faults:
         if f["node"] != "corrector":
             continue
-        j = np.searchsorted(t, f["time_s"], side="right")
-        nxt = float(t[j]) if j < len(t) else None
-        res.append({"kill_s": f["time_s"], "signal": f["signal"], "first_output_after_s": nxt,
-                    "restart_s": None if nxt is None else nxt - f["time_s"]})
+        nxt = _first_output_of_restart(t, f)
+        res.append({"kill_s": f["time_s"], "signal": f["signal"], "respawn_s": f.get("respawn_s"),
+                    "first_output_after_s": nxt, "restart_s": None if nxt is None else nxt - f["time_s"]})
     return res
 
 
@@ -86,8 +97,8 @@ def completeness(streams, faults) -> dict:
     down = []
     for f in faults:
         if f["node"] == "corrector":
-            j = np.searchsorted(t_out, f["time_s"], side="right")
-            down.append((f["time_s"], float(t_out[j]) if j < len(t_out) else np.inf))
+            nxt = _first_output_of_restart(t_out, f)
+            down.append((f["time_s"], np.inf if nxt is None else nxt))
     missing = []
     plots_in = plots_missing = 0
     for t, r, s, n in streams["in"]:

@@ -10,6 +10,10 @@ Subscribes ``/bias/estimates`` (latched) and every ``/radar/<id>/plots`` (radars
 corrected bytes are the incoming bytes with three columns rewritten). A radar without a valid estimate yet is passed through unchanged
 (counted as ``uncorrected_plots``).
 
+Its end-of-stream marker follows the plots' end, and with ``end_after_stage: estimator``
+(``radar-bias pipeline``) also the estimator's marker and the final estimate it names, so
+that the statuses it publishes after its marker show the estimate applied at the end.
+
 It never depends on the estimator being alive. The estimates it applies are the last ones
 that passed its own safety gate (``monitoring.gate.EstimateGuard``, parameters ``gate.*``
 as the estimator's: plausible bounds, and no jump of more than ``gate.max_jump_sigma``
@@ -64,6 +68,10 @@ class Corrector(Node):
                                             value_range=(0.05, 3600.0)),
             "state_file": declare(self, "state_file", "", "the estimator's state file: the estimates "
                                   "applied at start, before /bias/estimates (empty = none)", read_only=True),
+            "end_after_stage": declare(self, "end_after_stage", "", "send the end-of-stream marker only "
+                                       "once this stage's marker and the estimate it names are in "
+                                       "(estimator: the final statuses show the final estimate; "
+                                       "empty = after the plots)", read_only=True),
         }
         declare_config(self, GateConfig, prefix="gate", docs=GATE_DOC)
         gate = GateConfig(**prefixed(self._values(), "gate")).validate()
@@ -75,6 +83,8 @@ class Corrector(Node):
         self.epochs = {}                     # radar -> last confirmed change (/bias/changes)
         self.candidates = {}                 # radar -> its newest valid estimate on the topic
         self.candidate_stamp = (0.0,)
+        self.estimates_digest = None         # of the newest /bias/estimates (ros.convert.estimates_digest)
+        self.t_after_ready = None            # monotonic time the end waits on end_after_stage since
         self.method = ""
         self.pubs, self.subs, self.out_topics = {}, {}, {}
         self.received, self.published = {}, {}
@@ -85,7 +95,8 @@ class Corrector(Node):
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
                                 rate_keys=("batches", "plots"), substatus=self._radar_statuses,
                                 heartbeat=lambda: (self.diag.counters.get("batches", 0),
-                                                   self.end.pending(self.p["source_stage"])))
+                                                   self.end.pending(self.p["source_stage"])
+                                                   and not self._plots_done()))
         self.end = EndOfStream(self, "corrector")
         if self.p["state_file"]:
             self._restore(self.p["state_file"])
@@ -174,6 +185,7 @@ class Corrector(Node):
         candidates = [b for b in convert.estimates_from_msg(msg) if b.valid]
         self.candidates.update({b.radar_id: b for b in candidates})
         self.candidate_stamp = (stamp,)
+        self.estimates_digest = convert.estimates_digest(msg)
         self._apply_candidates(candidates, stamp)
         self.method = msg.method
         self.diag.count("estimate_updates")
@@ -269,11 +281,37 @@ class Corrector(Node):
         self.pubs[rid].publish(out)
         self.published[self.out_topics[rid]] += 1
 
+    def _plots_done(self) -> bool:
+        return bool(self.subs) and self.end.ready(self.p["source_stage"], self.received, set(self.received))
+
+    def _after_stage_done(self) -> bool:
+        """With ``end_after_stage``: that stage's marker is in and the estimate it names has
+        arrived here (markers and estimates travel on different topics), or it has not
+        after the end-of-stream timeout (then the end goes on, with a warning)."""
+        stage = self.p["end_after_stage"]
+        if not stage:
+            return True
+        if stage not in self.end.markers:
+            return False
+        wanted = self.end.extras.get(stage, {}).get("estimates_digest")
+        if wanted is None or wanted == self.estimates_digest:
+            return True
+        now = time.monotonic()
+        if self.t_after_ready is None:
+            self.t_after_ready = now
+            self.get_logger().info(f"end of stream: plots done; waiting for the final estimate {wanted} "
+                                   f"{stage} announced (holding {self.estimates_digest})")
+        if now - self.t_after_ready < self.end.timeout_s:
+            return False
+        self.get_logger().warning(f"end of stream: the final estimate {stage} announced never arrived "
+                                  f"in {self.end.timeout_s:.0f} s; ending with the one applied")
+        return True
+
     def _check_end(self):
-        if not self.end.sent and self.subs and self.end.ready(self.p["source_stage"], self.received, set(self.received)):
+        if not self.end.sent and self._plots_done() and self._after_stage_done():
             self.end.send(dict(self.published), cpu_s=time.process_time(),
                           stream_cpu_s=time.process_time() - (self.cpu_at_first or 0.0))
-            self.diag.publish()
+            self.diag.publish()     # after the marker: the recorder stops on a status newer than it
 
     def estimate_age_s(self, radar_id: str) -> float:
         return time.time() - self.applied_since[radar_id]

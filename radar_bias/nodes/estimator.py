@@ -172,6 +172,7 @@ class Estimator(Node):
         self.aircraft = None
         self.received = {qos.TRACK_SMOOTHED_TOPIC: 0, qos.TRACK_AIRCRAFT_TOPIC: 0}
         self.published = {qos.ESTIMATES_TOPIC: 0}
+        self.last_digest = None        # of the last /bias/estimates message (ros.convert.estimates_digest)
         self.runs = self.failures = 0
         self.last_error = ""
         self.last_seconds = 0.0
@@ -602,9 +603,12 @@ class Estimator(Node):
         if self.final_waiting and self.future is None and not self.mon_queue and self.mon_future is None \
                 and not self.end.sent:
             self.final_pending = self.final_waiting = False
-            self.diag.publish()     # the final estimate's statuses before the recorder stops
+            # the marker names the final estimate (the corrector ends once it holds it),
+            # and the statuses follow it (the recorder stops on a status newer than the marker)
             self.end.send(dict(self.published), runs=self.runs,
-                          rows=0 if self.window is None else len(self.window))
+                          rows=0 if self.window is None else len(self.window),
+                          estimates_digest=self.last_digest)
+            self.diag.publish()
         if self.future is not None and self.future.done():
             fut, self.future = self.future, None
             try:
@@ -678,6 +682,7 @@ class Estimator(Node):
             msg.header.stamp = self.get_clock().now().to_msg()
         self.pub.publish(msg)
         self.published[qos.ESTIMATES_TOPIC] += 1
+        self.last_digest = convert.estimates_digest(msg)
 
     def _check_end(self):
         if self.end.sent or self.final_pending or self.future is not None or \

@@ -6,7 +6,7 @@ Parameters: ``output`` (directory, must not exist), ``topics`` (list), ``storage
 (sqlite3 | mcap), ``end_stages`` (stop once these stages' end-of-stream markers have come
 and every message they announced on a recorded topic has been written, and, when
 ``/diagnostics`` is recorded, a status of every node of ``status_stages`` and of every stage
-that sent a marker is in the bag; or
+that sent a marker is in the bag, that of each end stage received after its marker; or
 ``end_timeout_s`` after the last marker; empty = record until shut down).
 
 Message types: the contract's by topic name (``/radar/<id>/plots*`` PlotBatch,
@@ -98,7 +98,9 @@ class Record(Node):
         self.conns, self.subs = {}, {}
         self.received = {}
         self.statuses = set()            # names of the diagnostic statuses recorded
-        self.end = EndOfStream(self, "record")
+        self.end = EndOfStream(self, "record", on_marker=self._on_marker)
+        self.marker_at = {}              # stage -> monotonic time its marker came
+        self.status_at = {}              # status name -> monotonic time of its newest message
         self.diag = Diagnostics(self, 1.0, self._status, rate_keys=("messages",))
         self.t_all_markers = None
         for t in self.p["topics"]:
@@ -133,7 +135,10 @@ class Record(Node):
             from diagnostic_msgs.msg import DiagnosticArray
             from rclpy.serialization import deserialize_message
             try:
-                self.statuses.update(st.name for st in deserialize_message(bytes(raw), DiagnosticArray).status)
+                names = [st.name for st in deserialize_message(bytes(raw), DiagnosticArray).status]
+                self.statuses.update(names)
+                now = time.monotonic()
+                self.status_at.update(dict.fromkeys(names, now))
             except Exception as exc:        # noqa: BLE001 - a bad message must not stop the recorder
                 self.get_logger().error(f"unreadable /diagnostics message: {exc}")
 
@@ -145,6 +150,20 @@ class Record(Node):
             return []
         wanted = (set(self.p["status_stages"]) | set(self.end.markers)) - {"record"}
         return sorted(s for s in wanted if f"radar_bias/{s}" not in self.statuses)
+
+    def _on_marker(self):
+        now = time.monotonic()
+        for stage in self.end.markers:
+            self.marker_at.setdefault(stage, now)
+
+    def _statuses_stale(self) -> list[str]:
+        """End stages without a status received after their marker: a stage's statuses
+        published with its end (the estimator's final estimate, the corrector's applied one)
+        may travel behind the marker; the next periodic one comes within its period."""
+        if "/diagnostics" not in self.subs:
+            return []
+        return sorted(s for s in self.p["end_stages"] if s in self.marker_at
+                      and self.status_at.get(f"radar_bias/{s}", -1.0) <= self.marker_at[s])
 
     def tick(self):
         for t in self.p["topics"]:
@@ -159,7 +178,7 @@ class Record(Node):
             if self.t_all_markers is None:
                 self.t_all_markers = time.monotonic()
             complete = all(self.end.ready(s, self.received, set(self.received)) for s in stages)
-            no_status = self._statuses_missing()
+            no_status = self._statuses_missing() + self._statuses_stale()
             if not complete and time.monotonic() - self.t_all_markers > 0.5:
                 for t, sub in self.subs.items():      # samples left without a new-data event
                     if any(self.end.missing(s, self.received, {t}) for s in stages):
@@ -176,7 +195,8 @@ class Record(Node):
                     self.get_logger().error(f"INCOMPLETE stream {json.dumps(incomplete)}")
                     self.exit_code = 3
                 if no_status:
-                    self.get_logger().warning(f"closing without a /diagnostics status of {no_status}")
+                    self.get_logger().warning(f"closing without a /diagnostics status (since its end "
+                                              f"marker, for an end stage) of {no_status}")
                 self.close()
                 self.done = True
 

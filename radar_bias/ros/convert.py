@@ -71,6 +71,21 @@ def estimates_from_msg(msg) -> list[RadarBias]:
                       plots_used=e.plots_used) for e in msg.estimates]
 
 
+def estimates_digest(msg) -> str:
+    """A short digest of a BiasEstimateArray's content (method, stamp, every field of every
+    estimate): which sample a reader holds, where the stamp does not say (the estimator's
+    end marker names its final estimate so). Not of the CDR bytes: their alignment
+    padding is not initialised, so the same message serialises to different bytes."""
+    import hashlib
+    h = hashlib.blake2b(digest_size=8)
+    h.update(f"{msg.method}|{msg.header.stamp.sec}|{msg.header.stamp.nanosec}".encode())
+    for e in msg.estimates:
+        h.update(f"|{e.radar_id}|{bool(e.valid)}|{int(e.plots_used)}|".encode())
+        h.update(np.array([e.range_offset_m, e.range_gain, e.azimuth_offset_rad, e.time_offset_s,
+                           *e.covariance], dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
 def fill_estimates_msg(msg, estimate_cls, method: str, biases) -> object:
     msg.method = method
     out = []

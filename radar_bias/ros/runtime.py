@@ -107,6 +107,7 @@ class EndOfStream:
         self.node, self.stage, self._string = node, stage, String
         self.on_marker = on_marker       # called after each marker (finish without a timer's delay)
         self.markers: dict[str, dict] = {}
+        self.extras: dict[str, dict] = {}        # stage -> the marker's other fields
         self.pub = node.create_publisher(String, qos.END_TOPIC, qos.END_MARKERS)
         self.sub = node.create_subscription(String, qos.END_TOPIC, self._on_marker, qos.END_MARKERS)
         self.sent = False
@@ -126,6 +127,8 @@ class EndOfStream:
             self.markers[str(doc["stage"])] = dict(doc.get("counts", {}))
             self.upstream_incomplete.update(dict(doc.get("incomplete", {})))
             self.incarnations[str(doc["stage"])] = int(doc.get("incarnation", 0))
+            self.extras[str(doc["stage"])] = {k: v for k, v in doc.items()
+                                              if k not in ("stage", "counts", "incarnation", "incomplete")}
         except (ValueError, KeyError, TypeError):
             self.node.get_logger().error(f"malformed end marker: {msg.data[:200]!r}")
             return
