@@ -36,6 +36,7 @@ tracker:
     step_data_s: 1800.0           # smooth at once, between ticks, after this much data [s, data time]
     segment_s: 300.0              # ... a step smooths each track in segments this long, all in one batch [s, data time]
     end_timeout_s: 30.0           # bounded wait for the association's announced messages [s, wall]
+    renames_file: ""              # renames after an association restart, for a restarted tracker (radar-bias pipeline: OUT.logs/tracker-renames.json)
     model: adaptive
     q_horizontal: 1.0
     q_vertical: 0.5

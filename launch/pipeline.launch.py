@@ -19,7 +19,8 @@ then restarts. Every start of a node is counted in ``<out>.run/<node>.starts``
 (``RADAR_BIAS_RUN_DIR``), which gives the node its ``incarnation`` (heartbeat value, end
 markers, track ids of a restarted association); the watchdog's findings are in
 ``radar_bias/watchdog``. The estimator's ``state_file`` (``<out>.estimator-state.json``) is
-what a restarted estimator restores and what the corrector starts from. Difference from
+what a restarted estimator restores and what the corrector starts from; the tracker's
+``renames_file`` (``<out>.tracker-renames.json``) what a restarted tracker does. Difference from
 the command: a fixed respawn delay (no doubling).
 """
 import os
@@ -109,8 +110,8 @@ def _nodes(context):
     ast_in, ast_out = (LaunchConfiguration(n).perform(context) for n in ("asterix_in", "asterix_out"))
     source = {"source_stage": "asterix_in"} if ast_in else {}
     processing = {"estimator": node("estimator", state, respawn=True),
-                  "tracker": node("tracker", {"association_shards": shards} if shards > 1 else None,
-                                  respawn=True),
+                  "tracker": node("tracker", {"association_shards": shards} if shards > 1 else
+                                  {"renames_file": out + ".tracker-renames.json"}, respawn=True),
                   "corrector": node("corrector", {"radar_ids": ids, "end_after_stage": "estimator", **state,
                                                       **source}, respawn=True)}
     if shards > 1:

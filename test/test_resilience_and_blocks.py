@@ -148,3 +148,73 @@ def test_a_restarted_associations_repeated_plots_are_dropped_and_its_tracks_cont
     np.testing.assert_array_equal(labels, [5, 5, 5])
     # rows are known by plot, whatever the track: plot_ids ignore the track id
     assert plot_ids(np.r_[0, 1], np.r_[5.0, 5.0])[0] != plot_ids(np.r_[0, 1], np.r_[5.0, 5.0])[1]
+
+
+def test_a_restarted_tracker_takes_back_the_renames_and_publishes_the_old_ids(tmp_path):
+    """tracking.dedup.RetrackedPlots.save / load: the tracker restarted after an association
+    restart renames the new association's re-sent stream as its predecessor did."""
+    from radar_bias.tracking.dedup import RetrackedPlots
+    rng = np.random.default_rng(5)
+    # association process 0: tracks 5 (aircraft 5) and 7 (aircraft 7), plots up to t = 50
+    radar = np.r_[np.zeros(30, int), np.ones(30, int)]
+    t = np.r_[np.sort(rng.uniform(0, 50, 30)), np.sort(rng.uniform(0, 50, 30))]
+    rng_m = rng.uniform(1e4, 2e5, 60)
+    tid = np.r_[np.full(30, 5), np.full(30, 7)]
+    first = RetrackedPlots(2)
+    first.take(0, radar, t, rng_m, tid)
+    known = {5: 5, 7: 7}
+    label_of = lambda ids: np.array([known.get(int(i), -1) for i in ids], np.int64)   # noqa: E731
+    # process 1 labels again the plots after t = 10 (new ids), then new plots
+    base = 1 << 40
+    again = t > 10
+    new_of = {5: base + 3, 7: base + 8}
+    re_tid = np.array([new_of[int(i)] for i in tid[again]])
+    stream1 = (np.r_[radar[again], 0, 1], np.r_[t[again], 60.0, 61.0], np.r_[rng_m[again], 1.0, 2.0],
+               np.r_[re_tid, base + 3, base + 8])
+    keep, out, grew = first.take(1, *stream1, held=lambda: (radar, t, rng_m, tid))
+    assert grew and keep.sum() == 2
+    np.testing.assert_array_equal(out[keep], [5, 7])
+    path = tmp_path / "renames.json"
+    RetrackedPlots.save(str(path), first.state(label_of))
+
+    # the tracker restarts; process 1 sends it its whole stream again: nothing is held, so
+    # nothing is dropped, and every plot comes out under the old ids
+    restored, (seed_ids, seed_labels) = RetrackedPlots.load(str(path), 2)
+    np.testing.assert_array_equal(seed_ids, [5, 7])
+    np.testing.assert_array_equal(seed_labels, [5, 7])
+    keep, out, grew = restored.take(1, *stream1, held=lambda: (radar[:0], t[:0], rng_m[:0], tid[:0]))
+    assert keep.all() and not grew and restored.dropped == 0
+    np.testing.assert_array_equal(out, np.r_[tid[again], 5, 7])
+    # process 1's map (its own ids and labels) in the old ids and labels, from the seed alone
+    seeded = dict(zip(seed_ids.tolist(), seed_labels.tolist()))
+    tracks, labels = restored.rename_map(np.r_[base + 3, base + 8], np.r_[base + 3, base + 8],
+                                         lambda ids: np.array([seeded.get(int(i), -1) for i in ids]))
+    np.testing.assert_array_equal(tracks, [5, 7])
+    np.testing.assert_array_equal(labels, [5, 7])
+    # a tracker that starts afresh instead (the failure this file is for): the new ids
+    fresh = RetrackedPlots(2)
+    _, out_fresh, _ = fresh.take(1, *stream1)
+    np.testing.assert_array_equal(out_fresh[-2:], [base + 3, base + 8])
+    assert np.array_equal(fresh.rename_map(np.r_[base + 3], np.r_[base + 3], label_of)[0], [base + 3])
+
+    # the association restarts again (process 2): the restored tracker covers what it took
+    # and learns process 2's renames to the ids it holds (the old ones)
+    held = (stream1[0], stream1[1], stream1[2], out)
+    keep, out2, grew = restored.take(2, stream1[0][-2:], stream1[1][-2:], stream1[2][-2:],
+                                     np.r_[(2 << 40) + 1, (2 << 40) + 4], held=lambda: held)
+    assert grew and not keep.any()
+    np.testing.assert_array_equal(restored.rename(np.r_[(2 << 40) + 1, (2 << 40) + 4]), [5, 7])
+
+
+def test_a_renames_file_that_does_not_add_up_is_refused(tmp_path):
+    import json
+    import pytest
+    from radar_bias.tracking.dedup import RetrackedPlots
+    path = tmp_path / "renames.json"
+    path.write_text(json.dumps({"association_incarnation": 1, "continues": True, "new_ids": [3, 2],
+                                "old_ids": [5, 7], "old_labels": [5, 7]}))
+    with pytest.raises(ValueError):
+        RetrackedPlots.load(str(path), 2)
+    path.write_text("{")
+    with pytest.raises(ValueError):
+        RetrackedPlots.load(str(path), 2)

@@ -273,8 +273,9 @@ def run(args) -> int:
         "record": {"output": str(out), "topics": record_topics, "end_stages": ["estimator", "corrector"],
                    "storage": args.storage},
         "estimator": {"state_file": state_file},
-        "tracker": {}, "association": {}, "corrector": {"radar_ids": radar_ids, "state_file": state_file,
-                                                     "end_after_stage": "estimator"},
+        # a restarted tracker takes back the renames its predecessor learnt (tracking.dedup)
+        "tracker": {"renames_file": str(log_dir / "tracker-renames.json")}, "association": {},
+        "corrector": {"radar_ids": radar_ids, "state_file": state_file, "end_after_stage": "estimator"},
         "replay": {"bag": args.replay, "rate": float(args.rate), "wait_subscribers": 2,
                    "wait_topics": topics[:-1] + ["/tracks/plots", "/tracks/smoothed"],
                    "exit_when_done": False},

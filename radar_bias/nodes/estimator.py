@@ -216,6 +216,7 @@ class Estimator(Node):
         # the tracker's renames after an association restart (tracking.dedup): that process's
         # maps are read in the ids the rows carry
         self.renames = (None, np.zeros(0, np.int64), np.zeros(0, np.int64))
+        self.last_map = None           # the last TrackAircraft as received (renamed on use)
         self.create_subscription(TrackAircraft, qos.TRACK_RENAMES_TOPIC, self.on_renames, qos.LATCHED)
         self.timer = self.create_timer(self.p["period_s"], self.start_run)
         self.poll_timer = self.create_timer(0.05, self.poll)
@@ -263,7 +264,7 @@ class Estimator(Node):
                 self.blocks.configure(c.block_s, c.settle_s, c.post_window_s)
 
     # -- the journal of the messages taken (a restart rebuilds the data from it)
-    JOURNAL_SMOOTHED, JOURNAL_AIRCRAFT = 1, 2
+    JOURNAL_SMOOTHED, JOURNAL_AIRCRAFT, JOURNAL_RENAMES = 1, 2, 3
 
     def _open_journal(self):
         """A restart (RADAR_BIAS_INCARNATION > 0) takes the journal's messages again; a new
@@ -277,6 +278,8 @@ class Estimator(Node):
         for kind, payload in list(self.journal.records()):
             if kind == self.JOURNAL_AIRCRAFT:
                 self.on_aircraft(deserialize_message(payload, TrackAircraft), journal=False)
+            elif kind == self.JOURNAL_RENAMES:
+                self.on_renames(deserialize_message(payload, TrackAircraft), journal=False)
             elif kind == self.JOURNAL_SMOOTHED:
                 msg = deserialize_message(payload, TrackSmoothed)
                 rows += len(msg.time_s)
@@ -301,15 +304,16 @@ class Estimator(Node):
             self._bound_journal()
 
     def _bound_journal(self):
-        """Keep the newest aircraft map and the rows of the last window_s."""
+        """Keep the newest renames and aircraft map and the rows of the last window_s."""
         from rclpy.serialization import deserialize_message
         records = list(self.journal.records())
-        maps = [r for r in records if r[0] == self.JOURNAL_AIRCRAFT]
+        maps = [r for r in records if r[0] == self.JOURNAL_RENAMES][-1:] + \
+            [r for r in records if r[0] == self.JOURNAL_AIRCRAFT][-1:]
         newest = max((deserialize_message(p, TrackSmoothed).header.stamp.sec
                       for k, p in records if k == self.JOURNAL_SMOOTHED), default=0)
         keep = [(k, p) for k, p in records if k == self.JOURNAL_SMOOTHED and
                 deserialize_message(p, TrackSmoothed).header.stamp.sec >= newest - self.p["window_s"]]
-        self.journal.keep(maps[-1:] + keep)
+        self.journal.keep(maps + keep)
         self.get_logger().warning(f"journal over {self.p['journal_max_bytes']} bytes: kept the last "
                                   f"{self.p['window_s']:g} s of rows ({self.journal.bytes} bytes)")
 
@@ -328,7 +332,10 @@ class Estimator(Node):
             self.received[qos.TRACK_SMOOTHED_TOPIC] -= 1       # counted when it came
             self.on_smoothed(m, journal=False, held=True)      # journaled when it came
 
-    def on_renames(self, msg):
+    def on_renames(self, msg, journal=True):
+        """The tracker's renames of association process k (journaled: a restarted estimator
+        reads the journal's maps as its predecessor did). Renames that grew apply at once to
+        the last map of that process, not only to the next one."""
         try:
             k = int(msg.header.frame_id.rpartition("/")[2])
         except ValueError:
@@ -339,11 +346,19 @@ class Estimator(Node):
         if len(new) != len(old) or np.any(np.diff(new) <= 0):
             self.diag.count("rejected_renames")
             return
+        k0, new0, old0 = self.renames
+        if k0 == k and np.array_equal(new0, new) and np.array_equal(old0, old):
+            return                     # the same renames again (a restarted tracker's, latched)
+        if journal:
+            self._journal(self.JOURNAL_RENAMES, msg)
         self.renames = (k, new.copy(), old.copy())
+        if self.last_map is not None and map_incarnation(self.last_map) == k:
+            self.on_aircraft(self.last_map, journal=False)
 
     def on_aircraft(self, msg, journal=True):
         if journal:
             self._journal(self.JOURNAL_AIRCRAFT, msg)
+        self.last_map = msg
         tracks = np.frombuffer(msg.track_id, np.int64) if len(msg.track_id) else np.zeros(0, np.int64)
         labels = np.frombuffer(msg.aircraft_id, np.int64) if len(msg.aircraft_id) else np.zeros(0, np.int64)
         if len(tracks) != len(labels):

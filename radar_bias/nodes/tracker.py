@@ -13,7 +13,12 @@ node) and can change at run time.
 A restarted association labels again, under new track ids, the plots of the re-sent window
 that its predecessor had sent already: those are dropped, and the new tracks and aircraft
 labels that continue old ones take the old ids (tracking.dedup.RetrackedPlots; one
-association, not shards), so a restart neither repeats rows nor splits tracks.
+association, not shards), so a restart neither repeats rows nor splits tracks. With a
+``renames_file`` those renames are written there whenever they grow (and the labels of the
+old ids with them) and a restarted tracker takes them back (``RetrackedPlots.load``) and
+publishes them again: it renames the restarted association's re-sent stream as its
+predecessor did, so a tracker restart after an association restart does not split the
+tracks and aircraft that ran across the association's restart either.
 """
 from __future__ import annotations
 
@@ -90,6 +95,9 @@ class Tracker(Node):
             "resend_s": declare(self, "resend_s", 600.0, "/tracks/smoothed of this much data are sent "
                                 "again to a reader that joins (a restarted estimator) [s, data time]",
                                 value_range=(0.0, 86400.0), read_only=True),
+            "renames_file": declare(self, "renames_file", "", "JSON file of the renames learnt after an "
+                                    "association restart (tracking.dedup.RetrackedPlots.save), taken "
+                                    "back by a restarted tracker; empty = none", read_only=True),
             "association_shards": declare(self, "association_shards", 1, "association shards to merge "
                                           "(tracking.shards: border copies, per-shard maps; the merged "
                                           "map is republished on /tracks/aircraft)", read_only=True,
@@ -114,6 +122,8 @@ class Tracker(Node):
                                                    self.end.pending("association")))
         self.map_incarnation = 0
         self.retracked = None             # tracking.dedup.RetrackedPlots (one association)
+        self.renames_seed = None          # (old ids, labels) of a restored renames_file
+        self.renames_saved = None         # the renames_file's content as last written
         self.renames_pub = self.create_publisher(TrackAircraft, qos.TRACK_RENAMES_TOPIC, qos.LATCHED)
         from radar_bias.ros.resend import ResendingPublisher, SeenMessages
         self.pub = ResendingPublisher(self, TrackSmoothed, qos.TRACK_SMOOTHED_TOPIC, qos.STREAM,
@@ -184,13 +194,50 @@ class Tracker(Node):
             return
         self.index = {s.radar_id: i for i, s in enumerate(self.sites)}
         if self.n_shards == 1:
-            from radar_bias.tracking.dedup import RetrackedPlots
-            self.retracked = RetrackedPlots(len(self.sites))
+            self.retracked = self._restore_renames()
         self.get_logger().info(f"{len(self.sites)} radars: {', '.join(self.index)}")
         for m in self.waiting:
             self.on_tracks(m, counted=True)
         self.waiting = []
 
+
+    def _restore_renames(self):
+        """A RetrackedPlots: a restart's (RADAR_BIAS_INCARNATION > 0) from the renames file,
+        published again at once; a new run's empty (and the file of an earlier run gone)."""
+        import os
+        from radar_bias.ros.diagnostics import incarnation
+        from radar_bias.tracking.dedup import RetrackedPlots
+        path = self.p["renames_file"]
+        if path and incarnation() == 0 and os.path.exists(path):
+            os.unlink(path)
+        if not path or incarnation() == 0 or not os.path.exists(path):
+            return RetrackedPlots(len(self.sites))
+        try:
+            r, self.renames_seed = RetrackedPlots.load(path, len(self.sites))
+        except ValueError as exc:
+            self.diag.count("renames_file_errors")
+            self.get_logger().error(f"{exc}: starting without the renames")
+            return RetrackedPlots(len(self.sites))
+        self.get_logger().info(f"restart: {len(r.new_ids)} renames of association process "
+                               f"{r.incarnation} taken back from {path}")
+        if r.continues:
+            self._publish_renames(r)
+        return r
+
+    def _save_renames(self):
+        """Write the renames file if its content changed (renames grew, labels moved)."""
+        if not self.p["renames_file"] or self.retracked is None or not self.retracked.continues:
+            return
+        doc = self.retracked.state(self.window.aircraft.lookup)
+        if doc == self.renames_saved:
+            return
+        try:
+            self.retracked.save(self.p["renames_file"], doc)
+        except OSError as exc:
+            self.diag.count("renames_file_errors")
+            self.get_logger().error(f"cannot write the renames file: {exc}", throttle_duration_sec=10.0)
+            return
+        self.renames_saved = doc
 
     def on_tracks(self, msg, counted=False):
         if self.cpu_at_first is None:           # CPU of the stream, start-up excluded
@@ -207,6 +254,9 @@ class Tracker(Node):
             frame = LocalFrame(msg.frame_latitude_rad, msg.frame_longitude_rad, msg.frame_height_m)
             self.window = SmoothingWindow(self.sites, frame, self.config, self.p["window_s"],
                                           self.p["lag_s"], self.p["end_s"], segment_s=self.p["segment_s"])
+            if self.renames_seed is not None:       # the labels the old ids had (renames_file)
+                self.window.set_aircraft(*self.renames_seed, map_time_s=-np.inf, merge=True)
+                self.renames_seed = None
             if self.n_shards > 1:
                 from radar_bias.tracking.shards import ShardMerge, strip_edges
                 self.merge = ShardMerge(self.n_shards, strip_edges(frame, self.sites, self.n_shards),
@@ -238,6 +288,7 @@ class Tracker(Node):
             if grew:      # plots of the new ids already held (none in order) continue the old too
                 self.window.rename_tracks(self.retracked.rename)
                 self._publish_renames()
+                self._save_renames()
                 self.get_logger().info(f"association process {self.retracked.incarnation}: "
                                        f"{len(self.retracked.new_ids)} of its tracks continue earlier ones "
                                        f"({self.retracked.dropped} plots it sent again dropped)",
@@ -262,10 +313,10 @@ class Tracker(Node):
         if self.window.newest - self.last_step_data >= self.p["step_data_s"]:
             self.step()
 
-    def _publish_renames(self):
+    def _publish_renames(self, r=None):
         """The renames of the current association process, for the estimator (it reads
         that process's maps in the ids the rows carry)."""
-        r = self.retracked
+        r = self.retracked if r is None else r
         msg = TrackAircraft()
         msg.header.frame_id = f"renames/{r.incarnation}"
         msg.track_id = convert._to_array(r.new_ids, "q")
@@ -357,6 +408,7 @@ class Tracker(Node):
                 tracks, labels = self.retracked.rename_map(tracks, labels, self.window.aircraft.lookup)
             self.window.set_aircraft(tracks, labels, stamp, merge=self.map_incarnation > 0)
             self.aircraft = None
+            self._save_renames()          # the old ids' labels as this map left them
         if not final and self.window.newest - self.last_step_data < self.p["min_step_s"]:
             self._check_end()
             return

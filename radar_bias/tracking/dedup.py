@@ -22,8 +22,22 @@ tracks takes their old label (``rename_map``). A restart then neither repeats pl
 splits the tracks and aircraft that run across it. The tracker publishes the renames (new ids -> old
 ids, /tracks/renames) so that the estimator reads the association's maps in the same ids
 (``rename_aircraft_map``).
+
+The renames outlive the tracker: ``save(path, state(known_label))`` writes them (the
+association process they belong to, new ids, old ids and the aircraft label each old id
+had) to a small JSON file, atomically, and ``load(path)`` gives a restarted tracker back a ``RetrackedPlots``
+that goes on renaming that process's ids, plus the (old id, label) pairs to seed its
+aircraft map with. The restarted tracker holds no plot, so nothing is ``covered``: the
+association's re-sent stream (its own ids, including the plots it had labelled again) is
+taken whole and renamed, and the rows come out in the ids its predecessor published.
+Without the file a tracker restarted after an association restart would publish the new
+ids, and each aircraft tracked across both restarts would reach the estimator as two.
 """
 from __future__ import annotations
+
+import json
+import os
+import tempfile
 
 import numpy as np
 
@@ -111,6 +125,7 @@ class RetrackedPlots:
         self._pairs = np.zeros((0, 2), np.int64)     # (new id, old id) per matched plot
         self.new_ids = np.zeros(0, np.int64)         # sorted; old_ids[i] continues new_ids[i]
         self.old_ids = np.zeros(0, np.int64)
+        self.continues = False                       # the current process's ids continue older ones
         self.dropped = 0
 
     def take(self, incarnation: int, radar, time_s, range_m, track_id, held=None):
@@ -127,6 +142,7 @@ class RetrackedPlots:
                 self.covered = self.newest.copy()
                 self._pairs = np.zeros((0, 2), np.int64)
                 self.new_ids = self.old_ids = np.zeros(0, np.int64)
+                self.continues = True
             self.incarnation = incarnation
         elif incarnation < self.incarnation:          # a late message of an earlier process
             self._note(radar, time_s)
@@ -184,9 +200,57 @@ class RetrackedPlots:
     def rename_map(self, tracks, labels, known_label):
         """An aircraft map of the current process in the ids the consumer holds
         (``rename_aircraft_map``), once a restart was seen."""
-        if not np.isfinite(self.covered).any():
+        if not self.continues:
             return np.asarray(tracks, np.int64), np.asarray(labels, np.int64)
         return rename_aircraft_map(tracks, labels, self.new_ids, self.old_ids, self.incarnation, known_label)
+
+    # -- the renames across a restart of the consumer (module docstring)
+    def state(self, known_label) -> dict:
+        """What a restarted consumer needs to go on renaming the current process's ids:
+        that process, its renames and the label each old id has (``known_label(ids)``, -1
+        where none)."""
+        return {"association_incarnation": self.incarnation, "continues": bool(self.continues),
+                "new_ids": self.new_ids.tolist(), "old_ids": self.old_ids.tolist(),
+                "old_labels": np.asarray(known_label(self.old_ids), np.int64).tolist()}
+
+    @staticmethod
+    def save(path: str, state: dict) -> None:
+        """Write a ``state()`` to ``path`` (temporary file + rename: a kill leaves the old
+        file or the new one)."""
+        folder = os.path.dirname(os.path.abspath(path))
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".renames-", suffix=".json")
+        try:
+            with os.fdopen(fd, "w") as fh:
+                json.dump(state, fh)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path: str, n_radars: int):
+        """(RetrackedPlots that goes on renaming the saved process's ids, (old ids, their
+        labels) known to the predecessor) from a file of ``save``; ValueError if ``path``
+        is unreadable or inconsistent. Nothing is covered: the new consumer holds no plot."""
+        try:
+            with open(path) as fh:
+                doc = json.load(fh)
+            k = doc["association_incarnation"]
+            new_ids = np.asarray(doc["new_ids"], np.int64).reshape(-1)
+            old_ids = np.asarray(doc["old_ids"], np.int64).reshape(-1)
+            old_labels = np.asarray(doc["old_labels"], np.int64).reshape(-1)
+            continues = bool(doc["continues"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"renames file {path} unreadable: {exc}") from exc
+        if len(new_ids) != len(old_ids) or len(old_labels) != len(old_ids) or np.any(np.diff(new_ids) <= 0):
+            raise ValueError(f"renames file {path}: inconsistent arrays")
+        r = cls(n_radars)
+        r.incarnation = None if k is None else int(k)
+        r.new_ids, r.old_ids, r.continues = new_ids, old_ids, continues
+        known = old_labels >= 0
+        return r, (old_ids[known], old_labels[known])
 
 
 def rename_ids(track_id, new_ids, old_ids) -> np.ndarray:
