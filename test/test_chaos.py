@@ -12,10 +12,12 @@ gets SIGKILL or SIGTERM, and the replay's input stops for 3 s and resumes
   and the plot sources' re-sent window for a restarted association);
 * the final estimates are those of the run without faults to within one of their own
   sigmas: no fault may move an estimate by more than its uncertainty. Losing no row is not
-  enough for equality: a tracker restarted soon after an association restart does not know
-  the association's renames, so some aircraft are split and the estimates move (0 sigma in
-  one run, 0.54 sigma in the next with the same faults, measured; README known limits). The
-  0.3 sigma target of the issue is the hour-long bench's figure and is not met yet.
+  enough for equality: the rows must also reach the estimator under the same tracks and
+  aircraft. A tracker restarted after an association restart takes back the renames its
+  predecessor learnt (its renames_file, tracking.dedup.RetrackedPlots.load); before it did,
+  such a restart split aircraft and moved the estimates (0 and 0.54 sigma in two runs with
+  the same faults). The 0.3 sigma target of the issue is the hour-long bench's figure
+  (bench/bench_chaos.py; README).
 """
 from __future__ import annotations
 

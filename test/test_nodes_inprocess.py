@@ -240,6 +240,52 @@ def test_estimator_switches_method_and_restores_state(ros, tmp_path):
 
 
 
+def test_estimator_renames_the_last_map_and_a_restart_takes_the_renames_from_its_journal(
+        ros, tmp_path, monkeypatch):
+    """/tracks/renames that come after a restarted association's map apply to that map at
+    once, and a restarted estimator reads its journal's maps with the renames in between,
+    the old labels known from every earlier map (not the last one alone)."""
+    from radar_bias.nodes.estimator import Estimator
+    from radar_bias.ros import diagnostics
+    from radar_bias_msgs.msg import TrackAircraft
+    base = 1 << 40
+
+    def message(frame_id, a, b):
+        m = TrackAircraft()
+        m.header.frame_id = frame_id
+        m.track_id = convert._to_array(np.asarray(a, np.int64), "q")
+        m.aircraft_id = convert._to_array(np.asarray(b, np.int64), "q")
+        return m
+
+    state = str(tmp_path / "state.json")
+    monkeypatch.setattr(diagnostics, "_INCARNATION", 0)
+    est = Estimator(parameter_overrides=[Parameter("state_file", value=state)])
+    try:
+        est.on_aircraft(message("aircraft_map/3", [5, 7], [5, 5]))
+        # association process 1's map (its own ids), then the tracker's renames of process 1
+        est.on_aircraft(message("aircraft_map/i1/1", [base + 3, base + 8], [base + 3, base + 3]))
+        np.testing.assert_array_equal(est.aircraft[0], [base + 3, base + 8])
+        est.on_renames(message("renames/1", [base + 3, base + 8], [5, 7]))
+        np.testing.assert_array_equal(est.aircraft[0], [5, 7])     # applied to the last map
+        np.testing.assert_array_equal(est.aircraft[1], [5, 5])     # its label: the old one
+        est.on_renames(message("renames/1", [base + 3, base + 8], [5, 7]))   # the same again
+        est._flush_journal()
+    finally:
+        est.close()
+        est.destroy_node()
+    monkeypatch.setattr(diagnostics, "_INCARNATION", 1)        # the supervisor's restart
+    again = Estimator(parameter_overrides=[Parameter("state_file", value=state)])
+    try:
+        kinds = [k for k, _ in again.journal.records()]
+        assert kinds.count(again.JOURNAL_RENAMES) == 1, kinds
+        np.testing.assert_array_equal(again.aircraft[0], [5, 7])
+        np.testing.assert_array_equal(again.aircraft[1], [5, 5])   # known from the first map
+        assert again.renames[0] == 1
+    finally:
+        again.close()
+        again.destroy_node()
+
+
 def test_replay_publishes_raw_bytes_and_clock_and_record_writes_them(ros, small_bag, tmp_path):
     """replay (rate 0, /clock on) -> record (raw bytes) in one process: the recorded bag holds
     the source bag's messages byte for byte, and /clock carries the bag times."""

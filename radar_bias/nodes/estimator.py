@@ -217,6 +217,8 @@ class Estimator(Node):
         # maps are read in the ids the rows carry
         self.renames = (None, np.zeros(0, np.int64), np.zeros(0, np.int64))
         self.last_map = None           # the last TrackAircraft as received (renamed on use)
+        from radar_bias.tracking.window import AircraftMap
+        self.maps_before_window = AircraftMap()   # every map merged, until the window holds them
         self.create_subscription(TrackAircraft, qos.TRACK_RENAMES_TOPIC, self.on_renames, qos.LATCHED)
         self.timer = self.create_timer(self.p["period_s"], self.start_run)
         self.poll_timer = self.create_timer(0.05, self.poll)
@@ -356,25 +358,29 @@ class Estimator(Node):
             self.on_aircraft(self.last_map, journal=False)
 
     def on_aircraft(self, msg, journal=True):
+        """An aircraft map; a restarted association's is read in the tracker's ids, its labels
+        taking the old labels of the tracks they continue: known from every map taken so far
+        (the window's merge of them, or before the window, ``maps_before_window``: a restart
+        takes its journal's maps before the sites, and the last map alone lacks the labels of
+        the tracks that left the association's window)."""
         if journal:
             self._journal(self.JOURNAL_AIRCRAFT, msg)
-        self.last_map = msg
         tracks = np.frombuffer(msg.track_id, np.int64) if len(msg.track_id) else np.zeros(0, np.int64)
         labels = np.frombuffer(msg.aircraft_id, np.int64) if len(msg.aircraft_id) else np.zeros(0, np.int64)
         if len(tracks) != len(labels):
             self.diag.count("rejected_aircraft_maps")
             return
+        self.last_map = msg
+        known = self.window.aircraft if self.window is not None else self.maps_before_window
         k, new_ids, old_ids = self.renames
         if k is not None and k == map_incarnation(msg) and len(new_ids):
             from radar_bias.tracking.dedup import rename_aircraft_map
-            known = self.window.aircraft.lookup if self.window is not None else (lambda t: np.full(len(t), -1))
-            tracks, labels = rename_aircraft_map(tracks, labels, new_ids, old_ids, k, known)
+            tracks, labels = rename_aircraft_map(tracks, labels, new_ids, old_ids, k, known.lookup)
             self.diag.count("renamed_maps")
         self.received[qos.TRACK_AIRCRAFT_TOPIC] = max(self.received[qos.TRACK_AIRCRAFT_TOPIC],
                                                       map_sequence(msg))
         self.aircraft = (tracks.copy(), labels.copy())
-        if self.window is not None:
-            self.window.aircraft.update(*self.aircraft)
+        known.update(*self.aircraft)
         if self.blocks is not None:
             self.blocks.update_aircraft(*self.aircraft)
         if self.accumulator is not None:
@@ -396,8 +402,9 @@ class Estimator(Node):
         if self.window is None:
             frame = LocalFrame(msg.frame_latitude_rad, msg.frame_longitude_rad, msg.frame_height_m)
             self.window = EstimateWindow(self.sites, frame, self.p["window_s"])
-            if self.aircraft is not None:
-                self.window.aircraft.update(*self.aircraft)
+            self.window.aircraft = self.maps_before_window        # every map so far
+            from radar_bias.tracking.window import AircraftMap
+            self.maps_before_window = AircraftMap()
         a = convert.read_arrays(msg, convert.TRACK_SMOOTHED_FIELDS)
         n = len(a["time_s"])
         if any(len(v) != (6 * n if k == "position_covariance" else n) for k, v in a.items()):
@@ -410,8 +417,9 @@ class Estimator(Node):
         if self._accumulating():
             if self.accumulator is None:
                 self.accumulator = self._make_accumulator(self.window.frame)
-                if self.aircraft is not None:
-                    self.acc_pending.append(("map", self.aircraft))
+                if len(self.window.aircraft):       # every map so far (the window's merge)
+                    self.acc_pending.append(("map", (self.window.aircraft.tracks.copy(),
+                                                     self.window.aircraft.labels.copy())))
             with self.acc_lock:
                 self.acc_pending.append(("rows", (list(msg.radar_ids), a["radar_index"], a)))
             self.diag.count("rows_in", n)
@@ -522,8 +530,8 @@ class Estimator(Node):
             from radar_bias.estimators.live.blocks import BlockWindows
             self.blocks = BlockWindows(self.sites, self.window.frame, cfg.block_s, cfg.settle_s,
                                        cfg.post_window_s)
-            if self.aircraft is not None:
-                self.blocks.update_aircraft(*self.aircraft)
+            if len(self.window.aircraft):           # every map so far (the window's merge)
+                self.blocks.update_aircraft(self.window.aircraft.tracks, self.window.aircraft.labels)
         self.blocks.add(radar_ids, a["radar_index"], a)
         for t0, t1 in self.blocks.due():
             self.mon_queue.append(("block", (t0, t1)))
