@@ -218,3 +218,21 @@ def test_a_renames_file_that_does_not_add_up_is_refused(tmp_path):
     path.write_text("{")
     with pytest.raises(ValueError):
         RetrackedPlots.load(str(path), 2)
+
+
+def test_a_restarted_associations_new_tracks_do_not_outvote_the_old_label_of_their_aircraft():
+    """rename_aircraft_map: the consumer knows the process's own label for its new tracks
+    (from its earlier maps); those are no votes, so the aircraft keeps its old label."""
+    from radar_bias.tracking.dedup import rename_aircraft_map
+    base = 1 << 40
+    # process 1: aircraft base+50 = old track 232 (was base+3, renamed) + three new tracks
+    tracks = np.r_[base + 3, base + 60, base + 61, base + 62]
+    labels = np.full(4, base + 50)
+    known = {232: 30, base + 60: base + 50, base + 61: base + 50, base + 62: base + 50}
+    lookup = lambda ids: np.array([known.get(int(i), -1) for i in ids], np.int64)   # noqa: E731
+    t, lab = rename_aircraft_map(tracks, labels, np.r_[base + 3], np.r_[232], 1, lookup)
+    np.testing.assert_array_equal(t, [232, base + 60, base + 61, base + 62])
+    np.testing.assert_array_equal(lab, [30, 30, 30, 30])
+    # with no old label among its tracks, the process's label stays
+    t, lab = rename_aircraft_map(tracks[1:], labels[1:], np.r_[base + 3], np.r_[232], 1, lookup)
+    np.testing.assert_array_equal(lab, [base + 50] * 3)

@@ -267,13 +267,16 @@ def rename_aircraft_map(tracks, labels, new_ids, old_ids, incarnation: int, know
     tracks renamed (``rename_ids``) and each label that process made replaced by the old
     label most of its renamed tracks had (``known_label(track ids)`` -> label or -1), where
     they had one. A label is one of the process's track ids, whose high bits are its
-    incarnation (nodes/association.py), so a regrouping of older labels is left alone."""
+    incarnation (nodes/association.py), so a regrouping of older labels is left alone; and a
+    known label of the process itself is no vote (the consumer learnt it from the process's
+    earlier maps: counted, the process's new tracks would outvote the old tracks they join,
+    and the aircraft would be split between its old label and the new one)."""
     tracks = rename_ids(tracks, new_ids, old_ids)
     labels = np.asarray(labels, np.int64).copy()
     if not len(tracks):
         return tracks, labels
     old = np.asarray(known_label(tracks), np.int64)
-    has = (old >= 0) & ((labels >> 40) == incarnation)
+    has = (old >= 0) & ((old >> 40) != incarnation) & ((labels >> 40) == incarnation)
     if has.any():
         pairs, counts = np.unique(np.stack([labels[has], old[has]], axis=1), axis=0, return_counts=True)
         best = pairs[np.lexsort((pairs[:, 1], -counts, pairs[:, 0]))]
