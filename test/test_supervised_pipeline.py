@@ -184,8 +184,15 @@ def test_a_restarted_association_gets_the_plots_sent_while_it_was_down(small_bag
     from radar_bias.nodes.record import record_typestore
     rstore = record_typestore()
     per_process = {}
+    taken = set()
     for _, mt, _, raw in iter_raw(out, ["/tracks/plots"]):
         m = rstore.deserialize_cdr(raw, mt)
+        if m.header.frame_id in taken:
+            # sent again to a reader that joined (ros.resend.ResendingPublisher: the
+            # recorder's match may be reported after it got the first messages); every
+            # reader drops it by this id, as here
+            continue
+        taken.add(m.header.frame_id)
         process = m.header.frame_id.split("/")[1]
         per_process.setdefault(process, Counter()).update(
             (m.radar_ids[i], float(t)) for i, t in zip(m.radar_index, m.time_s))
