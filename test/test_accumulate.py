@@ -150,3 +150,29 @@ def test_forgetting_weights_the_past_down(sim, started_at_estimate):
     for x, y in zip(a.biases, b.biases):
         if x.valid and y.valid:
             assert np.trace(np.asarray(x.covariance).reshape(4, 4)) > np.trace(np.asarray(y.covariance).reshape(4, 4))
+
+
+def test_a_radar_without_a_valid_estimate_locks_no_aircraft_out(sim):
+    """The per-aircraft test against the current estimate holds it exact; while a radar has
+    no valid estimate it sits at zero there. With one radar valid and the others not (a
+    demo run with an early, short run), every aircraft they see failed against their true
+    biases: none accumulated, the final estimate invalid. Until every radar is valid the
+    aircraft are tested among themselves instead."""
+    est = make_estimator("parametric")
+    acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), est, AccumulatorConfig(close_after_s=120.0))
+    plots = sim.plots.select(sim.plots.truth_id >= 0)
+    cols, radar = _rows(plots, np.ones(len(plots), bool))
+    acc.add([s.radar_id for s in sim.sites], radar, cols)
+    m = len(sim.sites)
+    acc.current = np.zeros((m, 4))
+    acc.current_sigma = np.full((m, 4), np.inf)
+    acc.current_sigma[0] = 1.0                    # radar 0 "valid" at zero bias, the others not
+    live = acc.finish()
+    n_aircraft = len(np.unique(plots.truth_id))
+    assert acc.closed >= 0.8 * n_aircraft, (acc.closed, acc.rejected, n_aircraft)
+    ref = _offline(sim, plots)
+    for a, b in zip(live.biases, ref.biases):
+        assert a.valid and b.valid, a.radar_id
+        sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))
+        ok = sig > 0
+        assert np.all(np.abs(a.vector() - b.vector())[ok] < 1.0 * sig[ok]), (a.radar_id, (a.vector() - b.vector()) / sig)

@@ -128,7 +128,7 @@ class StreamAccumulator:
         contrib = self._contributions(select, labels)
         cs = list(contrib.values())
         if cs:
-            rejected = self.estimator.contribution_outliers(self.sites, cs, reference=self.current)
+            rejected = self.estimator.contribution_outliers(self.sites, cs, reference=self._reference())
             newest = self.window.newest
             w = self._weight(newest)
             self.s_sum *= w
@@ -143,6 +143,18 @@ class StreamAccumulator:
         for lab in closing:
             self.open_cache.pop(int(lab), None)
         self.window.drop(select)
+
+    def _reference(self):
+        """The estimate the aircraft are tested against: the current one only once every
+        radar has a valid estimate. The test holds the reference exact (P_-a = 0), and a
+        radar without one sits at zero there, so every aircraft it sees would fail against
+        its true bias: one early valid radar locked all the others' aircraft out (a demo
+        run: 0 aircraft accumulated, B and C_PSR never valid). Until then, None: the
+        leave-one-out test among the aircraft themselves."""
+        if self.current is None or self.current_sigma is None:
+            return None
+        est = self.estimator.config.estimated_parameters
+        return self.current if np.all(np.isfinite(self.current_sigma[:, est])) else None
 
     def _moved(self, then) -> bool:
         if then is None or self.current is None:
@@ -197,7 +209,7 @@ class StreamAccumulator:
                 self.open_cache.pop(lab)
         if open_contribs:
             rejected = self.estimator.contribution_outliers(self.sites, open_contribs,
-                                                            reference=self.current)
+                                                            reference=self._reference())
             open_contribs = [c for c, r in zip(open_contribs, rejected) if not r]
         w = self._weight(self.window.newest)
         biases, cinfo = self.estimator.combine(self.sites, open_contribs,
