@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 
 import numpy as np
 
+from radar_bias.io.atomic import write_json
 from radar_bias.model.types import BIAS_PARAMETERS, RadarBias
-
 
 class EstimateState:
     def __init__(self, radar_ids=()):
@@ -61,17 +60,7 @@ class EstimateState:
                "estimates": [b.to_dict() for b in self.current.values()],
                "updated_unix_s": {r: self.updated_unix_s[r] for r in self.current if r in self.updated_unix_s},
                "epochs": dict(self.epochs)}
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".estimator-state-", suffix=".json")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                json.dump(doc, fh, indent=1)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_json(path, doc, indent=1)
 
     def load(self, path: str) -> str | None:
         """Restore from ``path``; returns None on success, else why nothing was restored."""

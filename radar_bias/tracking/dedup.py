@@ -36,10 +36,10 @@ ids, and each aircraft tracked across both restarts would reach the estimator as
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 
 import numpy as np
+
+from radar_bias.io.atomic import write_json
 
 _MIX = np.uint64(0x9E3779B97F4A7C15)
 
@@ -217,17 +217,7 @@ class RetrackedPlots:
     def save(path: str, state: dict) -> None:
         """Write a ``state()`` to ``path`` (temporary file + rename: a kill leaves the old
         file or the new one)."""
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".renames-", suffix=".json")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                json.dump(state, fh)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_json(path, state)
 
     @classmethod
     def load(cls, path: str, n_radars: int):
