@@ -151,8 +151,9 @@ def test_a_restarted_associations_repeated_plots_are_dropped_and_its_tracks_cont
 
 
 def test_a_restarted_tracker_takes_back_the_renames_and_publishes_the_old_ids(tmp_path):
-    """tracking.dedup.RetrackedPlots.save / load: the tracker restarted after an association
+    """tracking.dedup.RetrackedPlots.state / load: the tracker restarted after an association
     restart renames the new association's re-sent stream as its predecessor did."""
+    from radar_bias.io.atomic import write_json
     from radar_bias.tracking.dedup import RetrackedPlots
     rng = np.random.default_rng(5)
     # association process 0: tracks 5 (aircraft 5) and 7 (aircraft 7), plots up to t = 50
@@ -175,7 +176,7 @@ def test_a_restarted_tracker_takes_back_the_renames_and_publishes_the_old_ids(tm
     assert grew and keep.sum() == 2
     np.testing.assert_array_equal(out[keep], [5, 7])
     path = tmp_path / "renames.json"
-    RetrackedPlots.save(str(path), first.state(label_of))
+    write_json(str(path), first.state(label_of))
 
     # the tracker restarts; process 1 sends it its whole stream again: nothing is held, so
     # nothing is dropped, and every plot comes out under the old ids

@@ -28,6 +28,7 @@ from dataclasses import fields
 import numpy as np
 from rclpy.node import Node
 
+from radar_bias.io.atomic import write_json
 from radar_bias.tracking.chain import TrackingConfig
 from radar_bias.model.geodesy import LocalFrame
 from radar_bias.model.types import PlotTable
@@ -96,7 +97,7 @@ class Tracker(Node):
                                 "again to a reader that joins (a restarted estimator) [s, data time]",
                                 value_range=(0.0, 86400.0), read_only=True),
             "renames_file": declare(self, "renames_file", "", "JSON file of the renames learnt after an "
-                                    "association restart (tracking.dedup.RetrackedPlots.save), taken "
+                                    "association restart (tracking.dedup.RetrackedPlots.state), taken "
                                     "back by a restarted tracker; empty = none", read_only=True),
             "association_shards": declare(self, "association_shards", 1, "association shards to merge "
                                           "(tracking.shards: border copies, per-shard maps; the merged "
@@ -232,7 +233,7 @@ class Tracker(Node):
         if doc == self.renames_saved:
             return
         try:
-            self.retracked.save(self.p["renames_file"], doc)
+            write_json(self.p["renames_file"], doc)
         except OSError as exc:
             self.diag.count("renames_file_errors")
             self.get_logger().error(f"cannot write the renames file: {exc}", throttle_duration_sec=10.0)

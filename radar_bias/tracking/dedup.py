@@ -23,10 +23,10 @@ splits the tracks and aircraft that run across it. The tracker publishes the ren
 ids, /tracks/renames) so that the estimator reads the association's maps in the same ids
 (``rename_aircraft_map``).
 
-The renames outlive the tracker: ``save(path, state(known_label))`` writes them (the
-association process they belong to, new ids, old ids and the aircraft label each old id
-had) to a small JSON file, atomically, and ``load(path)`` gives a restarted tracker back a ``RetrackedPlots``
-that goes on renaming that process's ids, plus the (old id, label) pairs to seed its
+The renames outlive the tracker: the node writes ``state(known_label)`` (the association
+process they belong to, new ids, old ids and the aircraft label each old id had) to a
+small JSON file atomically (``io.atomic.write_json``), and ``load(path)`` gives a
+restarted tracker back a ``RetrackedPlots`` that goes on renaming that process's ids, plus the (old id, label) pairs to seed its
 aircraft map with. The restarted tracker holds no plot, so nothing is ``covered``: the
 association's re-sent stream (its own ids, including the plots it had labelled again) is
 taken whole and renamed, and the rows come out in the ids its predecessor published.
@@ -38,8 +38,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-
-from radar_bias.io.atomic import write_json
 
 _MIX = np.uint64(0x9E3779B97F4A7C15)
 
@@ -213,17 +211,12 @@ class RetrackedPlots:
                 "new_ids": self.new_ids.tolist(), "old_ids": self.old_ids.tolist(),
                 "old_labels": np.asarray(known_label(self.old_ids), np.int64).tolist()}
 
-    @staticmethod
-    def save(path: str, state: dict) -> None:
-        """Write a ``state()`` to ``path`` (temporary file + rename: a kill leaves the old
-        file or the new one)."""
-        write_json(path, state)
-
     @classmethod
     def load(cls, path: str, n_radars: int):
         """(RetrackedPlots that goes on renaming the saved process's ids, (old ids, their
-        labels) known to the predecessor) from a file of ``save``; ValueError if ``path``
-        is unreadable or inconsistent. Nothing is covered: the new consumer holds no plot."""
+        labels) known to the predecessor) from a file holding a ``state()``; ValueError if ``path``
+        is unreadable or inconsistent (the file is a ``state()`` written by the node with
+        ``io.atomic.write_json``: tracking does no file writing). Nothing is covered: the new consumer holds no plot."""
         try:
             with open(path) as fh:
                 doc = json.load(fh)
