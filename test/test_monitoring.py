@@ -77,6 +77,24 @@ def test_guard_keeps_the_last_valid_estimate_and_uses_epochs():
     assert guard.review([back], epochs={"A": 2400.0}) == []      # same epoch: jump test again
 
 
+def test_a_confirmed_change_is_not_used_up_by_the_held_estimate_published_again():
+    # after a change is confirmed the estimator publishes the radar's held (pre-change)
+    # estimate again with every other radar's update before its estimate of the new bias:
+    # that repetition must not consume the change, or the new bias is rejected as a jump
+    # (a CI run's corrector: "moved 17.0 sigma ... without a confirmed change")
+    guard = EstimateGuard()
+    held = bias()
+    assert guard.review([held]) == [held]
+    assert guard.review([held], epochs={"A": 2400.0}) == [held]
+    assert guard.state["A"].epoch == 0.0
+    new = bias((50.0, 1e-4, math.radians(0.13), 0.1))          # +0.08 deg: ~28 sigma
+    assert guard.review([new], epochs={"A": 2400.0}) == [new]
+    st = guard.state["A"]
+    assert not st.error and st.epoch == 2400.0
+    # used up by the new estimate: a further jump needs a further change
+    assert guard.review([held], epochs={"A": 2400.0}) == [] and st.error
+
+
 def test_limits():
     lim = LimitsConfig()
     assert lim.range_gain == pytest.approx(1 / 1852)

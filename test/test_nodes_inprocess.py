@@ -152,6 +152,48 @@ def test_corrector_ends_only_once_it_holds_the_final_estimate(ros):
         h.close()
 
 
+def test_corrector_ends_only_once_it_holds_the_change_its_final_estimate_needs(ros):
+    # after a confirmed step the final estimate passes the corrector's gate only with the
+    # change (/bias/changes, another topic): the estimator's marker names both, and the
+    # corrector ends only once the estimate is applied, not while its gate holds it back
+    from std_msgs.msg import String
+    from radar_bias.nodes.corrector import Corrector
+    corr = Corrector(parameter_overrides=[Parameter("end_after_stage", value="estimator"),
+                                          Parameter("radar_ids", value=["T1"])])
+    h = Harness(corr)
+    try:
+        est_pub = h.node.create_publisher(BiasEstimateArray, qos.ESTIMATES_TOPIC, qos.LATCHED)
+        end_pub = h.node.create_publisher(String, qos.END_TOPIC, qos.END_MARKERS)
+        changes_pub = h.node.create_publisher(String, qos.CHANGES_TOPIC, qos.LATCHED)
+        plots_pub = h.node.create_publisher(PlotBatch, qos.plots_topic("T1"), qos.PLOTS)
+        assert h.spin_until(lambda: _matched(plots_pub)() and _matched(end_pub)() and _matched(est_pub)()
+                            and _matched(changes_pub)())
+        cov = np.diag([400.0, 1e-8, 1e-6, 1e-2])            # range offset sigma 20 m
+        first, final = (convert.fill_estimates_msg(BiasEstimateArray(), BiasEstimate, "test",
+                                                   [RadarBias("T1", range_offset_m=dr, covariance=cov)])
+                        for dr in (10.0, 410.0))             # a 20-sigma step
+        est_pub.publish(first)
+        assert h.spin_until(lambda: "T1" in corr.biases)
+        epoch = 1.7e9 + 3.0
+        plots_pub.publish(_batch(5, 1.7e9, 0)[1])
+        end_pub.publish(String(data=json.dumps({"stage": "replay", "counts": {qos.plots_topic("T1"): 1}})))
+        end_pub.publish(String(data=json.dumps({"stage": "estimator", "counts": {qos.ESTIMATES_TOPIC: 2},
+                                                "estimates_digest": convert.estimates_digest(final),
+                                                "change_epochs": {"T1": epoch}})))
+        est_pub.publish(final)
+        assert h.spin_until(lambda: corr.estimates_digest == convert.estimates_digest(final)
+                            and corr.received[qos.plots_topic("T1")] == 1 and "estimator" in corr.end.markers)
+        h.spin_until(lambda: corr.end.sent, timeout_s=1.0)
+        # held back by the gate (no confirmed change yet): not the end
+        assert not corr.end.sent and corr.biases["T1"].range_offset_m == 10.0
+        assert corr.gate.state["T1"].error
+        changes_pub.publish(String(data=json.dumps({"epochs": {"T1": epoch}, "changes": []})))
+        assert h.spin_until(lambda: corr.end.sent)
+        assert corr.biases["T1"].range_offset_m == 410.0 and not corr.gate.state["T1"].error
+    finally:
+        h.close()
+
+
 def test_association_counts_bad_input_and_keeps_running(ros):
     from radar_bias.nodes.association import Association
     assoc = Association()

@@ -148,7 +148,9 @@ class EstimateGuard:
     ``review(biases, epochs)`` checks each candidate against the radar's last valid estimate;
     ``epochs`` maps a radar to the number of bias changes confirmed for it so far (the
     change detector's count, or what the estimator announces): a candidate of a radar whose
-    epoch is above the one of its last valid estimate may jump. Returns the accepted
+    epoch is above the one of its last valid estimate may jump. The epoch passes to the
+    last valid estimate with the first accepted candidate that differs from it (the held
+    estimate repeated unchanged leaves the change open for the new one). Returns the accepted
     estimates; ``state[radar]`` holds the last valid estimate and decision.
     """
 
@@ -189,7 +191,13 @@ class EstimateGuard:
             else:
                 st.last_decision = d
             if d.accepted:
-                st.last_valid, st.epoch = b, max(st.epoch, epoch)
+                # the estimate held before the change, published again unchanged (it comes
+                # with every other radar's update), does not use up the confirmed change:
+                # the estimate of the new bias that follows must still be let through
+                repeated = st.last_valid is not None and np.array_equal(st.last_valid.vector(), b.vector())
+                if not repeated:
+                    st.epoch = max(st.epoch, epoch)
+                st.last_valid = b
                 st.accepted += 1
                 out.append(b)
             elif d.test != "invalid":

@@ -293,17 +293,22 @@ class Corrector(Node):
             return True
         if stage not in self.end.markers:
             return False
-        wanted = self.end.extras.get(stage, {}).get("estimates_digest")
-        if wanted is None or wanted == self.estimates_digest:
+        extras = self.end.extras.get(stage, {})
+        wanted = extras.get("estimates_digest")
+        # the confirmed changes the estimate may need to pass the gate (/bias/changes)
+        epochs = extras.get("change_epochs") or {}
+        changes_in = all(self.epochs.get(r, 0.0) >= float(e) for r, e in epochs.items())
+        if (wanted is None or wanted == self.estimates_digest) and changes_in:
             return True
         now = time.monotonic()
         if self.t_after_ready is None:
             self.t_after_ready = now
             self.get_logger().info(f"end of stream: plots done; waiting for the final estimate {wanted} "
-                                   f"{stage} announced (holding {self.estimates_digest})")
+                                   f"and the changes {epochs} {stage} announced (holding "
+                                   f"{self.estimates_digest}, changes {self.epochs})")
         if now - self.t_after_ready < self.end.timeout_s:
             return False
-        self.get_logger().warning(f"end of stream: the final estimate {stage} announced never arrived "
+        self.get_logger().warning(f"end of stream: the final estimate or changes {stage} announced never arrived "
                                   f"in {self.end.timeout_s:.0f} s; ending with the one applied")
         return True
 

@@ -605,6 +605,11 @@ class Estimator(Node):
             self._save_state()
             self.publish()
 
+    def _announced_epochs(self) -> dict:
+        """radar -> epoch of its last confirmed change, as announced on /bias/changes (only
+        radars with one)."""
+        return {r: e for r, e in self.monitor.epochs().items() if e > 0.0} if self.changes else {}
+
     def _publish_changes(self):
         import json
         doc = {"epochs": self.monitor.epochs(),
@@ -626,11 +631,13 @@ class Estimator(Node):
         if self.final_waiting and self.future is None and not self.mon_queue and self.mon_future is None \
                 and not self.end.sent:
             self.final_pending = self.final_waiting = False
-            # the marker names the final estimate (the corrector ends once it holds it),
+            # the marker names the final estimate and the confirmed changes (the corrector
+            # ends once it holds both: an estimate after a step passes its gate only with
+            # the change, and the two travel on different topics),
             # and the statuses follow it (the recorder stops on a status newer than the marker)
             self.end.send(dict(self.published), runs=self.runs,
                           rows=0 if self.window is None else len(self.window),
-                          estimates_digest=self.last_digest)
+                          estimates_digest=self.last_digest, change_epochs=self._announced_epochs())
             self.diag.publish()
         if self.future is not None and self.future.done():
             fut, self.future = self.future, None
