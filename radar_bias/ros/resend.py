@@ -18,8 +18,14 @@ from rclpy.event_handler import PublisherEventCallbacks
 from radar_bias.ros.diagnostics import incarnation
 
 
+# messages a ResendingPublisher keeps for a joining reader (its ring; SeenMessages' bound
+# relies on it)
+RESEND_MAX_MESSAGES = 2000
+
+
 class ResendingPublisher:
-    def __init__(self, node, msg_type, topic, profile, resend_s: float = 600.0, max_messages: int = 2000):
+    def __init__(self, node, msg_type, topic, profile, resend_s: float = 600.0,
+                 max_messages: int = RESEND_MAX_MESSAGES):
         self.node = node
         self.incarnation = incarnation()
         self.sequence = 0
@@ -64,20 +70,44 @@ def message_id(msg) -> tuple | None:
 
 
 class SeenMessages:
-    """Ids of the messages a reader took (``duplicate(msg)`` says whether it had it)."""
+    """Ids of the messages a reader took (``duplicate(msg)`` says whether it had it).
 
-    def __init__(self):
-        self.ids: set = set()
+    Bounded: per publisher process (incarnation) only the ids above its newest sequence
+    taken minus ``keep`` are held; an id at or below that floor counts as taken. A
+    ResendingPublisher sends again only what its ring holds, a subset of its last
+    ``max_messages`` sequence numbers, and its newest sequence is at least the newest a
+    reader has taken, so with ``keep`` >= ``max_messages`` every id it can send again is
+    above the floor; a live message is never below it either (a reliable writer delivers
+    in order). So a reader running for days holds at most ~2 ``keep`` ids per publisher
+    process, not one per message ever taken."""
+
+    def __init__(self, keep: int = 2 * RESEND_MAX_MESSAGES):
+        self.keep = int(keep)
+        self.ids: dict = {}           # incarnation -> set of sequences above its floor
+        self.floor: dict = {}         # incarnation -> sequences <= this count as taken
+        self.newest: dict = {}        # incarnation -> newest sequence taken
         self.duplicates = 0
+
+    def held(self) -> int:
+        """Ids held (for tests of the bound)."""
+        return sum(len(v) for v in self.ids.values())
 
     def duplicate(self, msg) -> bool:
         mid = message_id(msg)
         if mid is None:
             return False
-        if mid in self.ids:
+        inc, seq = mid
+        seen = self.ids.setdefault(inc, set())
+        if seq <= self.floor.get(inc, -1) or seq in seen:
             self.duplicates += 1
             return True
-        self.ids.add(mid)
+        seen.add(seq)
+        newest = max(self.newest.get(inc, seq), seq)
+        self.newest[inc] = newest
+        if len(seen) > 2 * self.keep:
+            floor = newest - self.keep
+            self.floor[inc] = max(self.floor.get(inc, -1), floor)
+            self.ids[inc] = {q for q in seen if q > floor}
         return False
 
 

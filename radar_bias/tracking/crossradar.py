@@ -109,7 +109,8 @@ def associate_tracks(data, config) -> np.ndarray:
     conf = np.flatnonzero(data.track_id >= 0)
     if len(conf) == 0:
         return aircraft
-    sub = data.confirmed()
+    # every row confirmed (the streaming chain's maps pass only those): no copy
+    sub = data if len(conf) == len(data.plots) else data.confirmed()
     track_ids, inv = np.unique(sub.track_id, return_inverse=True)
     n = len(track_ids)
     radar, t_first, t_last, address, has_alt = _track_summary(sub, track_ids, inv)
@@ -134,19 +135,27 @@ def associate_tracks(data, config) -> np.ndarray:
         a, b = _candidate_pairs(s_pos, s_k, s_track, radar, address, pregate)
         if len(a):
             # in blocks of pairs: the per-pair temporaries (positions in each reference
-            # radar's frame, gates) stay small however many pairs there are
-            parts = [_discrepancy(a[i:i + 200_000], b[i:i + 200_000], s_track, s_pos, s_alt, s_speed,
-                                  radar, has_alt, models, site_enu, rsig, asig, config)
-                     for i in range(0, len(a), 200_000)]
-            d, gate, alt_ok = (np.concatenate([q[j] for q in parts]) for j in range(3))
-            del parts
-            in_gate = (d <= gate) & alt_ok
-            ta, tb = s_track[a], s_track[b]
-            lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
-            key = lo * n + hi
+            # radar's frame, gates) stay small however many pairs there are; each block
+            # keeps only its pairs' track-pair key, in-gate flag and (d / G)^2 (17 bytes a
+            # pair, not the ~90 of d, G and the track indices of every pair at once)
+            keys, in_parts, c_parts = [], [], []
+            for i in range(0, len(a), 200_000):
+                ai, bi = a[i:i + 200_000], b[i:i + 200_000]
+                d, gate, alt_ok = _discrepancy(ai, bi, s_track, s_pos, s_alt, s_speed,
+                                               radar, has_alt, models, site_enu, rsig, asig, config)
+                in_gate = (d <= gate) & alt_ok
+                ta, tb = s_track[ai], s_track[bi]
+                keys.append(np.minimum(ta, tb) * n + np.maximum(ta, tb))
+                in_parts.append(in_gate)
+                c_parts.append(np.where(in_gate, (d / gate) ** 2, 0.0))
+            del a, b, d, gate, alt_ok, ta, tb
+            key = np.concatenate(keys)
+            del keys
             uk, ki = np.unique(key, return_inverse=True)
-            n_in = np.bincount(ki, weights=in_gate, minlength=len(uk))
-            c_sum = np.bincount(ki, weights=np.where(in_gate, (d / gate) ** 2, 0.0), minlength=len(uk))
+            del key
+            n_in = np.bincount(ki, weights=np.concatenate(in_parts), minlength=len(uk))
+            c_sum = np.bincount(ki, weights=np.concatenate(c_parts), minlength=len(uk))
+            del ki, in_parts, c_parts
             lo_u, hi_u = uk // n, uk % n
             k0 = np.ceil(np.maximum(t_first[lo_u], t_first[hi_u]) / step)
             k1 = np.floor(np.minimum(t_last[lo_u], t_last[hi_u]) / step)

@@ -25,6 +25,8 @@ offline chain.
 """
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 
 from radar_bias.tracking.chain import TrackedData, TrackingChain
@@ -56,24 +58,30 @@ class StreamingChain(TrackingChain):
                 np.concatenate([p[2] for p in pieces]))
 
     def window_data(self, since: float = -np.inf) -> TrackedData:
-        """The processed plots of the window as TrackedData with their cross-radar aircraft
-        ids (unconfirmed tracks -> -1), no flush. With ``since``: only the tracks that have
-        a plot at or after it, each with all its plots (its whole overlap with the others
-        is the evidence, as in the offline chain)."""
+        """The processed plots of the window's confirmed tracks as TrackedData with their
+        cross-radar aircraft ids, no flush. With ``since``: only the tracks that have a plot
+        at or after it, each with all its plots (its whole overlap with the others is the
+        evidence, as in the offline chain). Plots of unconfirmed tracks are left out (the
+        association would label them -1): on the whole window of a network that is a
+        tenth of the plots, and only the kept rows are copied, column by column."""
         from radar_bias.tracking.crossradar import associate_tracks
         pieces = self._pieces
         if pieces:
-            plots = PlotTable.concat([p[0] for p in pieces])
             tid = np.concatenate([p[1] for p in pieces])
-            enu = np.concatenate([p[2] for p in pieces])
+            keep = np.isin(tid, self.tracker.confirmed_ids())
             if np.isfinite(since):
                 recent = np.unique(np.concatenate([p[1] for p in pieces if p[0].time_s[-1] >= since]
                                                   or [np.zeros(0, np.int64)]))
-                m = np.isin(tid, recent)
-                plots, tid, enu = plots.select(m), tid[m], enu[m]
+                keep &= np.isin(tid, recent)
+            tid = tid[keep]
+            bounds = np.cumsum([0] + [len(p[1]) for p in pieces])
+            masks = [keep[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:])]
+            del keep
+            plots = PlotTable(**{f.name: np.concatenate([getattr(p[0], f.name)[m] for p, m in zip(pieces, masks)])
+                                 for f in fields(PlotTable)})
+            enu = np.concatenate([p[2][m] for p, m in zip(pieces, masks)])
         else:
             plots, tid, enu = PlotTable.empty(), np.zeros(0, np.int64), np.zeros((0, 3))
-        tid = np.where(np.isin(tid, self.tracker.confirmed_ids()), tid, -1)
         data = TrackedData(self.sites, plots, tid, np.full(len(plots), -1, np.int64), self.frame,
                            dict(self.rejected), enu)
         data.aircraft_id = associate_tracks(data, self.config)

@@ -36,6 +36,9 @@ SMOOTHED_COLUMNS = ("time_s", "range_m", "azimuth_rad", "altitude_m", "target_ad
                     "track_number", "track_id", "aircraft_id", "east_m", "north_m", "up_m",
                     "east_mps", "north_mps", "up_mps", "position_covariance",
                     "smoothed_range_m", "smoothed_azimuth_rad", "smoothed_altitude_m")
+# rows (with their context) smoothed at once by one step: bounds the smoother's per-row
+# arrays (~0.5 kB a row) however much data a step covers (SmoothingWindow._smooth_rows)
+MAX_SMOOTH_ROWS = 100_000
 _COV_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
@@ -99,9 +102,11 @@ class SmoothingWindow:
     """Windowed smoothing of streamed track plots (module docstring)."""
 
     def __init__(self, sites, frame, config, window_s: float = 300.0, lag_s: float = 60.0,
-                 end_s: float = 60.0, max_wait_s: float = 7200.0, segment_s: float = 300.0):
+                 end_s: float = 60.0, max_wait_s: float = 7200.0, segment_s: float = 300.0,
+                 max_smooth_rows: int = MAX_SMOOTH_ROWS):
         self.sites, self.frame, self.config = list(sites), frame, config
         self.max_wait_s = float(max_wait_s)
+        self.max_smooth_rows = int(max_smooth_rows)
         self.set_timing(window_s, lag_s, end_s, segment_s)
         self.aircraft = AircraftMap()
         self.map_time = -np.inf            # newest plot time covered by the map
@@ -147,9 +152,6 @@ class SmoothingWindow:
 
     def step(self, final: bool = False):
         """Smooth and return the newly final rows: dict of SMOOTHED_COLUMNS + ``radar``."""
-        from radar_bias.tracking.chain import TrackedData
-        from radar_bias.tracking.smoothing import smooth_tracks
-
         self._consolidate()
         out = empty_smoothed_rows()
         label = self.aircraft.lookup(self.track_id)
@@ -165,24 +167,62 @@ class SmoothingWindow:
             ready = ~self.published[rows_c] & (t <= until[inv])
             if ready.any():
                 rows, seg, own = self._segments(rows_c, inv, t, t_end, until, ready, len(tracks))
-                data = TrackedData(self.sites, self.plots.select(rows), seg, label[rows], self.frame)
-                sm = smooth_tracks(data, self.config)
-                keep = np.flatnonzero(own[sm.plot_index])   # each ready row from its own segment
-                src = rows[sm.plot_index[keep]]             # window row of each published row
-                p = self.plots
-                out = {"radar": p.radar[src], "time_s": p.time_s[src], "range_m": p.range_m[src],
-                       "azimuth_rad": p.azimuth_rad[src], "altitude_m": p.altitude_m[src],
-                       "target_address": p.target_address[src], "track_number": p.track_number[src],
-                       "track_id": self.track_id[src], "aircraft_id": label[src],
-                       "east_m": sm.enu[keep, 0], "north_m": sm.enu[keep, 1], "up_m": sm.enu[keep, 2],
-                       "east_mps": sm.vel[keep, 0], "north_mps": sm.vel[keep, 1], "up_mps": sm.vel[keep, 2],
-                       "position_covariance": cov_to_upper(sm.cov[keep]),
-                       "smoothed_range_m": sm.range_m[keep], "smoothed_azimuth_rad": sm.azimuth_rad[keep],
-                       "smoothed_altitude_m": sm.altitude_m[keep]}
+                out = self._smooth_rows(rows, seg, own, label)
+                src = out.pop("window_row")
                 self.published[src] = True
                 self.rows_published += len(src)
         self._prune(final)
         return out
+
+    def _smooth_rows(self, rows, seg, own, label):
+        """Smooth the segments (window rows ``rows``, segment ids ``seg``) and return the
+        published columns of their own ready rows (``own``), plus ``window_row``.
+
+        Memory: the smoother's per-row arrays (state, covariances, measurements: ~0.5 kB a
+        row) are made for at most ``max_smooth_rows`` rows at a time. The segments are
+        smoothed in groups of whole aircraft (``label``: all segments of one aircraft's
+        tracks in one group, since a plot without altitude borrows it from the other
+        radars' plots of its aircraft, ``smoothing.borrowed_altitude``), so each segment
+        sees the same rows as in one call; the groups' rows are then put back in the order
+        one call gives (radar, segment, time, then row), so the output is that of one call
+        over all segments."""
+        from radar_bias.tracking.chain import TrackedData
+        from radar_bias.tracking.smoothing import smooth_tracks
+
+        lab = label[rows]
+        ul, li = np.unique(lab, return_inverse=True)
+        size = np.bincount(li, minlength=len(ul))
+        group_of_label = (np.cumsum(size) - 1) // max(int(self.max_smooth_rows), 1)
+        group = group_of_label[li]
+        n_groups = int(group_of_label[-1]) + 1 if len(ul) else 0
+        p = self.plots
+        parts = []
+        for g in range(n_groups):
+            pos = np.flatnonzero(group == g) if n_groups > 1 else np.arange(len(rows))
+            data = TrackedData(self.sites, p.select(rows[pos]), seg[pos], lab[pos], self.frame)
+            sm = smooth_tracks(data, self.config)
+            keep = np.flatnonzero(own[pos[sm.plot_index]])   # each ready row from its own segment
+            parts.append((pos[sm.plot_index[keep]], sm.enu[keep], sm.vel[keep], sm.cov[keep],
+                          sm.range_m[keep], sm.azimuth_rad[keep], sm.altitude_m[keep]))
+            del sm, data
+        if not parts:
+            return dict(empty_smoothed_rows(), window_row=np.zeros(0, np.int64))
+        at, enu, vel, cov, rng, az, alt = (np.concatenate([q[j] for q in parts]) for j in range(7))
+        del parts
+        src = rows[at]                                       # window row of each published row
+        if n_groups > 1:
+            # the order of one smooth_tracks call: radar, segment, time, then row
+            order = np.lexsort((at, p.time_s[src], seg[at], p.radar[src]))
+            at, src, enu, vel, cov, rng, az, alt = (x[order] for x in (at, src, enu, vel, cov, rng, az, alt))
+        return {"radar": p.radar[src], "time_s": p.time_s[src], "range_m": p.range_m[src],
+                "azimuth_rad": p.azimuth_rad[src], "altitude_m": p.altitude_m[src],
+                "target_address": p.target_address[src], "track_number": p.track_number[src],
+                "track_id": self.track_id[src], "aircraft_id": label[src],
+                "east_m": enu[:, 0], "north_m": enu[:, 1], "up_m": enu[:, 2],
+                "east_mps": vel[:, 0], "north_mps": vel[:, 1], "up_mps": vel[:, 2],
+                "position_covariance": cov_to_upper(cov),
+                "smoothed_range_m": rng, "smoothed_azimuth_rad": az, "smoothed_altitude_m": alt,
+                "window_row": src}
 
     def _segments(self, rows_c, inv, t, t_end, until, ready, n_tracks):
         """The smoothing problems of one step (module docstring): each track's ready rows
