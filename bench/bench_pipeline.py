@@ -200,6 +200,9 @@ def main():
     ap.add_argument("--method", default="least-squares")
     ap.add_argument("--association-shards", type=int, default=1,
                     help="throughput stage: the association as N shards (tracking/shards.py)")
+    ap.add_argument("--stage-timeout", type=float, default=180.0,
+                    help="throughput stage: seconds the sink waits for the end markers (a loaded "
+                         "machine needs more for network12)")
     ap.add_argument("--stages", default="transport,throughput,latency,agreement",
                     help="comma-separated subset of transport,throughput,latency,agreement")
     args = ap.parse_args()
@@ -231,7 +234,8 @@ def main():
     radar_ids = [t.split("/")[2] for t in topics]
     if "throughput" in stages:
         result["throughput"] = throughput(bag, work, topics, corrected, radar_ids, msgs, n_plots,
-                                          result["transport"]["plots_per_s"], args.association_shards)
+                                          result["transport"]["plots_per_s"], args.association_shards,
+                                          timeout=args.stage_timeout)
     if "latency" in stages:
         result["corrector_latency_ms"] = latency(bag, work, topics, corrected, radar_ids, args)
     if "agreement" in stages:
@@ -240,13 +244,14 @@ def main():
     print(json.dumps(result, indent=1))
 
 
-def throughput(bag, work, topics, corrected, radar_ids, msgs, n_plots, transport_plots_per_s, shards=1):
+def throughput(bag, work, topics, corrected, radar_ids, msgs, n_plots, transport_plots_per_s, shards=1,
+               timeout=180.0):
     """Replay as fast as possible through association (or its shards) -> tracker and corrector."""
     assoc = ["association"] if shards <= 1 else [f"association_{k}" for k in range(shards)]
     nodes = {**{a: {} for a in assoc}, "tracker": {} if shards <= 1 else {"association_shards": shards},
              "corrector": {"radar_ids": radar_ids}}
     thr = run_stage(bag, nodes, corrected, [msgs[t] for t in topics], assoc + ["tracker", "corrector"],
-                    work, "throughput")
+                    work, "throughput", timeout=timeout)
     if shards > 1:      # the shards as one stage: the last marker, their CPU summed
         marks = [thr["markers"][a] for a in assoc if a in thr["markers"]]
         if len(marks) == len(assoc):
