@@ -134,6 +134,58 @@ def test_incremental_batches_equal_one_shot():
     np.testing.assert_array_equal(inc.aircraft_id, one.aircraft_id)
 
 
+def _feed(sites, plots, sizes):
+    """The plots (time order) through a fresh chain in consecutive slices of ``sizes``
+    (cycled); returns the result and the chain's duplicate-address count."""
+    chain = TrackingChain(sites, TrackingConfig(window_s=1e5))
+    a, k = 0, 0
+    while a < len(plots):
+        b = a + int(sizes[k % len(sizes)])
+        chain.add(plots.select(np.arange(a, min(b, len(plots)))))
+        a, k = b, k + 1
+    return chain.result(), chain.rejected.get("duplicate_address", 0)
+
+
+def test_chunks_taken_one_by_one_or_many_at_once_give_the_same_tracks():
+    """A chain that is behind takes every complete chunk pending in one call (the node's
+    large batches), one that keeps up a chunk or less per call; the plots alone decide the
+    chunks, so both give the same tracks and aircraft. The per-plot work that does not
+    depend on the tracks (one-point initiation, gate radius term, repeated addresses
+    within a chunk) is computed once per call for all its chunks: the test holds it to the
+    per-chunk answer. Filtered positions agree to rounding (1e-6 m: numpy's single-element
+    loops round a last bit differently from its vector loops)."""
+    sim = small_sim(1)
+    plots = sim.plots.select(np.argsort(sim.plots.time_s, kind="stable"))
+    # repeated addresses: a plot's copy 0.1 s later (the same chunk, mostly) and its
+    # address on a plot a chunk later (not a repeat there)
+    rng = np.random.default_rng(3)
+    has = np.flatnonzero(plots.target_address != 0)
+    copies = rng.choice(has, 40, replace=False)
+    extra = plots.select(copies)
+    extra = extra.with_columns(time_s=extra.time_s + 0.1, range_m=extra.range_m + 500.0)
+    plots = PlotTable.concat([plots, extra])
+    plots = plots.select(np.argsort(plots.time_s, kind="stable"))
+    chunk_s = min(s.scan_period_s for s in sim.sites) / TrackingConfig().chunks_per_scan
+    chunk = np.floor(plots.time_s / chunk_s)
+    # the rule, per chunk: a plot whose address an earlier plot of its chunk has
+    expect_dup = 0
+    for c in np.unique(chunk):
+        a = plots.target_address[chunk == c]
+        a = a[a != 0].astype(np.int64) + (plots.radar[chunk == c][a != 0].astype(np.int64) << 32)
+        expect_dup += len(a) - len(np.unique(a))
+    assert expect_dup > 0
+    runs = {"one call": [len(plots)], "small": [3, 7, 1, 12], "random": rng.integers(1, 900, 50)}
+    got = {k: _feed(sim.sites, plots, v) for k, v in runs.items()}
+    ref, ref_dup = got.pop("one call")
+    assert ref_dup == expect_dup
+    for name, (data, dup) in got.items():
+        assert dup == ref_dup, name
+        np.testing.assert_array_equal(data.plots.time_s, ref.plots.time_s, err_msg=name)
+        np.testing.assert_array_equal(data.track_id, ref.track_id, err_msg=name)
+        np.testing.assert_array_equal(data.aircraft_id, ref.aircraft_id, err_msg=name)
+        np.testing.assert_allclose(data.filtered_enu, ref.filtered_enu, rtol=0, atol=1e-6, err_msg=name)
+
+
 def test_memory_bounded_by_window():
     sim = small_sim(1)
     plots = stripped(sim.plots)

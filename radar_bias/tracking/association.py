@@ -259,10 +259,25 @@ class MultiRadarTracker:
         filtered = pos.copy()
         counts = {}
         bounds = np.r_[0, np.flatnonzero(np.diff(chunk)) + 1, len(idx)]
+        # what depends on the plots alone is computed once for all the chunks (the count of
+        # numpy calls per chunk is the cost at a few dozen plots a chunk):
+        # a plot whose address an earlier plot of its chunk carries is a duplicate ...
+        duplicate = np.zeros(len(idx), bool)
+        has = np.flatnonzero(address != 0)
+        if len(has):
+            key = has[np.lexsort((has, address[has], chunk[has]))]       # by chunk, address, position
+            again = (chunk[key][1:] == chunk[key][:-1]) & (address[key][1:] == address[key][:-1])
+            duplicate[key[1:][again]] = True
+        # ... the measurement variance bounding each plot's gate radius ...
+        plot_var = self.model.range_var[radar] + z[:, 0] ** 2 * self.model.azimuth_var[radar]
+        # ... and the one-point initiation a plot that starts a track gets (row by row the same
+        # numbers as per chunk)
+        x0, p0 = self.model.initial_state(pos, radar, r_cov)
         for lo, hi in zip(bounds[:-1], bounds[1:]):          # loop over chunks
             sl = slice(lo, hi)
             dup = self._process_chunk(t[sl], radar[sl], z[sl], r_cov[sl], pos[sl], address[sl],
-                                      track_of_plot[sl], filtered[sl])
+                                      track_of_plot[sl], filtered[sl], duplicate[sl], plot_var[sl],
+                                      x0[sl], p0[sl])
             if dup:
                 counts["duplicate_address"] = counts.get("duplicate_address", 0) + dup
         self._last_chunk = chunk[-1]
@@ -295,9 +310,13 @@ class MultiRadarTracker:
         return nu, hp, [(s_inv[k * m:(k + 1) * m], d2[k * m:(k + 1) * m], logdet[k * m:(k + 1) * m])
                         for k in range(len(q_scales))]
 
-    def _process_chunk(self, t, radar, z, r_cov, pos, address, track_of_plot, filtered):
+    def _process_chunk(self, t, radar, z, r_cov, pos, address, track_of_plot, filtered, duplicate,
+                       plot_var, x0, p0):
         """One chunk (arrays are views of the chunk's plots, in time order); fills
-        track_of_plot and filtered in place and returns the number of duplicate-address plots."""
+        track_of_plot and filtered in place and returns the number of duplicate-address plots.
+        Precomputed per plot (``_process_until``): ``duplicate`` (an earlier plot of the chunk
+        has its address), ``plot_var`` (range variance + range^2 azimuth variance) and the
+        one-point initiation ``x0``, ``p0``."""
         cfg = self.config
         n = len(t)
         t0 = float(t[0])
@@ -315,17 +334,11 @@ class MultiRadarTracker:
         assigned = np.full(n, -1, np.int64)       # index into live tracks
         has_addr = address != 0
 
-        # 2. by address
-        duplicate = np.zeros(n, bool)
+        # 2. by address (a repeated address within the chunk: only its first plot)
         n_dup = 0
         if has_addr.any():
-            addr_plots = np.flatnonzero(has_addr)
-            _, first = np.unique(address[addr_plots], return_index=True)
-            dup = np.ones(len(addr_plots), bool)
-            dup[first] = False
-            duplicate[addr_plots[dup]] = True
-            n_dup = int(dup.sum())
-            addr_plots = addr_plots[~dup]
+            n_dup = int(np.count_nonzero(duplicate))
+            addr_plots = np.flatnonzero(has_addr & ~duplicate)
             tracked = np.flatnonzero(self.address != 0)
             if len(tracked):
                 order = np.argsort(self.address[tracked])
@@ -349,7 +362,7 @@ class MultiRadarTracker:
             cand_tracks = np.flatnonzero(cand)
         ti_k = pj_k = np.zeros(0, np.int64)
         if len(cand_tracks):
-            ti_k, pj_k = self._candidates(cand_tracks, free_plots, t, radar, z, pos)
+            ti_k, pj_k = self._candidates(cand_tracks, free_plots, t, radar, plot_var, pos)
         # one gate evaluation for the address pairs (normal q) and the kinematic candidates
         # (normal and manoeuvre q): the cost per call dominates at ~100 pairs a chunk
         na = len(by_addr)
@@ -397,8 +410,7 @@ class MultiRadarTracker:
         # 5. new tentative tracks from the remaining plots
         new = np.flatnonzero(~ok & ~duplicate)
         if len(new):
-            x0, p0 = self.model.initial_state(pos[new], radar[new], r_cov[new])
-            track_of_plot[new] = self._append_tracks(x0, p0, t[new], radar[new], address[new])
+            track_of_plot[new] = self._append_tracks(x0[new], p0[new], t[new], radar[new], address[new])
 
         # 6. confirmation with the speed test (clutter rejection)
         tent = np.flatnonzero(~self.confirmed & (self.hits >= cfg.confirm_m))
@@ -424,7 +436,7 @@ class MultiRadarTracker:
         self._retired_last = np.concatenate([self._retired_last, self.t_last[old]])
         self.track_id[doubt] = self.ids.take(len(doubt))
 
-    def _candidates(self, cand_tracks, free_plots, t, radar, z, pos):
+    def _candidates(self, cand_tracks, free_plots, t, radar, plot_var, pos):
         """KD-tree pre-gate: (track, plot) pairs whose horizontal distance at the chunk's
         mid time is within a radius covering the (manoeuvre) gate, same radar only."""
         cfg = self.config
@@ -437,7 +449,7 @@ class MultiRadarTracker:
                    + np.maximum(self.q_scale[cand_tracks], cfg.gate_q_scale) * cfg.q_horizontal
                    * np.abs(dtm) ** 3)
         rf = radar[free_plots]
-        meas_var = np.max(self.model.range_var[rf] + z[free_plots, 0] ** 2 * self.model.azimuth_var[rf])
+        meas_var = np.max(plot_var[free_plots])
         radius = (np.sqrt(cfg.gate_chi2 * (var_pos + meas_var)) + cfg.max_speed_mps * (t[-1] - t[0]) + 1.0)
         if len(cand_tracks) * len(free_plots) <= BRUTE_FORCE_PAIRS:
             # a sparse chunk: every (track, plot) distance is cheaper than building a tree;

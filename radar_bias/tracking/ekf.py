@@ -159,23 +159,30 @@ def predict(x, p, dt, params: FilterParams, q_scale=1.0):
         A' = A + dt (B + B') + dt^2 C + q dt^3/3 ;  B' = B + dt C + q dt^2/2 ;  C' = C + q dt
     """
     dt = np.asarray(dt, dtype=float)
-    q = axis_noise(params, np.broadcast_to(np.asarray(q_scale, dtype=float), dt.shape))
+    q_scale = np.asarray(q_scale, dtype=float)
+    if q_scale.ndim == 1 and q_scale.shape == dt.shape:      # the per-track case: axis_noise unwrapped
+        q = q_scale[:, None] * np.array([params.q_horizontal, params.q_horizontal, params.q_vertical])
+    else:
+        q = axis_noise(params, np.broadcast_to(q_scale, dt.shape))
     xp = x.copy()
     xp[:, :3] += dt[:, None] * x[:, 3:]
     d = dt[:, None, None]
     a, b, c = p[:, :3, :3], p[:, :3, 3:], p[:, 3:, 3:]
     bt = np.swapaxes(b, 1, 2)
-    pp = np.empty_like(p)
+    pp = np.empty(p.shape)              # C order: the diagonal views below need it
     pp[:, :3, :3] = a + d * (b + bt) + (d * d) * c
     pp[:, :3, 3:] = b + d * c
     pp[:, 3:, :3] = np.swapaxes(pp[:, :3, 3:], 1, 2)
     pp[:, 3:, 3:] = c
-    i = np.arange(3)
+    # the diagonals of the four 3x3 blocks as strided views of the flattened 6x6 (elements
+    # (i, i), (i, i + 3), (i + 3, i), (i + 3, i + 3) for i < 3: flat 7 i + 0, 3, 18, 21)
+    flat = pp.reshape(len(pp), STATE_DIM * STATE_DIM)
     dt1 = dt[:, None]
-    pp[:, i, i] += q * dt1 ** 3 / 3.0
-    pp[:, i, i + 3] += q * dt1 ** 2 / 2.0
-    pp[:, i + 3, i] += q * dt1 ** 2 / 2.0
-    pp[:, i + 3, i + 3] += q * dt1
+    flat[:, 0:15:7] += q * dt1 ** 3 / 3.0
+    q2 = q * dt1 ** 2 / 2.0
+    flat[:, 3:18:7] += q2
+    flat[:, 18:33:7] += q2
+    flat[:, 21:36:7] += q * dt1
     return xp, pp
 
 
@@ -184,10 +191,20 @@ def predict_position_cov(p, dt, q_axis):
     with q_axis (n, 3) the per-axis spectral densities (for gating, without the full 6x6)."""
     d = dt[:, None, None]
     b = p[:, :3, 3:]
-    a = p[:, :3, :3] + d * (b + np.swapaxes(b, 1, 2)) + (d * d) * p[:, 3:, 3:]
-    i = np.arange(3)
-    a[:, i, i] += q_axis * (dt ** 3 / 3.0)[:, None]
+    a = np.ascontiguousarray(p[:, :3, :3] + d * (b + np.swapaxes(b, 1, 2)) + (d * d) * p[:, 3:, 3:])
+    a.reshape(len(a), 9)[:, ::4] += q_axis * (dt ** 3 / 3.0)[:, None]      # the diagonal, as a view
     return a
+
+
+# inv3: the cofactor C_ij = m[i+1, j+1] m[i+2, j+2] - m[i+1, j+2] m[i+2, j+1] (indices mod 3)
+# written straight into the adjugate's row-major place (adj_ji = C_ij): four gathers of the
+# flattened matrices give the four factors of all nine entries at once
+_COF = np.array([[((j + 1) % 3, (i + 1) % 3, (j + 2) % 3, (i + 2) % 3, (j + 1) % 3, (i + 2) % 3,
+                   (j + 2) % 3, (i + 1) % 3) for j in range(3)] for i in range(3)]).reshape(9, 8)
+_COF_A = 3 * _COF[:, 0] + _COF[:, 1]
+_COF_B = 3 * _COF[:, 2] + _COF[:, 3]
+_COF_C = 3 * _COF[:, 4] + _COF[:, 5]
+_COF_D = 3 * _COF[:, 6] + _COF[:, 7]
 
 
 def inv3(m):
@@ -195,18 +212,14 @@ def inv3(m):
     (a few elementwise operations: much cheaper than LAPACK on small batches).
 
         M^-1 = adj(M) / det M ,  det M = m00 c00 + m01 c01 + m02 c02  (c = cofactors)
+
+    The nine cofactors come from four gathers of the flattened matrices and one product
+    difference (a stack of 3x3 matrices is small: the count of numpy calls is the cost).
     """
-    a, b, c = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
-    d, e, f = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
-    g, h, k = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
-    c00 = e * k - f * h
-    c01 = f * g - d * k
-    c02 = d * h - e * g
-    det = a * c00 + b * c01 + c * c02
-    adj = np.stack([c00, c * h - b * k, b * f - c * e,
-                    c01, a * k - c * g, c * d - a * f,
-                    c02, b * g - a * h, a * e - b * d], axis=-1).reshape(m.shape)
-    return adj / det[:, None, None], det
+    f = m.reshape(len(m), 9)
+    adj = f[:, _COF_A] * f[:, _COF_B] - f[:, _COF_C] * f[:, _COF_D]      # adj[:, 3 j + i] = C_ij
+    det = f[:, 0] * adj[:, 0] + f[:, 1] * adj[:, 3] + f[:, 2] * adj[:, 6]
+    return (adj / det[:, None]).reshape(m.shape), det
 
 
 def height_and_normal(ecef):
@@ -231,16 +244,20 @@ def height_and_normal(ecef):
     rl = np.sqrt(num * num + den * den)
     slat, clat = num / rl, den / rl
     h = p * clat + z * slat - WGS84_A * np.sqrt(1.0 - WGS84_E2 * slat * slat)
-    normal = np.stack([clat * x / p, clat * y / p, slat], axis=-1)
+    normal = np.empty_like(ecef, dtype=float)
+    normal[:, 0] = clat * x / p
+    normal[:, 1] = clat * y / p
+    normal[:, 2] = slat
     return h, normal
 
 
-def polar_height_measurement(pos, rot, trans, frame: LocalFrame):
+def polar_height_measurement(pos, rot, trans, frame: LocalFrame, jacobian_only: bool = False):
     """h(x) and its position Jacobian for positions ``pos`` (n, 3) in the common frame
     seen from radars with p_site = rot @ p + trans (rot (n, 3, 3) or (3, 3)).
 
     Returns (z_pred (n, 3) = [slant range, azimuth, height], Hp (n, 3, 3) = dz/dp):
         dr/dp_site = p_site / r ;  daz/dp_site = (n, -e, 0) / (e^2 + n^2) ;  dh/dp = R normal
+    (z_pred None with ``jacobian_only``).
     """
     ps = (rot @ pos[:, :, None])[:, :, 0] + trans
     e, n, u = ps[:, 0], ps[:, 1], ps[:, 2]
@@ -254,7 +271,12 @@ def polar_height_measurement(pos, rot, trans, frame: LocalFrame):
     frot = frame.rotation
     h, normal = height_and_normal(pos @ frot + frame.origin_ecef)
     hp[:, 2, :] = normal @ frot.T
-    zp = np.stack([r, np.mod(np.arctan2(e, n), 2.0 * np.pi), h], axis=-1)
+    if jacobian_only:
+        return None, hp
+    zp = np.empty_like(ps)
+    zp[:, 0] = r
+    zp[:, 1] = np.mod(np.arctan2(e, n), 2.0 * np.pi)
+    zp[:, 2] = h
     return zp, hp
 
 
@@ -472,9 +494,10 @@ class MultiRadarModel:
         zp, hp = self.predict_measurement_pos(pos, radar)
         return zp, pad_jacobian(hp)
 
-    def predict_measurement_pos(self, pos, radar):
-        """As ``predict_measurement`` with the position Jacobian only, Hp (n, 3, 3)."""
-        return polar_height_measurement(pos, self.rot[radar], self.trans[radar], self.frame)
+    def predict_measurement_pos(self, pos, radar, jacobian_only: bool = False):
+        """As ``predict_measurement`` with the position Jacobian only, Hp (n, 3, 3)
+        (z_pred None with ``jacobian_only``)."""
+        return polar_height_measurement(pos, self.rot[radar], self.trans[radar], self.frame, jacobian_only)
 
     def measurement(self, range_m, azimuth_rad, altitude_m, radar):
         """As ``RadarMeasurementModel.measurement`` with per-row radar."""
@@ -502,7 +525,7 @@ class MultiRadarModel:
         n = len(pos)
         x = np.zeros((n, STATE_DIM))
         x[:, :3] = pos
-        _, hp = self.predict_measurement_pos(pos, radar)
+        _, hp = self.predict_measurement_pos(pos, radar, jacobian_only=True)
         g, _ = inv3(hp)
         p = np.zeros((n, STATE_DIM, STATE_DIM))
         p[:, :3, :3] = g @ r_cov @ np.swapaxes(g, -1, -2)
