@@ -158,7 +158,6 @@ class MultiRadarTracker:
         self._retired_last = np.zeros(0)
         self._knn = 4                              # neighbours asked of the KD-tree (grows if needed)
         self._axis_q = axis_noise(self.params)[0]  # spectral density per axis at q_scale 1
-        self._zero_q = np.zeros((0, 3))
         self.n_broken = 0                          # tracks continued under a new id (_break_doubtful)
 
     # ------------------------------------------------------------------ bookkeeping
@@ -293,13 +292,11 @@ class MultiRadarTracker:
         Returns nu, Hp, and per factor (S^-1, d^2 = nu' S^-1 nu, ln det S).
         """
         dt = t[pj] - self.t_last[ti]
-        if len(self._zero_q) < len(dt):       # more candidate pairs than plots + tracks (dense real data)
-            self._zero_q = np.zeros((2 * len(dt), 3))
         x = self.x[ti]
         zp, hp = self.model.predict_measurement_pos(x[:, :3] + dt[:, None] * x[:, 3:], radar[pj])
         nu = innovation(z[pj], zp)
         hpt = np.swapaxes(hp, 1, 2)
-        s_base = hp @ predict_position_cov(self.p[ti], dt, self._zero_q[:len(dt)]) @ hpt + r_cov[pj]
+        s_base = hp @ predict_position_cov(self.p[ti], dt) @ hpt + r_cov[pj]
         s_q = (hp * (self._axis_q * (dt ** 3 / 3.0)[:, None])[:, None, :]) @ hpt
         m = len(dt)
         s = np.concatenate([s_base + q[:, None, None] * s_q for q in q_scales])
@@ -320,8 +317,6 @@ class MultiRadarTracker:
         cfg = self.config
         n = len(t)
         t0 = float(t[0])
-        if len(self._zero_q) < n + len(self.track_id):
-            self._zero_q = np.zeros((2 * (n + len(self.track_id)), 3))
 
         # 1. maintenance
         scan = self.model.scan_period[self.radar]

@@ -186,13 +186,15 @@ def predict(x, p, dt, params: FilterParams, q_scale=1.0):
     return xp, pp
 
 
-def predict_position_cov(p, dt, q_axis):
+def predict_position_cov(p, dt, q_axis=None):
     """Position block of the CV prediction, A + dt (B + B') + dt^2 C + diag(q) dt^3/3,
-    with q_axis (n, 3) the per-axis spectral densities (for gating, without the full 6x6)."""
+    with q_axis (n, 3) the per-axis spectral densities (for gating, without the full 6x6;
+    ``None``: without the process noise term)."""
     d = dt[:, None, None]
     b = p[:, :3, 3:]
     a = np.ascontiguousarray(p[:, :3, :3] + d * (b + np.swapaxes(b, 1, 2)) + (d * d) * p[:, 3:, 3:])
-    a.reshape(len(a), 9)[:, ::4] += q_axis * (dt ** 3 / 3.0)[:, None]      # the diagonal, as a view
+    if q_axis is not None:
+        a.reshape(len(a), 9)[:, ::4] += q_axis * (dt ** 3 / 3.0)[:, None]      # the diagonal, as a view
     return a
 
 
