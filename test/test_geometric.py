@@ -165,12 +165,10 @@ def test_smooth_figure_keeps_turns_and_reduces_noise():
     assert chi2.ppf(0.0005, dof) <= ratio <= chi2.ppf(0.9995, dof)
 
 
-def test_noise_free_turning_traffic_is_unbiased():
-    """paris-adsb.yaml (real terminal-area traffic, many turns) with noise-free plots: the
-    model error of the method (chords, curvature, linearisation) is below half a
-    Cramer-Rao sigma of the real, noisy data, for every radar and estimated parameter.
-    Without the curvature correction the chords alone put PAR_SW's range offset 1.3 sigma
-    off."""
+@pytest.fixture(scope="module")
+def paris_adsb():
+    """paris-adsb.yaml seed 0 (real terminal-area traffic, many turns), its plots without
+    range/azimuth noise (``clean``: biased, noise-free) and the CRLB of the noisy plots."""
     from dataclasses import replace
     from radar_bias.evaluation.bound import crlb
     scn = simulate(load_scenario(SCENARIOS / "paris-adsb.yaml"), seed=0)
@@ -183,16 +181,98 @@ def test_noise_free_turning_traffic_is_unbiased():
         rng[sel] = (1 + b.range_gain) * r + b.range_offset_m
         az[sel] = np.mod(a + b.azimuth_offset_rad, 2 * np.pi)
     clean = replace(p, range_m=rng, azimuth_rad=az)
-    est = make_estimator("geometric")
-    res = est.estimate(EstimatorInput(scn.sites, clean, clean.truth_id, scn.frame))
     bound = crlb(scn.sites, p, p.truth_id, frame=scn.frame,
                  positions=scn.frame.ecef_to_enu(scn.true_ecef), biases=scn.true_biases,
                  estimate_gain=True, estimate_time=True)
+    return scn, clean, bound
+
+
+def test_noise_free_turning_traffic_is_unbiased(paris_adsb):
+    """paris-adsb.yaml with noise-free plots: the model error of the method (chords,
+    curvature, linearisation) is below half a Cramer-Rao sigma of the real, noisy data, for
+    every radar and estimated parameter. Without the curvature correction the chords alone
+    put PAR_SW's range offset 1.3 sigma off."""
+    scn, clean, bound = paris_adsb
+    est = make_estimator("geometric")
+    res = est.estimate(EstimatorInput(scn.sites, clean, clean.truth_id, scn.frame))
     for i, (b, t) in enumerate(zip(res.biases, scn.true_biases)):
         assert b.valid
         for j in est.config.estimated_parameters:
             z = (b.vector()[j] - t.vector()[j]) / bound.sigma[i, j]
             assert abs(z) <= 0.5, (b.radar_id, j, z)
+
+
+def _pair_solution(est, scn, plots, ra, rb):
+    """Radar a's estimated parameters from the rows and distances of pair (a, b) alone,
+    linearised at the true biases: (sum w r r^T)^-1 sum w r d over a's columns (b's fixed
+    at the truth), i.e. what the pair pulls a's biases away from the truth by."""
+    from radar_bias.estimators.altitude import nuisance_count
+    from radar_bias.estimators.base import SiteFrames, plots_to_enu
+    from radar_bias.estimators.least_squares import placement_altitudes, placement_heights
+    cfg = est.config
+    data = EstimatorInput(scn.sites, plots, plots.truth_id, scn.frame)
+    geo = SiteFrames(scn.sites, scn.frame)
+    vtab, v_air, _ = est._vertex_table(data, geo)
+    z_pts = placement_altitudes(plots, data.aircraft_id, geo.reports_altitude)
+    z_vtx = placement_altitudes(plots, data.aircraft_id, geo.reports_altitude,
+                                query=(vtab.radar, vtab.time_s, v_air, vtab.altitude_m))
+    n_alt = nuisance_count(cfg.altitude_model, bool(np.any(np.isfinite(z_pts))))
+    ests = cfg.estimated_parameters
+    b = np.zeros((len(scn.sites), 4))
+    b[:, ests] = np.array([t.vector() for t in scn.true_biases])[:, ests]
+    h_pts, dnu_pts = placement_heights(z_pts, np.zeros(n_alt), cfg.default_height_m)
+    h_vtx, dnu_vtx = placement_heights(z_vtx, np.zeros(n_alt), cfg.default_height_m)
+    no_alt = dict(altitude_m=np.full(len(plots), np.nan))
+    p_pts = plots_to_enu(scn.sites, plots.with_columns(**no_alt), scn.frame, b, h_pts)[0]
+    p_vtx = plots_to_enu(scn.sites, vtab.with_columns(altitude_m=np.full(len(vtab), np.nan)),
+                         scn.frame, b, h_vtx)[0]
+    rows, w, d = est._pair(ra, rb, plots, data.aircraft_id, p_pts, vtab, v_air, p_vtx, b, geo,
+                           ests, icp_iterations=5, first_pass=True, dnu=(dnu_pts, dnu_vtx))[:3]
+    n_e = len(ests)
+    h = np.einsum("n,ni,nj->ij", w, rows[:, :n_e], rows[:, :n_e])
+    return np.linalg.solve(h, np.einsum("n,ni,n->i", w, rows[:, :n_e], d))
+
+
+def test_sampling_radar_noise_does_not_bias_the_rows(paris_adsb):
+    """Errors in variables (issue 12). Only the sampling radar PAR_SW noisy (its own range
+    and azimuth sigmas), PAR_N's polylines noise-free: the mean over noise draws of PAR_SW's
+    parameters from the pair (PAR_SW, PAR_N), less the noise-free value, is the bias the
+    noise alone causes. Antithetic draws (e and -e) cancel every odd order of the noise, so
+    two pairs of draws measure it to about 0.1 Cramer-Rao sigma (their spread). Rows taken
+    at the noisy plots (``fused_rows`` off, the old method) put PAR_SW's range offset about
+    -0.4 and its gain +0.6 sigma off; at the fused cross-track position both stay within
+    0.3 sigma (three Monte-Carlo standard errors)."""
+    from dataclasses import replace
+    scn, clean, bound = paris_adsb
+    ids = [s.radar_id for s in scn.sites]
+    sw, north = ids.index("PAR_SW"), ids.index("PAR_N")
+    sel = np.flatnonzero((clean.radar == sw) & (clean.truth_id >= 0))
+    site = scn.sites[sw]
+    sigma = bound.sigma[sw, :3]
+
+    def noise_bias(params):
+        est = make_estimator("geometric", params)
+        base = _pair_solution(est, scn, clean, sw, north)
+        out = []
+        for seed in (1, 2):
+            g = np.random.default_rng(seed)
+            e_r = g.normal(0.0, site.range_sigma_m, sel.size)
+            e_a = g.normal(0.0, site.azimuth_sigma_rad, sel.size)
+            sols = []
+            for sign in (1.0, -1.0):
+                rng, az = clean.range_m.copy(), clean.azimuth_rad.copy()
+                rng[sel] += sign * e_r
+                az[sel] = np.mod(az[sel] + sign * e_a, 2 * np.pi)
+                sols.append(_pair_solution(est, scn, replace(clean, range_m=rng, azimuth_rad=az),
+                                           sw, north))
+            out.append((0.5 * (sols[0] + sols[1]) - base) / sigma)
+        return np.mean(out, axis=0)
+
+    old = noise_bias({"fused_rows": False})
+    assert old[0] < -0.3 and old[1] > 0.45, old          # the effect is real at this size
+    new = noise_bias({})
+    assert np.all(np.abs(new[:2]) <= 0.3), new
+    assert abs(new[2]) <= 0.3, new
 
 
 def test_numerical_failure_marks_radars_invalid(small, monkeypatch, caplog):

@@ -89,6 +89,8 @@ class GeometricConfig(EstimatorConfig):
     default_height_m: float = 8000.0
     polyline_half_window: int = 3      # local quadratic fit of radar b's vertices over +-3 (0: raw chords)
     curvature_correction: bool = True  # remove the expected distance of noisy points to a curved track
+    fused_rows: bool = True            # sensitivities at the fused cross-track position, not at the plot
+    max_elevation_deg: float = 45.0    # correspondences seen steeper from either radar are not used
 
     def validate(self):
         super().validate()
@@ -102,6 +104,8 @@ class GeometricConfig(EstimatorConfig):
             raise ValueError("icp_iterations and iterations must be >= 1")
         if self.polyline_half_window < 0:
             raise ValueError("polyline_half_window must be >= 0")
+        if not 0.0 < self.max_elevation_deg <= 90.0:
+            raise ValueError("max_elevation_deg must be in (0, 90]")
 
     @property
     def estimated_parameters(self):
@@ -278,6 +282,44 @@ def curvature_bias(fig: Figure, s, u, n, cov_points):
     var_a = np.einsum("ni,nij,nj->n", t, cov_points, t)
     var_b = np.einsum("ni,nij,nj->n", t, cov_v, t)   # raw vertices: their scatter, not the fit's
     return -kappa * (0.5 * (var_a - var_b) + 0.5 * u * (1 - u) * length2)
+
+
+def elevation(geo: SiteFrames, radar, pos):
+    """Elevation angle (rad) of common-frame points ``pos`` (n, 3) seen from ``radar`` (n,).
+
+    Near a radar (the cone above it) a horizontal position solved from slant range and
+    height moves tan(elevation) metres per metre of height error, and the sensitivity to
+    the biases changes over a few hundred metres: on paris-adsb.yaml 13 of PAR_SW's 22 000
+    correspondences with PAR_N, seen at 41-83 degrees from PAR_N, lie up to 200 m off their
+    noise-free polyline and alone move PAR_N's range offset by 0.4 Cramer-Rao sigma.
+    Correspondences above ``max_elevation_deg`` from either radar are not used."""
+    q = geo.to_site(radar, pos)
+    return np.arctan2(q[:, 2], np.hypot(q[:, 0], q[:, 1]))
+
+
+def fused_positions(pos, n, dist, cov_a, cov_q):
+    """Where a correspondence's rows are linearised: the minimum-variance combination,
+    across the track, of the sample point p and its nearest point q on the polyline,
+
+        p* = p - alpha d n,   alpha = sigma_a^2 / (sigma_a^2 + sigma_q^2),
+        sigma_a^2 = n^T C_a n,  sigma_q^2 = n^T C_q n,   d = n.(p - q).
+
+    Errors in variables: a row n.D(x) taken at the noisy plot (x = p) moves with the plot's
+    cross-track error e_a, and so does d = e_a - e_q + ..., so E[row d] picks up
+    (dn.D/dn) sigma_a^2 -- for a range gain, whose row is r n.(dr/dp), about sigma_a^2 per
+    point: on paris-adsb.yaml PAR_SW's gain +0.6 and range offset -0.4 Cramer-Rao sigmas
+    from PAR_SW's own noise alone. At q the same holds with b's error and the opposite sign.
+    p*'s cross-track error (1 - alpha) e_a + alpha e_q is uncorrelated with d:
+    E[((1 - alpha) e_a + alpha e_q)(e_a - e_q)] = (1 - alpha) sigma_a^2 - alpha sigma_q^2 = 0.
+    (Along the track p* keeps p's error; it meets d only through t^T C_a n, and a gain's
+    row does not change along t to first order.) ``pos`` (n, 3): the plot's ENU position;
+    the height is kept."""
+    var_a = np.einsum("ni,nij,nj->n", n, cov_a, n)
+    var_q = np.einsum("ni,nij,nj->n", n, cov_q, n)
+    alpha = var_a / np.maximum(var_a + var_q, 1e-300)
+    out = np.array(pos, dtype=float, copy=True)
+    out[:, :2] -= (alpha * dist)[:, None] * n
+    return out
 
 
 def solve_2x2_min_norm(normal, rhs, rcond=1e-3):
@@ -513,6 +555,8 @@ class GeometricEstimator(Estimator):
         cell = cell.ravel()
         n_cells = int(cell.max()) + 1
         shift = np.zeros((n_cells, 2))
+        low = ((elevation(geo, np.full(ia.size, ra), p_pts[ia]) <= np.radians(cfg.max_elevation_deg))
+               & (elevation(geo, np.full(ia.size, rb), p_pts[ia]) <= np.radians(cfg.max_elevation_deg)))
         for k in range(icp_iterations):
             c = nearest_segments(pts - shift[cell], p_rank, fig, tree, span)
             n, s, u = c["n"], c["s"], c["u"]
@@ -527,7 +571,7 @@ class GeometricEstimator(Estimator):
             sigma = np.sqrt(np.einsum("ni,nij,nj->n", n, cov_a + cov_q, n))
             resid = d - np.einsum("nc,nc->n", n, shift[cell])
             z = resid / sigma
-            ok = c["ok"] & np.isfinite(z)
+            ok = c["ok"] & np.isfinite(z) & low
             if first_pass and k == 0:
                 ok &= np.abs(resid) <= cfg.max_distance_m
             else:
@@ -551,11 +595,20 @@ class GeometricEstimator(Estimator):
         centre = np.zeros((n_cells, 2))
         np.add.at(centre, cell, pts * ok[:, None])
         centre /= np.maximum(count, 1)[:, None]
-        # linearised rows: d = n.D_a db_a - n.D_b(q) db_b
+        # linearised rows: d = n.D_a db_a - n.D_b db_b, both sensitivities at the fused
+        # position (errors in variables: rows taken at the noisy plot p correlate with d)
+        n_e = len(est)
         sens_q = (1 - u)[:, None, None] * fig.sens[s] + u[:, None, None] * fig.sens[s + 1]
+        if cfg.fused_rows:
+            p_eval = fused_positions(p_pts[ia], n, np.einsum("nc,nc->n", n, pts - c["q"]),
+                                     cov_a, cov_q)
+            sens_a[:, :, :n_e] = position_sensitivity(geo, plots.radar[ia], p_eval, np.zeros((ia.size, 3)),
+                                                      b[plots.radar[ia]], geo.frame, est)[0]
+            sens_q = sens_q.copy()
+            sens_q[:, :, :n_e] = position_sensitivity(geo, np.full(ia.size, rb), p_eval, np.zeros((ia.size, 3)),
+                                                      b[np.full(ia.size, rb)], geo.frame, est)[0]
         ra_rows = np.einsum("nc,nce->ne", n, sens_a)
         rb_rows = -np.einsum("nc,nce->ne", n, sens_q)
-        n_e = len(est)
         # (radar a's biases, radar b's biases, the shared nuisance: both rows' parts)
         rows = np.concatenate([ra_rows[:, :n_e], rb_rows[:, :n_e], ra_rows[:, n_e:] + rb_rows[:, n_e:]], axis=1)
         keep = w > 0
