@@ -46,6 +46,16 @@ Two second-order effects of noise on a curved track matter at Cramer-Rao precisi
   ``curvature_bias`` gives the expected distance, removed from every d
   (``curvature_correction``).
 
+A third second-order effect is errors in variables: a row n^T D(x) taken at the noisy
+plot (x = p) moves with the plot's cross-track error, as d does, so E[row d] carries the
+plot's cross-track variance (for a range gain about sigma_a^2 per point; on paris-adsb.yaml
+PAR_SW's range offset -0.4 and gain +0.6 Cramer-Rao sigma from PAR_SW's own noise alone,
+and as much again from the polylines' noise at q). Both radars' rows are taken at the fused
+cross-track position p* = p - alpha d n, alpha = sigma_a^2 / (sigma_a^2 + sigma_q^2), whose
+error is uncorrelated with d (``fused_positions``, ``fused_rows``). Correspondences seen
+above ``max_elevation_deg`` from either radar (the cone over a site, where a horizontal
+position moves tan(elevation) metres per metre of height error) are not used.
+
 Plot times are never used as times: only the order of a radar's plots (to join them into
 polylines, which a time-stamp offset does not change) and, for plots without altitude,
 the aircraft's height interpolated from the secondary radars. Time offsets are therefore
