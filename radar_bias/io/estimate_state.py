@@ -24,6 +24,7 @@ import numpy as np
 from radar_bias.io.atomic import write_json
 from radar_bias.model.types import BIAS_PARAMETERS, RadarBias
 
+
 class EstimateState:
     def __init__(self, radar_ids=()):
         self.method = ""

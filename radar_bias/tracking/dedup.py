@@ -26,8 +26,8 @@ ids, /tracks/renames) so that the estimator reads the association's maps in the 
 The renames outlive the tracker: the node writes ``state(known_label)`` (the association
 process they belong to, new ids, old ids and the aircraft label each old id had) to a
 small JSON file atomically (``io.atomic.write_json``), and ``load(path)`` gives a
-restarted tracker back a ``RetrackedPlots`` that goes on renaming that process's ids, plus the (old id, label) pairs to seed its
-aircraft map with. The restarted tracker holds no plot, so nothing is ``covered``: the
+restarted tracker back a ``RetrackedPlots`` that goes on renaming that process's ids, plus
+the (old id, label) pairs to seed its aircraft map with. The restarted tracker holds no plot, so nothing is ``covered``: the
 association's re-sent stream (its own ids, including the plots it had labelled again) is
 taken whole and renamed, and the rows come out in the ids its predecessor published.
 Without the file a tracker restarted after an association restart would publish the new
