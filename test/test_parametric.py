@@ -116,3 +116,26 @@ def test_unknown_parameter_is_rejected():
         make_estimator("parametric", {"grid_stepp_s": 5.0})
     est = make_estimator("parametric", {"parametric.grid_step_s": 5.0, "geometric.cell_size_m": 1})
     assert est.config.grid_step_s == 5.0
+
+
+
+def test_radars_no_aircraft_informs_are_invalid_not_an_error():
+    """The change detector's short blocks: radars none of the block's aircraft inform have
+    all-zero information rows (two such radars made the aircraft test's leave-one-out
+    systems exactly singular under the time-offset gauge: "Singular matrix", six times in a
+    24-h live run); they must come out invalid, the informed radars valid and right."""
+    sites = default_sites(primary=())
+    sc = make_scenario(seed=3, sites=sites, n_aircraft=20, duration_s=900.0)
+    keep = np.isin(sc.plots.radar, [0, 1])       # R2 and R3 report nothing in this block
+    plots = sc.plots.select(keep)
+    result = make_estimator("parametric", FULL).estimate(EstimatorInput(sites, plots, plots.truth_id))
+    for i, b in enumerate(result.biases):
+        assert np.all(np.isfinite(b.vector()))
+        if i >= 2:
+            assert not b.valid and np.all(b.vector() == 0)
+        else:
+            assert b.valid
+            sig = np.sqrt(np.diag(b.covariance))
+            t = sc.biases[i]
+            assert abs(b.range_offset_m - t.range_offset_m) < 4 * sig[0]
+            assert abs(b.azimuth_offset_rad - t.azimuth_offset_rad) < 4 * sig[2]

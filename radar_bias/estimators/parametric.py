@@ -449,7 +449,15 @@ class ParametricEstimator(Estimator):
             out[cand] = q > limit
             return out
         reg = self._gauge(n_glob, m, n_e)
-        ridge = np.diag(1e-9 * np.maximum(np.diag(s_a.sum(axis=0)), 1e-300))
+        # only the parameters some aircraft informs: a radar no candidate sees (a short
+        # block of the change detector) has exactly zero rows, which no relative ridge can
+        # fix (the parameters' units differ by 1e10, so no relative threshold either)
+        diag = np.diag(s_a.sum(axis=0))
+        informed = np.flatnonzero(diag > 0.0)
+        if informed.size < n_glob:
+            s_a, e_a = s_a[:, informed][:, :, informed], e_a[:, informed]
+            reg, diag = reg[np.ix_(informed, informed)], diag[informed]
+        ridge = np.diag(1e-9 * diag)
         alive = np.ones(cand.size, dtype=bool)
         while alive.sum() >= 5:
             s_tot, e_tot = s_a[alive].sum(axis=0), e_a[alive].sum(axis=0)
