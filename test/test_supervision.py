@@ -183,3 +183,64 @@ def test_watchdog_node_terminates_a_silent_process(ros):
         h.close()
         if proc.poll() is None:
             proc.kill()
+
+
+def test_a_node_busy_in_its_executor_keeps_beating_and_a_stuck_one_stalls(ros):
+    """ros.diagnostics liveness: a node whose executor does not reach its status timer (a
+    long backlog of callbacks) still sends its heartbeat from the liveness thread, which
+    the watchdog reads (heartbeat_of) like the full status: not silent while its progress
+    moves, stalled once it does not; the full status takes over again when the executor
+    runs."""
+    from ros_helpers import require_ros
+    require_ros()
+    import os
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from test_nodes_inprocess import Harness
+    from radar_bias.ros import qos
+    from radar_bias.ros.diagnostics import Diagnostics, heartbeat_of
+
+    busy = rclpy.create_node("busy_node")
+    diag = Diagnostics(busy, 0.2, rate_keys=("work",))
+    h = Harness()                                   # spins the listener only, never busy_node
+    statuses = []
+    h.node.create_subscription(DiagnosticArray, "/diagnostics",
+                               lambda m: statuses.extend(m.status), qos.DIAGNOSTICS)
+    dog = Watchdog(WatchdogConfig(silence_s=1.0, stall_s=1.5, startup_s=1.0))
+    try:
+        dog.started("busy_node", os.getpid(), time.monotonic())
+        t0, found = time.monotonic(), []
+
+        def feed():
+            while statuses:
+                beat = heartbeat_of(statuses.pop(0))
+                if beat is not None and beat[0] == "busy_node":
+                    dog.beat(*beat, time.monotonic())
+            found.extend(dog.check(time.monotonic()))
+
+        while time.monotonic() - t0 < 3.0:          # busy: work counted, timer never run
+            diag.count("work")
+            h.spin_until(lambda: False, 0.1)
+            feed()
+        assert diag.liveness_beats >= 5
+        assert found == [], found                   # not silent: the liveness thread beats
+        b = dog.nodes["busy_node"]
+        assert b.waiting and b.progress > 0
+        t1 = time.monotonic()
+        while time.monotonic() - t1 < 3.0 and not found:   # stuck: no progress, input waits
+            h.spin_until(lambda: False, 0.1)
+            feed()
+        assert len(found) == 1 and "stalled" in found[0][1], found
+        # the executor runs again: full statuses, the liveness thread quiet
+        beats = diag.liveness_beats
+        ex = rclpy.executors.SingleThreadedExecutor()
+        ex.add_node(busy)
+        t2 = time.monotonic()
+        while time.monotonic() - t2 < 1.5:
+            ex.spin_once(timeout_sec=0.05)
+        assert diag.liveness_beats - beats <= 1
+        ex.remove_node(busy)
+    finally:
+        diag.stop()
+        h.close()
+        busy.destroy_node()

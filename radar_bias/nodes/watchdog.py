@@ -20,7 +20,7 @@ from rclpy.node import Node
 
 from radar_bias.monitoring.supervision import Watchdog as WatchdogCore, WatchdogConfig
 from radar_bias.ros import qos
-from radar_bias.ros.diagnostics import ERROR, OK, Diagnostics
+from radar_bias.ros.diagnostics import ERROR, OK, Diagnostics, heartbeat_of
 from radar_bias.ros.params import ParameterGuard, declare
 from radar_bias.ros.runtime import spin_node
 
@@ -51,18 +51,14 @@ class Watchdog(Node):
     def on_diagnostics(self, msg):
         now = time.monotonic()
         for st in msg.status:
-            node = st.name.split("/", 1)[1] if st.name.startswith("radar_bias/") and st.name.count("/") == 1 else None
-            if node not in self.p["nodes"]:
+            beat = heartbeat_of(st)
+            if beat is None or beat[0] not in self.p["nodes"]:
                 continue
-            v = {kv.key: kv.value for kv in st.values}
-            try:
-                pid, progress = int(v["pid"]), int(v.get("progress", 0))
-            except (KeyError, ValueError):
-                continue
+            node, pid = beat[0], beat[1]
             known = self.core.nodes.get(node)
             if known is None or known.pid != pid:
                 self.core.started(node, pid, now)          # a new process of the node
-            self.core.beat(node, pid, progress, v.get("input_waiting", "0") == "1", now)
+            self.core.beat(*beat, now)
 
     def check(self):
         now = time.monotonic()

@@ -18,10 +18,20 @@ n after n restarts by the supervisor), ``heartbeat`` (a sequence number), ``prog
 count that grows while the node does work: by default the sum of its ``rate_keys``
 counters) and ``input_waiting`` (1 while the node knows of input it has not been able to
 process, from the node's ``heartbeat()`` callback if it has one).
+
+Liveness while the executor is busy: the periodic status is a timer callback, so a node
+whose executor queue holds a long backlog (a fast replay at high load: 66 s without a status
+of the association on a 3-h bag at load 9, and the watchdog killed the busy node and lost
+its queued plots) would look silent. A daemon thread therefore publishes, whenever the timer
+has not published for ``2 * period_s``, a status ``radar_bias/<node>/liveness`` with the
+heartbeat keys only (``input_waiting`` 1: the executor has events it has not reached). The
+watchdog reads it like the full status (``heartbeat_of``): a busy node keeps beating, and
+one whose progress does not move while input waits is still found by the stall rule.
 """
 from __future__ import annotations
 
 import os
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -86,7 +96,15 @@ class Diagnostics:
         self.identity = [KeyValue(key="pid", value=str(os.getpid())),
                          KeyValue(key="incarnation", value=str(incarnation()))]
         self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
+        self.period_s = float(period_s)
         self.timer = node.create_timer(period_s, self.publish)
+        self._published_at = time.monotonic()
+        self._progress = 0                 # of the last full status (the liveness fallback)
+        self._stop = threading.Event()
+        self.liveness_beats = 0
+        self._liveness = threading.Thread(target=self._liveness_loop, name=f"{self.name}-liveness",
+                                          daemon=True)
+        self._liveness.start()
 
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + int(n)
@@ -96,15 +114,47 @@ class Diagnostics:
             self.count(prefix + k, v)
 
     def set_period(self, period_s: float) -> None:
+        self.period_s = float(period_s)
         self.timer.cancel()
         self.node.destroy_timer(self.timer)
         self.timer = self.node.create_timer(period_s, self.publish)
 
+    def stop(self) -> None:
+        """End the liveness thread (also ends by itself once publishing fails at shutdown)."""
+        self._stop.set()
+
+    def _liveness_loop(self) -> None:
+        while not self._stop.wait(max(0.5 * self.period_s, 0.05)):
+            if not self.node.context.ok():
+                return
+            if time.monotonic() - self._published_at < 2.0 * self.period_s:
+                continue
+            try:
+                progress, _ = self.heartbeat() if self.heartbeat is not None else (self._counted(), False)
+            except Exception:                 # the node's state changed under this thread
+                progress = self._progress
+            self.sequence += 1
+            beat = self.identity + [KeyValue(key="heartbeat", value=str(self.sequence)),
+                                    KeyValue(key="progress", value=str(int(progress))),
+                                    KeyValue(key="input_waiting", value="1")]
+            late = time.monotonic() - self._published_at
+            st = DiagnosticStatus(level=OK, name=f"{self.name}/liveness", values=beat,
+                                  message=f"executor busy: last full status {late:.1f} s ago")
+            try:
+                self.pub.publish(DiagnosticArray(status=[st]))
+            except Exception:                 # the context is shut down: the node is ending
+                return
+            self.liveness_beats += 1
+
+    def _counted(self) -> int:
+        return sum(self.counters.get(k, 0) for k in self.rate_keys)
+
     def _heartbeat(self):
-        progress = sum(self.counters.get(k, 0) for k in self.rate_keys)
+        progress = self._counted()
         waiting = False
         if self.heartbeat is not None:
             progress, waiting = self.heartbeat()
+        self._progress = int(progress)
         self.sequence += 1
         return self.identity + [KeyValue(key="heartbeat", value=str(self.sequence)),
                                 KeyValue(key="progress", value=str(int(progress))),
@@ -145,3 +195,24 @@ class Diagnostics:
         msg = DiagnosticArray(status=statuses)
         msg.header.stamp = self.node.get_clock().now().to_msg()
         self.pub.publish(msg)
+        self._published_at = time.monotonic()
+
+
+def heartbeat_of(status) -> tuple[str, int, int, bool] | None:
+    """(node, pid, progress, input waiting) of a node's heartbeat: its status
+    ``radar_bias/<node>`` or the liveness beat ``radar_bias/<node>/liveness``; None for
+    any other status or one without a valid pid."""
+    name = status.name
+    if not name.startswith("radar_bias/"):
+        return None
+    parts = name.split("/")
+    if len(parts) == 3 and parts[2] == "liveness":
+        parts = parts[:2]
+    if len(parts) != 2:
+        return None
+    v = {kv.key: kv.value for kv in status.values}
+    try:
+        pid, progress = int(v["pid"]), int(v.get("progress", 0))
+    except (KeyError, ValueError):
+        return None
+    return parts[1], pid, progress, v.get("input_waiting", "0") == "1"

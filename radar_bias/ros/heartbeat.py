@@ -15,7 +15,7 @@ import time
 from rclpy.node import Node
 
 from radar_bias.ros import qos
-from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics, heartbeat_of
 
 
 class SupervisorNode(Node):
@@ -32,18 +32,10 @@ class SupervisorNode(Node):
     def on_diagnostics(self, msg):
         now = time.monotonic()
         for st in msg.status:
-            name = st.name
-            if not name.startswith("radar_bias/") or name.count("/") != 1:
+            beat = heartbeat_of(st)
+            if beat is None or beat[0] not in self.watchdog.nodes:
                 continue
-            node = name.split("/", 1)[1]
-            if node not in self.watchdog.nodes:
-                continue
-            v = {kv.key: kv.value for kv in st.values}
-            try:
-                pid, progress = int(v["pid"]), int(v.get("progress", 0))
-            except (KeyError, ValueError):
-                continue
-            self.watchdog.beat(node, pid, progress, v.get("input_waiting", "0") == "1", now)
+            self.watchdog.beat(*beat, now)
             self.diag.count("heartbeats")
 
     def note(self, node: str, reason: str) -> None:
