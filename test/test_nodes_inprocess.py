@@ -413,3 +413,109 @@ def test_tracker_keeps_up_with_the_data_between_timer_ticks(ros):
         assert total - before_final < 0.25 * total, (before_final, total)
     finally:
         tracker.destroy_node()
+
+
+class _FakeTime:
+    """The association module's ``time`` with a wall clock the test moves (``now``)."""
+
+    def __init__(self, now=1000.0):
+        self.now = now
+
+    def monotonic(self):
+        return self.now
+
+    def __getattr__(self, name):          # process_time, perf_counter: the real ones
+        return getattr(time, name)
+
+
+def test_association_takes_the_batches_waiting_in_its_readers_before_calling_a_radar_silent(ros, monkeypatch):
+    """The loss of the 24-hour run (issue 14), deterministically: radar 0's reader held a
+    backlog without new-data events and it was taken by hand in one long callback (the
+    chain stepping through the backlog: ~70 s of wall clock there). Meanwhile nothing else
+    was taken, so the other radars' batches waited unread in their readers, their last
+    arrival grew older than reorder_hold_s and the progress markers (not taken either) still
+    said they were complete: the ReorderBuffer left them out as silent, the chain went on
+    with radar 0 to max_latency_s behind its newest plot, and the waiting batches then came
+    behind it (out_of_order; on the old code here several thousand plots). The node must
+    look in a reader before it leaves a radar out: no plot rejected, the offline tracks."""
+    import radar_bias.nodes.association as assoc_mod
+    from rclpy.duration import Duration
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+    from _tracking_fixture import small_sim
+    from radar_bias.tracking.chain import track_plots
+
+    fake = _FakeTime()
+    monkeypatch.setattr(assoc_mod, "time", fake)
+    sim = small_sim(3)
+    plots = sim.plots.select(np.argsort(sim.plots.time_s, kind="stable"))
+    ids = [s.radar_id for s in sim.sites]
+    # sector batches of 1 s per radar, in the replay's (time) order
+    key = np.floor(plots.time_s - plots.time_s[0]).astype(np.int64) * len(ids) + plots.radar
+    batches = []
+    for k in np.unique(key):
+        sel = np.flatnonzero(key == k)
+        p = plots.select(sel)
+        cols = {c: getattr(p, c) for c in ("time_s", "range_m", "azimuth_rad", "altitude_m",
+                                           "target_address", "track_number")}
+        rid = ids[int(p.radar[0])]
+        batches.append((float(p.time_s[-1]), rid, convert.fill_plot_batch(PlotBatch(), rid, cols), sel))
+    batches.sort(key=lambda b: b[0])
+    t0 = plots.time_s[0]
+    t_stalled, t_others, t_end = t0 + 200.0, t0 + 300.0, t0 + 600.0
+    stalled = ids[0]
+
+    assoc = assoc_mod.Association(parameter_overrides=[
+        Parameter("resend_wait_s", value=0.0), Parameter("reorder_hold_s", value=5.0),
+        Parameter("max_batch_plots", value=200)])
+    h = Harness(assoc)
+    try:
+        assoc.on_sites(_sites_msg(sim.sites))
+        pubs = {r: h.node.create_publisher(PlotBatch, qos.plots_topic(r), qos.STREAM) for r in ids}
+        assert h.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()))
+        counts = dict.fromkeys(ids, 0)
+        # 1. as delivered: radar 0 up to t_stalled (its later batches stay in its reader),
+        #    the others up to t_others; the progress markers announce what the replay sent
+        backlog, waiting, sent = [], [], []
+        for t, rid, msg, sel in batches:
+            if t > t_end:
+                break
+            sent.append(sel)
+            if t <= t_others:
+                counts[rid] += 1
+            if t > t_others:
+                (backlog if rid == stalled else waiting).append((rid, msg))
+            elif rid == stalled and t > t_stalled:
+                backlog.append((rid, msg))
+            else:
+                fake.now += 0.001
+                assoc._take(serialize_message(msg), qos.plots_topic(rid))
+        assoc.on_progress(String(data=json.dumps({"counts": {qos.plots_topic(r): n for r, n in counts.items()}})))
+        assoc.process()
+        # 2. the others' later batches reach their readers (not taken: no spin) ...
+        for rid, msg in waiting:
+            pubs[rid].publish(msg)
+        assert all(p.wait_for_all_acked(Duration(seconds=30)) for p in pubs.values())
+        # ... while radar 0's backlog is taken by hand, 50 ms of chain work a batch
+        for rid, msg in backlog:
+            fake.now += 0.05
+            assoc._take(serialize_message(msg), qos.plots_topic(rid))
+        assert fake.now - 1000.0 > 2 * assoc.p["reorder_hold_s"]
+        # 3. the executor delivers whatever is still in the readers; the end
+        n_waiting = sum(1 for _ in waiting)
+        others = [qos.plots_topic(r) for r in ids[1:]]
+        assert h.spin_until(lambda: sum(assoc.received.get(t, 0) for t in others) >= n_waiting
+                            + sum(counts[r] for r in ids[1:]))
+        assoc.process(flush=True)
+        rejected = assoc.rejected_counts()
+        assert rejected.get("out_of_order", 0) == 0, rejected
+        assert sum(rejected.values()) == 0, rejected
+        # every plot sent went through the chain once: the offline chain's tracks and aircraft
+        ref = track_plots(sim.sites, plots.select(np.sort(np.concatenate(sent))))
+        assert assoc.chain.memory_plots() == len(ref.plots)
+        got = assoc.chain.result()
+        np.testing.assert_array_equal(got.plots.time_s, ref.plots.time_s)
+        np.testing.assert_array_equal(got.track_id, ref.track_id)
+        np.testing.assert_array_equal(got.aircraft_id, ref.aircraft_id)
+    finally:
+        h.close()

@@ -59,7 +59,7 @@ from radar_bias_msgs.msg import PlotBatch, RadarSiteArray, TrackAircraft, TrackP
 
 NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "cross_radar_data_period_s",
                "cross_radar_window_s", "silence_scans", "diagnostics_period_s", "reorder_hold_s",
-               "end_timeout_s")
+               "late_hold_s", "end_timeout_s")
 # a stream announced longer than received, silent this long, is looked for in the reader by
 # hand (ros.runtime.take_stranded) [s, wall]
 STRANDED_AFTER_S = 0.5
@@ -103,7 +103,7 @@ def check_node_params(v: dict) -> None:
     if not v["max_batch_plots"] >= 1:
         raise ValueError("max_batch_plots must be >= 1")
     for k in ("max_delay_s", "cross_radar_period_s", "cross_radar_data_period_s", "cross_radar_window_s",
-              "silence_scans", "diagnostics_period_s", "reorder_hold_s", "end_timeout_s"):
+              "silence_scans", "diagnostics_period_s", "reorder_hold_s", "late_hold_s", "end_timeout_s"):
         if not (np.isfinite(v[k]) and v[k] > 0):
             raise ValueError(f"{k} must be finite and > 0")
 
@@ -111,6 +111,7 @@ def check_node_params(v: dict) -> None:
 class Association(Node):
     def __init__(self, **node_kwargs):
         super().__init__("association", **node_kwargs)
+        self.clock = time.monotonic       # wall clock of the holds and timers [s] (tests inject one)
         self.cpu_at_first = None
         p = {}
         p["sites"] = declare(self, "sites", [], "radars as 'id,lat,lon,h,range_sigma,az_sigma_rad,"
@@ -137,6 +138,10 @@ class Association(Node):
         p["reorder_hold_s"] = declare(self, "reorder_hold_s", 30.0,
                                       "a radar whose batches stopped arriving holds the others "
                                       "back at most this long [s, wall]", value_range=(0.0, 3600.0))
+        p["late_hold_s"] = declare(self, "late_hold_s", 120.0,
+                                   "a radar late in delivery (the source announced batches that have "
+                                   "not arrived) holds the others back at most this long without a "
+                                   "batch [s, wall]", value_range=(0.0, 86400.0))
         p["end_timeout_s"] = declare(self, "end_timeout_s", 30.0,
                                      "after the replay's end marker, finish with an error once "
                                      "no announced batch has arrived for this long [s, wall]",
@@ -193,20 +198,23 @@ class Association(Node):
         self.end = EndOfStream(self, self.get_name(), on_marker=self._check_end,
                                timeout_s=p["end_timeout_s"])
         self.stranded = 0             # batches taken by hand (ros.runtime.take_stranded)
+        self.looked = 0               # ... of them found waiting before a radar was left out
+        self._looking = False         # inside such a look: queue only (no chain step, no end)
+        self.late_plots = {}          # radar id -> plots that came after their chunk
         self.last_stranded_look = 0.0
         self.subs = {}
         self.resent_subs = {}
         self.catching_up = {}         # radar id -> (held live batches, ids taken) until its window came
-        self.catchup_t0 = time.monotonic()
+        self.catchup_t0 = self.clock()
         self.silent = set()
         self.announced = {}
         from std_msgs.msg import String
-        self.create_subscription(String, qos.PROGRESS_TOPIC, self.on_progress, qos.STREAM)
+        self.progress_sub = self.create_subscription(String, qos.PROGRESS_TOPIC, self.on_progress, qos.STREAM)
         self.create_subscription(RadarSiteArray, qos.SITES_TOPIC, self.on_sites, qos.LATCHED)
         if p["sites"]:
             self._start(sites_from_strings(p["sites"]), "parameter sites")
         self.flush_timer = self.create_timer(p["max_delay_s"], self.on_flush_timer)
-        self.map_wall = time.monotonic()
+        self.map_wall = self.clock()
         self.map_data = -np.inf              # newest plot time of the last map
         self.cross_timer = self.create_timer(p["cross_radar_period_s"], self.on_cross_timer)
 
@@ -237,6 +245,7 @@ class Association(Node):
         if self.intake is not None:
             self.intake.silence_scans = self.p["silence_scans"]
             self.buffer.hold_s = self.p["reorder_hold_s"]
+            self.buffer.late_hold_s = self.p["late_hold_s"]
 
     # -- sites
     def on_sites(self, msg):
@@ -279,9 +288,9 @@ class Association(Node):
                                    f"[{self.region.low:.0f}, {self.region.high:.0f}) m, overlap "
                                    f"{self.p['shard_overlap_m']:.0f} m")
         self.intake = PlotIntake(sites, silence_scans=self.p["silence_scans"])
-        self.buffer = ReorderBuffer(len(sites), self.p["reorder_hold_s"])
+        self.buffer = ReorderBuffer(len(sites), self.p["reorder_hold_s"], self.p["late_hold_s"])
         self.radar_ids = [s.radar_id for s in sites]
-        self.catchup_t0 = time.monotonic()
+        self.catchup_t0 = self.clock()
         for rid in self.radar_ids:
             topic = qos.plots_topic(rid)
             # a shard's re-tracked window would reach the tracker twice (it does not drop
@@ -347,7 +356,7 @@ class Association(Node):
     def _watch_catch_up(self):
         """Give up waiting for a window that does not come: no source publishes the side
         topic (after a second, for discovery), or ``resend_wait_s`` passed."""
-        waited = time.monotonic() - self.catchup_t0
+        waited = self.clock() - self.catchup_t0
         for rid in list(self.catching_up):
             if waited >= self.p["resend_wait_s"]:
                 self.get_logger().warning(f"{qos.resent_topic(rid)}: no complete re-sent window after "
@@ -383,7 +392,7 @@ class Association(Node):
             return
         n_gaps = len(intake.gaps)
         n_jumps = len(intake.clock.events)
-        now = time.monotonic()
+        now = self.clock()
         cols = intake.accept(rid, cols, now=now, n=view.n)
         if len(intake.clock.events) > n_jumps:
             _, jump, _ = intake.clock.events[-1]
@@ -407,8 +416,12 @@ class Association(Node):
             buffer.push(intake.index[rid], cols, now, top=intake.last_top)
             if self.pending_since is None:
                 self.pending_since = now
+            if self._looking:          # taken inside ReorderBuffer.pop (_look_in_reader)
+                return
             if buffer.pending - self.held_after_pop >= self.p["max_batch_plots"]:
                 self.process()
+        if self._looking:
+            return
         if self.p["source_stage"] in self.end.markers and not self.end.sent:   # the last batches: finish now
             self._check_end()
 
@@ -432,7 +445,7 @@ class Association(Node):
         if self.catching_up:
             self._watch_catch_up()
         if self.buffer is not None and self.buffer.pending and \
-                time.monotonic() - self.pending_since >= 0.5 * self.p["max_delay_s"]:
+                self.clock() - self.pending_since >= 0.5 * self.p["max_delay_s"]:
             self.process()
         self._take_stranded()
         self._watch_silence()
@@ -443,7 +456,7 @@ class Association(Node):
         for STRANDED_AFTER_S: look in the reader by hand (ros.runtime.take_stranded)."""
         if self.intake is None:
             return
-        now = time.monotonic()
+        now = self.clock()
         if now - self.last_stranded_look < STRANDED_AFTER_S:
             return
         self.last_stranded_look = now
@@ -463,6 +476,44 @@ class Association(Node):
                         f"{topic}: took {n} batches that were in the reader without a new-data "
                         f"event (ros.runtime.take_stranded); {self.stranded} so far")
 
+    def _look_in_reader(self, i):
+        """ReorderBuffer.pop is about to leave radar ``i`` out of the watermark (no batch for
+        reorder_hold_s, not announced as late): take what waits in its reader first
+        (ros.runtime.take_stranded; and the progress markers, for ``delayed``). A long
+        callback (a chain step over a backlog, a take of another stranded reader) takes
+        nothing of any reader meanwhile, so the wall clock alone would call every radar
+        silent whose batches wait unread (tracking.intake.ReorderBuffer)."""
+        rid = self.radar_ids[i]
+        self._looking = True
+        try:
+            take_stranded(self.progress_sub)
+            n = take_stranded(self.subs[rid])
+        finally:
+            self._looking = False
+        if n:
+            self.looked += n
+            self.diag.count("batches_found_waiting", n)
+            self.get_logger().info(f"{qos.plots_topic(rid)}: {n} batches were waiting in the reader "
+                                   f"after {self.p['reorder_hold_s']:g} s without one taken; taken "
+                                   "before going on without the radar", throttle_duration_sec=5.0)
+
+    def _warn_late(self, table):
+        """WARN, per radar, about plots whose chunk the chain has already processed (the chain
+        rejects them as out_of_order), with how far behind the processed data they are."""
+        done = self.chain.tracker.processed_until()
+        late = table.time_s < done
+        if not late.any():
+            return
+        for r in np.unique(table.radar[late]):
+            sel = late & (table.radar == r)
+            rid = self.radar_ids[int(r)]
+            n = int(sel.sum())
+            self.late_plots[rid] = self.late_plots.get(rid, 0) + n
+            self.get_logger().warning(
+                f"radar {rid}: {n} plots came after their chunk was processed, up to "
+                f"{done - float(np.min(table.time_s[sel])):.1f} s of data time behind it; rejected "
+                f"out_of_order ({self.late_plots[rid]} so far)", throttle_duration_sec=2.0)
+
     def _watch_silence(self):
         if self.intake is None:
             return
@@ -478,16 +529,25 @@ class Association(Node):
         if self.chain is None:
             return
         t0 = time.perf_counter()
-        table = self.buffer.pop(time.monotonic(), flush=flush, delayed=self.delayed())
+        table = self.buffer.pop(self.clock(), flush=flush, delayed=self.delayed(), look=self._look_in_reader)
+        for i in self.buffer.late_expired:
+            rid = self.radar_ids[i]
+            self.diag.count("late_hold_expired")
+            self.get_logger().warning(
+                f"radar {rid}: announced batches not arrived for late_hold_s = "
+                f"{self.p['late_hold_s']:g} s (reader empty); the others go on without it, its "
+                "later batches may be rejected out_of_order")
         self.held_after_pop = self.buffer.pending
-        self.pending_since = time.monotonic() if self.buffer.pending else None
+        self.pending_since = self.clock() if self.buffer.pending else None
         if len(table) and self.region is not None:
             # this shard's widened strip only (tracking.shards)
             table = table.select(self.region.processes(self._east(table)))
         if len(table):
+            self._warn_late(table)
             before = dict(self.chain.rejected)
             self.chain.add(table)
-            bad = {k: v - before.get(k, 0) for k, v in self.chain.rejected.items() if v != before.get(k, 0)}
+            bad = {k: v - before.get(k, 0) for k, v in self.chain.rejected.items()
+                   if v != before.get(k, 0) and k != "out_of_order"}       # that one: _warn_late
             if bad:
                 self.get_logger().error(f"rejected plots: {bad}")
         if flush:
@@ -533,14 +593,14 @@ class Association(Node):
     def on_cross_timer(self):
         """A map at least every cross_radar_period_s of wall clock while data advance."""
         if self.chain is not None and self.chain._newest > self.map_data and \
-                time.monotonic() - self.map_wall >= 0.5 * self.p["cross_radar_period_s"]:
+                self.clock() - self.map_wall >= 0.5 * self.p["cross_radar_period_s"]:
             self.publish_aircraft()
 
     def publish_aircraft(self, final=False):
         if self.chain is None:
             return
         t0 = time.perf_counter()
-        self.map_wall, self.map_data = time.monotonic(), self.chain._newest
+        self.map_wall, self.map_data = self.clock(), self.chain._newest
         # the final map re-associates the whole window: the offline chain's grouping
         window = np.inf if final else self.p["cross_radar_window_s"]
         tracks, labels = self.chain.aircraft_map(window)
@@ -593,6 +653,10 @@ class Association(Node):
         for t, n in self.received.items():
             extra[f"received {t}"] = n
         extra["stranded_batches"] = self.stranded
+        extra["batches_found_waiting"] = self.looked
+        extra["late_hold_expired"] = self.diag.counters.get("late_hold_expired", 0)
+        for r, n in self.late_plots.items():
+            extra[f"out_of_order {r}"] = n
         missing = {}
         if self.p["source_stage"] in self.end.markers:
             missing = self.end.missing(self.p["source_stage"], self.received,

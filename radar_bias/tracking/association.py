@@ -164,6 +164,11 @@ class MultiRadarTracker:
     def pending_plots(self) -> int:
         return int(sum(len(p[0]) for p in self._pending))
 
+    def processed_until(self) -> float:
+        """Data time up to which every chunk is processed ((last chunk + 1) c; -inf before
+        the first): a plot older than this is rejected as out_of_order."""
+        return (self._last_chunk + 1.0) * self.chunk_s
+
     def live_tracks(self) -> int:
         return len(self.track_id)
 

@@ -213,19 +213,38 @@ class ReorderBuffer:
     that lags in *delivery* would otherwise see its plots rejected as out of order.
 
     Watermark W = min over live radars of their newest plot time; ``pop`` releases the plots
-    with time <= W. A radar is live while its last batch arrived less than ``hold_s`` ago
-    on the caller's clock (wall time in the node): a radar that really is silent holds the
-    others back for at most ``hold_s``, after which the chain's own ``max_latency_s`` rule
-    takes over. A radar whose source announced batches that have not arrived yet
-    (``delayed``, from the replay's progress markers) is live regardless of the clock, so a
-    stream that is late in delivery never counts as silent. Non-finite times are released
-    at once (the chain rejects them).
+    with time <= W. Radar i (heard before) is live while
+
+        now - arrival_i <= hold_s                         (it sent recently), or
+        delayed_i and now - max(arrival_i, late_since_i) <= late_hold_s
+
+    where ``delayed`` (from the caller: its source announced batches that have not arrived,
+    the replay's progress markers) marks a stream late in *delivery*, ``late_since_i`` the
+    first pop that saw it delayed. A radar that is really silent holds the others back for at
+    most ``hold_s``, after which the chain's own ``max_latency_s`` rule takes over; one late
+    in delivery holds them for at most ``late_hold_s`` (``late_expired`` lists, per pop, the
+    radars that ran into that limit, for the caller's WARN and counter). A delayed radar never
+    heard (newest -inf) holds everything (W = -inf) within the same limit.
+
+    *Silent* is a statement about the radar, but the clock only says that the caller has not
+    taken anything of it lately, and a caller busy in one long callback (a chain step over a
+    large backlog, a take of a stranded reader) takes nothing of anyone meanwhile: after
+    ``hold_s`` of that the radars whose batches wait unread in the caller's readers would
+    look silent, the watermark would pass them and their batches would then arrive behind the
+    processed chunks (``out_of_order``). So before leaving a radar out for silence, ``pop``
+    calls ``look(i)`` (when given): the caller takes what waits for radar i and ``push``-es it
+    (ros.runtime.take_stranded in the node). A radar is left out only if that found nothing.
+    Non-finite times are released at once (the chain rejects them).
     """
 
-    def __init__(self, n_radars: int, hold_s: float = 2.0):
+    def __init__(self, n_radars: int, hold_s: float = 2.0, late_hold_s: float = np.inf):
         self.hold_s = float(hold_s)
+        self.late_hold_s = float(late_hold_s)
         self.newest = np.full(n_radars, -np.inf)
         self.arrival = np.full(n_radars, -np.inf)
+        self.late_since = np.full(n_radars, np.nan)   # first pop that saw the radar delayed
+        self.expired = np.zeros(n_radars, bool)       # delayed past late_hold_s (until it sends)
+        self.late_expired = []                        # radars newly past late_hold_s, last pop
         self._parts = []              # (radar index, {column: array})
         self._held = None             # PlotTable kept back by the last pop
         self.pending = 0
@@ -247,16 +266,43 @@ class ReorderBuffer:
         self._parts.append((radar, cols))
         self.pending += len(t)
 
-    def watermark(self, now: float, delayed=None) -> float:
-        """min newest time over live radars: heard within ``hold_s``, or ``delayed`` (a
-        source says it sent batches that have not arrived; -inf if never heard)."""
+    def live(self, now: float, delayed=None) -> np.ndarray:
+        """Per radar: holds the others back now (class docstring; no ``look``)."""
         live = np.isfinite(self.newest) & (now - self.arrival <= self.hold_s)
-        if delayed is not None:
-            live |= np.asarray(delayed, bool)
+        if delayed is None:
+            self.late_since[:] = np.nan
+            return live
+        delayed = np.asarray(delayed, bool)
+        self.late_since[~delayed] = np.nan
+        self.expired &= delayed
+        start = delayed & np.isnan(self.late_since)
+        self.late_since[start] = now
+        since = np.fmax(self.arrival, self.late_since)
+        late = delayed & (now - since <= self.late_hold_s)
+        self.expired &= ~late
+        newly = delayed & ~late & ~self.expired & ~live
+        self.expired |= newly
+        self.late_expired = np.flatnonzero(newly).tolist()
+        return live | late
+
+    def watermark(self, now: float, delayed=None, look=None) -> float:
+        """min newest time over live radars (class docstring; -inf if a live radar was never
+        heard). ``look(i)``: called for each radar heard before that is about to be left
+        out for silence; it may push the radar's waiting batches."""
+        live = self.live(now, delayed)
+        if look is not None:
+            for i in np.flatnonzero(np.isfinite(self.newest) & ~live):
+                look(int(i))
+            live |= np.isfinite(self.newest) & (now - self.arrival <= self.hold_s)
+            # a radar found with batches is not past late_hold_s after all
+            self.late_expired = [i for i in self.late_expired if not live[i]]
+            self.expired &= ~live
         return float(np.min(self.newest[live])) if live.any() else np.inf
 
-    def pop(self, now: float, flush: bool = False, delayed=None) -> PlotTable:
+    def pop(self, now: float, flush: bool = False, delayed=None, look=None) -> PlotTable:
         """Plots up to the watermark (every plot if ``flush``), as one PlotTable."""
+        self.late_expired = []
+        w = np.inf if flush else self.watermark(now, delayed, look)
         tables = [self._held] if self._held is not None else []
         if self._parts:
             lengths = np.array([len(c["time_s"]) for _, c in self._parts])
@@ -267,7 +313,6 @@ class ReorderBuffer:
         if not tables:
             return PlotTable.empty()
         table = PlotTable.concat(tables) if len(tables) > 1 else tables[0]
-        w = np.inf if flush else self.watermark(now, delayed)
         out = ~(table.time_s > w)           # NaN times go out too
         if out.all():
             self._held, self.pending = None, 0
