@@ -78,6 +78,107 @@ def test_reorder_buffer_releases_up_to_the_slowest_live_radar():
     assert len(rest) == 4 and buf.pending == 0 and np.all(rest.radar == 0)
 
 
+def _sector_batches(plots, n_radars):
+    """(newest time, radar, columns) of 1-s sector batches per radar, in time order."""
+    key = np.floor(plots.time_s - plots.time_s[0]).astype(np.int64) * n_radars + plots.radar
+    out = []
+    for k in np.unique(key):
+        p = plots.select(np.flatnonzero(key == k))
+        out.append((float(p.time_s[-1]), int(p.radar[0]),
+                    {c: getattr(p, c) for c in ("time_s", "range_m", "azimuth_rad", "altitude_m",
+                                                "target_address", "track_number")}))
+    return out
+
+
+def test_reorder_buffer_looks_for_waiting_batches_before_calling_a_radar_silent(sim):
+    """The node's path (intake -> ReorderBuffer -> StreamingChain) with the wall clock
+    injected: radar 0's backlog is taken in one long callback (50 ms of chain work a
+    batch) while the other radars' batches wait unread in their readers. After
+    ``hold_s`` of that the clock alone calls them silent and the chain passes them (their
+    batches then come out_of_order); ``look`` (the node takes the reader by hand) finds
+    them waiting: no plot lost, the offline tracks."""
+    from radar_bias.tracking.intake import ReorderBuffer
+
+    plots = sim.plots.select(np.argsort(sim.plots.time_s, kind="stable"))
+    batches = [b for b in _sector_batches(plots, len(sim.sites)) if b[0] <= plots.time_s[0] + 600.0]
+    t0 = plots.time_s[0]
+    ids = [s.radar_id for s in sim.sites]
+
+    def run(with_look):
+        chain = StreamingChain(sim.sites, TrackingConfig())
+        intake = PlotIntake(sim.sites)
+        buf = ReorderBuffer(len(ids), hold_s=5.0)
+        readers = {i: [] for i in range(len(ids))}     # batches waiting, per radar
+        clock = [0.0]
+
+        def take(i, cols):
+            cols = intake.accept(ids[i], cols, now=clock[0])
+            buf.push(i, cols, clock[0], top=intake.last_top)
+
+        def look(i):
+            while readers[i]:
+                take(i, readers[i].pop(0))
+
+        def step():
+            chain.add(buf.pop(clock[0], look=look if with_look else None))
+
+        backlog = []
+        for t, i, cols in batches:
+            if i == 0 and t > t0 + 200.0:
+                backlog.append(cols)          # radar 0: in its reader, no event
+            elif t > t0 + 300.0:
+                readers[i].append(cols)       # the others: waiting while the backlog is taken
+            else:
+                clock[0] += 0.001
+                take(i, cols)
+                step()
+        for cols in backlog:                  # one long callback
+            clock[0] += 0.05
+            take(0, cols)
+            step()
+        for i in readers:                     # the executor takes the rest
+            look(i)
+        chain.add(buf.pop(clock[0], flush=True))
+        chain.flush()
+        return chain
+
+    old = run(with_look=False)
+    assert old.rejected.get("out_of_order", 0) > 0        # the mechanism of the loss
+    chain = run(with_look=True)
+    assert chain.rejected.get("out_of_order", 0) == 0, chain.rejected
+    sent = PlotTable.concat([PlotTable.from_arrays(radar=i, **cols) for _, i, cols in batches])
+    ref = track_plots(sim.sites, sent.select(np.argsort(sent.time_s, kind="stable")))
+    got = chain.result()
+    np.testing.assert_array_equal(got.plots.time_s, ref.plots.time_s)
+    np.testing.assert_array_equal(got.track_id, ref.track_id)
+    np.testing.assert_array_equal(got.aircraft_id, ref.aircraft_id)
+
+
+def test_reorder_buffer_late_radar_holds_within_late_hold_s():
+    """A radar late in delivery (``delayed``) holds the others whatever ``hold_s`` says, but
+    at most ``late_hold_s`` without a batch; ``late_expired`` names it once, when the limit
+    is hit; a batch from it starts the limit again."""
+    from radar_bias.tracking.intake import ReorderBuffer
+    buf = ReorderBuffer(2, hold_s=5.0, late_hold_s=60.0)
+    buf.push(0, _columns(4, t0=100.0, seed=0), now=0.0)
+    buf.push(1, _columns(4, t0=90.0, seed=1), now=0.0)
+    buf.push(0, _columns(4, t0=200.0, seed=2), now=1.0)
+    late = [False, True]
+    first = buf.pop(now=10.0, delayed=late)
+    assert len(first) == 4 and np.all(first.radar == 1) and buf.late_expired == []
+    assert len(buf.pop(now=50.0, delayed=late)) == 0 and buf.late_expired == []
+    rest = buf.pop(now=70.1, delayed=late)         # 60 s after it was first seen late
+    assert len(rest) == 8 and buf.late_expired == [1]
+    buf.push(0, _columns(4, t0=300.0, seed=3), now=71.0)
+    assert len(buf.pop(now=72.0, delayed=late)) == 4 and buf.late_expired == []     # said once
+    # radar 1 sends again: it holds again, and a new wait is timed from its batch
+    buf.push(1, _columns(4, t0=250.0, seed=4), now=80.0)
+    buf.push(0, _columns(4, t0=400.0, seed=5), now=80.0)
+    assert np.all(buf.pop(now=100.0, delayed=late).time_s <= buf.newest[1])
+    assert buf.pending == 4 and len(buf.pop(now=139.0, delayed=late)) == 0
+    assert len(buf.pop(now=140.1, delayed=late)) == 4 and buf.late_expired == [1]
+
+
 def test_intake_silent_radar_by_data_time(sim):
     intake = PlotIntake(sim.sites, silence_scans=3.0)
     ids = [s.radar_id for s in sim.sites]
