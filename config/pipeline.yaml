@@ -11,6 +11,7 @@ association:
     cross_radar_window_s: 600.0   # tracks with a plot this recent are re-associated by each map [s, data time]
     silence_scans: 3.0            # a radar is reported silent after this many scans
     reorder_hold_s: 30.0          # a radar whose batches stop arriving holds the others this long [s, wall]
+    late_hold_s: 120.0            # a radar late in delivery (announced batches not arrived) holds the others at most this long [s, wall]
     end_timeout_s: 30.0           # after the replay's end marker, finish with an ERROR once no announced batch came for this long [s, wall]
     # tracking chain (core/chain.py TrackingConfig)
     model: adaptive

@@ -22,8 +22,13 @@ sectors (the chain's result does not depend on how plots are batched). The queue
 deliver out of step (a fast replay does), so plots are released to the chain only up to
 the newest time every live radar has reached; a radar whose batches stop arriving holds the
 others at most ``reorder_hold_s`` (wall clock), and one the replay's progress markers
-(/pipeline/progress) show as late in delivery holds them until it catches up. This makes
-the live tracks identical to the offline chain's at any replay rate.
+(/pipeline/progress) show as late in delivery holds them until it catches up, at most
+``late_hold_s`` without a batch (then a WARN and ``late_hold_expired``). Before a radar is
+left out for silence its reader (and the progress reader) is taken by hand: while the node
+is busy in one long callback nothing is taken, so the wall clock alone would call silent a
+radar whose batches wait unread (the loss of issue 14). This makes the live tracks
+identical to the offline chain's at any replay rate. Plots that come after their chunk
+anyway are rejected ``out_of_order`` with a WARN naming the radar and the lag.
 
 A restarted association loses nothing of the plot streams: the sources (replay, asterix_in)
 keep the last ``resend_s`` of every plot topic and send it again on the side topic
