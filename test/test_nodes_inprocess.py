@@ -519,3 +519,28 @@ def test_association_takes_the_batches_waiting_in_its_readers_before_calling_a_r
         np.testing.assert_array_equal(got.aircraft_id, ref.aircraft_id)
     finally:
         h.close()
+
+
+def test_association_counts_and_names_the_radar_of_plots_behind_the_processed_chunk(ros):
+    """Plots that come after the chain processed their chunk (here: a radar first heard 100 s
+    of data after the other) are rejected out_of_order, counted per radar on /diagnostics."""
+    from rclpy.serialization import serialize_message
+    from radar_bias.nodes.association import Association
+    other = RadarSite("T2", 47.2, 2.7, 100.0, 40.0, float(np.radians(0.06)), 4.0, True)
+    assoc = Association(parameter_overrides=[Parameter("resend_wait_s", value=0.0)])
+    try:
+        assoc.on_sites(_sites_msg([SITE, other]))
+        for k in range(30):
+            assoc._take(serialize_message(_batch(5, 1.7e9 + 4.0 * k, k)[1]), qos.plots_topic("T1"))
+        assoc.process()
+        done = assoc.chain.tracker.processed_until()
+        assert done > 1.7e9 + 60.0
+        late = _batch(6, 1.7e9 + 10.0, 99, radar_id="T2")[1]
+        assoc._take(serialize_message(late), qos.plots_topic("T2"))
+        assoc.process()
+        assert assoc.late_plots == {"T2": 6}
+        assert assoc.rejected_counts()["out_of_order"] == 6
+        _, _, extra = assoc._status()
+        assert extra["out_of_order T2"] == 6
+    finally:
+        assoc.destroy_node()
