@@ -66,7 +66,7 @@ def _offline(sim, plots):
     return est.estimate(EstimatorInput(sim.sites, plots, plots.truth_id.astype(np.int64)))
 
 
-def _keep_all(sites, contributions, reference=None):
+def _keep_all(sites, contributions, reference=None, reference_covariance=None):
     return np.zeros(len(contributions), bool)
 
 
@@ -127,7 +127,7 @@ def test_the_methods_outlier_test_applies_live(sim, monkeypatch):
     est = make_estimator("parametric")
     bad = {5}
 
-    def outliers(sites, contributions, reference=None):
+    def outliers(sites, contributions, reference=None, reference_covariance=None):
         return np.array([c.aircraft_id in bad for c in contributions], bool)
     monkeypatch.setattr(est, "contribution_outliers", outliers)
     acc2 = StreamAccumulator(sim.sites, centroid_frame(sim.sites), est,
@@ -176,3 +176,63 @@ def test_a_radar_without_a_valid_estimate_locks_no_aircraft_out(sim):
         sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))
         ok = sig > 0
         assert np.all(np.abs(a.vector() - b.vector())[ok] < 1.0 * sig[ok]), (a.radar_id, (a.vector() - b.vector()) / sig)
+
+
+
+def test_pressure_altitudes_lock_no_aircraft_out():
+    """With pressure altitudes the estimate carries the altitude nuisance (hundreds of metres
+    between reported and true height); each closing aircraft is tested against the current
+    estimate, and that test held the nuisance at the estimate's, zero while the altitude
+    model is still decided exact: on a 3-h bag of five radars (three primary) 192 of 239
+    aircraft were rejected and the final estimate was 6.1 sigma from the batch fit. The
+    nuisance is profiled out per aircraft: few rejected, the batch fit's estimate within 0.3
+    of its sigma."""
+    import copy
+    from radar_bias.sim.scenario import AltitudeConfig, load_scenario
+    from radar_bias.sim.simulation import simulate
+    from _tracking_fixture import SMALL
+    cfg = copy.deepcopy(load_scenario(SMALL))
+    cfg.altitude = AltitudeConfig(reported="pressure", qnh_hpa=1028.0, isa_deviation_k=12.0,
+                                  geoid_undulation_m=45.0)
+    psim = simulate(cfg, seed=3)
+    est = make_estimator("parametric")
+    acc = StreamAccumulator(psim.sites, centroid_frame(psim.sites), est, AccumulatorConfig(close_after_s=120.0))
+    plots, _, _ = _stream(acc, psim)
+    live = acc.finish()
+    ref = _offline(psim, plots)
+    assert ref.info["altitude_model"]["model"] != "exact", ref.info["altitude_model"]
+    n_aircraft = len(np.unique(plots.truth_id))
+    assert acc.rejected <= 0.1 * n_aircraft, (acc.closed, acc.rejected, n_aircraft)
+    for a, b in zip(live.biases, ref.biases):
+        assert a.valid and b.valid, a.radar_id
+        sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))
+        ok = sig > 0
+        assert np.all(np.abs(a.vector() - b.vector())[ok] < 0.3 * sig[ok]), (a.radar_id, a.vector(), b.vector())
+
+
+def test_a_mis_associated_aircraft_does_not_move_the_live_estimate(sim):
+    """The live aircraft test holds the reference with its covariance (not exact): it must
+    still keep a target swap out. Half of C_PSR's plots of one aircraft replaced by a
+    neighbour's 2.5 km further out and 0.6 deg to the side (as the offline defence test):
+    the live final estimate stays within one sigma of the clean stream's batch fit."""
+    from types import SimpleNamespace
+    p = sim.plots.select(sim.plots.truth_id >= 0)
+    c = 2                                     # C_PSR
+    ids, counts = np.unique(p.truth_id[p.radar == c], return_counts=True)
+    into = next(a for a in ids[np.argsort(-counts)] if len(np.unique(p.radar[p.truth_id == a])) == 3)
+    rows = np.flatnonzero((p.truth_id == into) & (p.radar == c))
+    t = p.time_s[rows]
+    swapped = rows[(t > np.quantile(t, 0.25)) & (t < np.quantile(t, 0.75))]
+    bad = p.with_columns(range_m=p.range_m.copy(), azimuth_rad=p.azimuth_rad.copy())
+    bad.range_m[swapped] += 2500.0
+    bad.azimuth_rad[swapped] = np.mod(bad.azimuth_rad[swapped] + np.radians(0.6), 2 * np.pi)
+    est = make_estimator("parametric")
+    acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), est, AccumulatorConfig(close_after_s=120.0))
+    _stream(acc, SimpleNamespace(sites=sim.sites, plots=bad))
+    live = acc.finish()
+    clean = _offline(sim, p)
+    for a, b in zip(live.biases, clean.biases):
+        assert a.valid, a.radar_id
+        sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))
+        ok = sig > 0
+        assert np.all(np.abs(a.vector() - b.vector())[ok] < sig[ok]), (a.radar_id, a.vector(), b.vector())

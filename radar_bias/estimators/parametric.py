@@ -395,7 +395,8 @@ class ParametricEstimator(Estimator):
             e_a[j, g] = con.eta[:k]
         return s_a, e_a
 
-    def contribution_outliers(self, sites, contributions, reference=None) -> np.ndarray:
+    def contribution_outliers(self, sites, contributions, reference=None,
+                              reference_covariance=None) -> np.ndarray:
         """Per-aircraft test: True where a contribution is to be left out of the
         combination: its fit did not converge, or it disagrees with the combination of the
         others. Aircraft a's cost increase at the leave-one-out estimate b_-a,
@@ -409,7 +410,9 @@ class ParametricEstimator(Estimator):
         test repeated (several at once when far beyond). With fewer than 5 aircraft nothing
         is tested. ``reference`` ((n_sites, 4) biases; the live accumulator tests each
         aircraft once, when it closes, against the estimate then) replaces b_-a, with P_-a
-        = 0."""
+        = 0, or with ``reference_covariance`` (that estimate's covariance of the estimated
+        parameters, radar-major; it holds the aircraft itself, so the test stays a little
+        strict) as P_-a, and the altitude nuisance, if any, profiled out per aircraft."""
         cfg = self.config
         out = np.array([not c.converged for c in contributions], bool)
         est = cfg.estimated_parameters
@@ -430,7 +433,7 @@ class ParametricEstimator(Estimator):
             y = (v[:, good].T @ (contributions[k].eta / d)) / w[good]
             quad[j] = float(np.sum(w[good] * y ** 2))        # eta^T S^+ eta
 
-        def statistic(b, p_other):
+        def statistic(b, p_other, rank=rank):
             q = (np.einsum("ci,cij,cj->c", b, s_a, b) - 2 * np.einsum("ci,ci->c", b, e_a) + quad)
             # q = sum_i lambda_i chi^2_1, lambda = 1 + eig(S_a P_-a) on S_a's range: a
             # scaled chi^2 of matched mean and variance (Satterthwaite) gives its tail
@@ -443,9 +446,31 @@ class ParametricEstimator(Estimator):
             return q, mean, limit
 
         if reference is not None:
-            ref = np.zeros(n_glob)
-            ref[:m * n_e] = np.asarray(reference, float)[:, est].ravel()
-            q, mean, limit = statistic(np.broadcast_to(ref, (cand.size, n_glob)), None)
+            nb = m * n_e
+            x = np.zeros((cand.size, n_glob))
+            x[:, :nb] = np.asarray(reference, float)[:, est].ravel()
+            r = rank
+            if n_glob > nb:
+                # the shared altitude nuisance is free for each aircraft (profiled out:
+                # nu_a = S_nn^+ (eta_n - S_nb b_ref)), so that only its disagreement with the
+                # reference biases counts. Held at the current estimate's value, a nuisance
+                # still decided zero early in a stream of pressure altitudes failed most
+                # aircraft (3-h bag, three primary radars of five: 192 of 239 rejected, the
+                # final estimate 6.1 sigma from the batch fit); one rank per nuisance
+                # direction the aircraft informs goes with it.
+                s_nn, s_nb = s_a[:, nb:, nb:], s_a[:, nb:, :nb]
+                rhs = e_a[:, nb:] - np.einsum("cij,cj->ci", s_nb, x[:, :nb])
+                w, v = np.linalg.eigh(s_nn)
+                keep = w > 1e-9 * np.maximum(w.max(axis=1, keepdims=True), 1e-300)
+                inv_w = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
+                x[:, nb:] = np.einsum("cij,cj,ckj,ck->ci", v, inv_w, v, rhs)
+                r = np.maximum(rank - keep.sum(axis=1), 1)
+            p_ref = None
+            if reference_covariance is not None and np.shape(reference_covariance) == (nb, nb):
+                p_ref = np.zeros((n_glob, n_glob))
+                p_ref[:nb, :nb] = reference_covariance
+                p_ref = np.broadcast_to(p_ref, (cand.size, n_glob, n_glob))
+            q, mean, limit = statistic(x, p_ref, rank=r)
             out[cand] = q > limit
             return out
         reg = self._gauge(n_glob, m, n_e)
@@ -550,6 +575,7 @@ class ParametricEstimator(Estimator):
         verdict = apply_checks(biases, checks, cfg, est)
         info = dict(summary(cinfo), altitude_model=alt_report, **verdict)
         self.last_full_estimate = cinfo["full_estimate"]     # radar-major, then the nuisance
+        self.last_bias_covariance = cinfo["covariance"]       # of its radar-major part
         return biases, info
 
     @staticmethod

@@ -128,7 +128,9 @@ class StreamAccumulator:
         contrib = self._contributions(select, labels)
         cs = list(contrib.values())
         if cs:
-            rejected = self.estimator.contribution_outliers(self.sites, cs, reference=self._reference())
+            ref = self._reference()
+            rejected = self.estimator.contribution_outliers(self.sites, cs, reference=ref,
+                                                            reference_covariance=self._covariance(ref))
             newest = self.window.newest
             w = self._weight(newest)
             self.s_sum *= w
@@ -155,6 +157,13 @@ class StreamAccumulator:
             return None
         est = self.estimator.config.estimated_parameters
         return self.current if np.all(np.isfinite(self.current_sigma[:, est])) else None
+
+    def _covariance(self, reference):
+        """The covariance of the reference estimate (the last solve's), or None: the test
+        then holds the reference exact."""
+        if reference is None:
+            return None
+        return getattr(self.estimator, "last_bias_covariance", None)
 
     def _moved(self, then) -> bool:
         if then is None or self.current is None:
@@ -208,8 +217,9 @@ class StreamAccumulator:
             for lab in set(self.open_cache) - set(uniq.tolist()):
                 self.open_cache.pop(lab)
         if open_contribs:
-            rejected = self.estimator.contribution_outliers(self.sites, open_contribs,
-                                                            reference=self._reference())
+            ref = self._reference()
+            rejected = self.estimator.contribution_outliers(self.sites, open_contribs, reference=ref,
+                                                            reference_covariance=self._covariance(ref))
             open_contribs = [c for c, r in zip(open_contribs, rejected) if not r]
         w = self._weight(self.window.newest)
         biases, cinfo = self.estimator.combine(self.sites, open_contribs,
