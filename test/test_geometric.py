@@ -10,7 +10,8 @@ from scipy.spatial import cKDTree
 from radar_bias.sim.scenario import load_scenario
 from radar_bias.sim.simulation import simulate
 from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator
-from radar_bias.estimators.geometric import make_figure, nearest_segments, solve_2x2_min_norm
+from radar_bias.estimators.geometric import (make_figure, nearest_segments, polyline_share,
+                                             smooth_figure, solve_2x2_min_norm)
 
 from test_least_squares import SCENARIOS, check_accuracy
 
@@ -273,6 +274,61 @@ def test_sampling_radar_noise_does_not_bias_the_rows(paris_adsb):
     new = noise_bias({})
     assert np.all(np.abs(new[:2]) <= 0.3), new
     assert abs(new[2]) <= 0.3, new
+
+
+def test_polyline_share_recovers_range_gain_information(paris_adsb):
+    """Issue 12: paris-adsb.yaml seed 0 (noisy plots). Weighted with the smoothed vertex
+    variance, the rows of PAR_E_PSR (5 s) and PAR_SW (8 s) against PAR_N's (4 s)
+    polylines count PAR_N's noise as if independent from foot to foot; the cluster
+    sandwich then raises the gains' sigmas (PAR_N 2.70, PAR_E_PSR 2.52 Cramer-Rao sigmas).
+    Weighted by the polyline's share over the track (``polyline_share``) the weights follow
+    the true residual covariance and the published gain sigmas fall to 2.56 and 2.36;
+    required: at least 0.08 Cramer-Rao sigma less each, PAR_SW's (2.17 -> 2.18) within
+    0.05, and every error within 4 published sigmas."""
+    scn, _, bound = paris_adsb
+    data = EstimatorInput(scn.sites, scn.plots, scn.plots.truth_id, scn.frame)
+    truth = np.array([t.vector() for t in scn.true_biases])
+
+    def gain_sigmas(params):
+        res = make_estimator("geometric", params).estimate(data)
+        out = {}
+        for i, b in enumerate(res.biases):
+            assert b.valid
+            sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4))[:3])
+            assert np.all(np.abs(b.vector()[:3] - truth[i, :3]) <= 4.0 * sig), b.radar_id
+            out[b.radar_id] = sig[1] / bound.sigma[i, 1]
+        return out
+    old = gain_sigmas({"effective_polyline_variance": False})
+    new = gain_sigmas({})
+    for rid in ("PAR_N", "PAR_E_PSR"):
+        assert new[rid] <= old[rid] - 0.08, (rid, old, new)
+    assert new["PAR_SW"] <= old["PAR_SW"] + 0.05, (old, new)
+
+
+def test_polyline_share_is_the_feet_error_over_the_track():
+    """Smoothed vertices share their raw vertices' noise, so the feet q of sample points
+    spaced closer than the smoothing window carry correlated errors: over a straight
+    track, the variance of the feet's summed cross-track error, per sample point, is
+    sigma_b^2 / rho (rho vertices per sample point, ``polyline_share``), here 2.5 times the
+    smoothed vertex variance the rows used to be weighted with. 300 noise draws estimate
+    the variance to 8 % (sqrt(2/300)); the tolerance is 4 of those."""
+    g = np.random.default_rng(3)
+    n_b, sig = 400, 50.0
+    xb = np.arange(n_b) * 1000.0
+    xa = np.arange(20000.0, 380000.0, 1250.0)
+    cov = np.tile(np.diag([sig ** 2, sig ** 2]), (n_b, 1, 1))
+
+    def figure(yb):
+        return smooth_figure(make_figure(np.c_[xb, yb], np.zeros(n_b, int), np.zeros((n_b, 2, 1)),
+                                         cov, 8000.0), 3)
+    sums = [np.interp(xa, f.xy[:, 0], f.xy[:, 1]).sum()
+            for f in (figure(g.normal(0.0, sig, n_b)) for _ in range(300))]
+    share = polyline_share(figure(np.zeros(n_b)), np.c_[xa, np.zeros_like(xa)], np.zeros(xa.size, int),
+                           np.arange(xa.size), 8000.0)
+    assert share == pytest.approx(0.8)
+    per_point = np.var(sums) / xa.size
+    assert per_point == pytest.approx(share * sig ** 2, rel=4 * np.sqrt(2 / 300))
+    assert figure(np.zeros(n_b)).cov[200, 1, 1] < 0.5 * per_point
 
 
 def test_numerical_failure_marks_radars_invalid(small, monkeypatch, caplog):

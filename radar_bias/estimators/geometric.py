@@ -101,6 +101,8 @@ class GeometricConfig(EstimatorConfig):
     curvature_correction: bool = True  # remove the expected distance of noisy points to a curved track
     fused_rows: bool = True            # sensitivities at the fused cross-track position, not at the plot
     max_elevation_deg: float = 45.0    # correspondences seen steeper from either radar are not used
+    effective_polyline_variance: bool = True  # polyline noise in a weight by its share over the track
+    plot_blocks: bool = False          # rows sharing a sample plot (several pairs) weighted jointly
 
     def validate(self):
         super().validate()
@@ -332,6 +334,95 @@ def fused_positions(pos, n, dist, cov_a, cov_q):
     return out
 
 
+def polyline_share(fig: Figure, points, point_aircraft, point_order, max_segment_m):
+    """Vertices of radar b's polylines per sample point of radar a along a track, rho =
+    (median segment length of a's consecutive points) / (median segment of b's polylines),
+    from the spacings only (time-free; e.g. a scan period ratio P_a / P_b for plots).
+
+    The weight of a row counts the polyline's noise at its foot q by its share over the
+    track, not at one point: smoothed vertices within a window share their raw vertices'
+    noise, so the feet of consecutive sample points fewer than a window apart carry
+    correlated errors. Over a stretch of track with N_a sample points and N_b = rho N_a
+    vertices (raw variance sigma_b^2 across the track), the feet's error summed over the
+    sample points has variance ~ N_a sigma_b^2 / rho -- each raw vertex enters the sum with
+    total weight 1/rho -- so per row the polyline contributes sigma_b^2 / rho, not the
+    smoothed sigma_q^2 (at most that when the window is narrower than the spacing):
+
+        var_w = n^T C_a n + max(n^T C_q n, n^T C_b,raw n / rho).
+
+    ``point_order`` only orders each aircraft's points. Returns 1 / rho (the factor on the
+    raw variance)."""
+    def median_step(xy, air):
+        if xy.shape[0] < 2:
+            return np.nan
+        step = np.hypot(*(np.diff(xy, axis=0).T))
+        same = (air[1:] == air[:-1]) & (step > 0) & (step <= max_segment_m)
+        return float(np.median(step[same])) if np.any(same) else np.nan
+
+    order = np.lexsort((point_order, point_aircraft))
+    step_a = median_step(points[order], point_aircraft[order])
+    seg = np.hypot(*(np.diff(fig.xy, axis=0).T))[fig.seg_ok[:-1]] if fig.xy.shape[0] > 1 else np.zeros(0)
+    step_b = float(np.median(seg)) if seg.size else np.nan
+    if not (np.isfinite(step_a) and np.isfinite(step_b) and step_a > 0):
+        return 1.0
+    return step_b / step_a
+
+
+def plot_block_normal_equations(joint, n_glob, air, n_air, per_aircraft):
+    """Normal equations of all pairs' rows, rows sharing a sample plot weighted jointly.
+
+    A plot of radar a is a sample point in every pair where a has the longer scan period:
+    its error e_a enters each of those rows (d_i = n_i^T e_a - n_i^T e_qi + ...), so
+    within the plot's rows
+
+        Cov(d_i, d_j) = n_i^T C_a n_j + delta_ij var_qi
+
+    (var_qi the polyline's share, ``polyline_share``). Weighted as independent, the
+    common e_a is counted once per pair, and the difference of two rows -- which compares
+    two polylines at one point, free of e_a -- gets e_a's variance twice. Per plot, with
+    the Huber factors h, W = H^1/2 Sigma^-1 H^1/2 (Sigma at most (m - 1) x (m - 1)), and
+
+        N = sum_plots A^T W A,   g = sum_plots A^T W d
+
+    (A the plot's rows over all parameters; each row kept on its pair's columns). ``joint``:
+    per pair (columns, rows, d, plot index, dict with n, cov_a, var_q, huber). Returns
+    (N, g, per-aircraft N, per-aircraft g; the last two None unless ``per_aircraft``)."""
+    cat = lambda key: np.concatenate([blk[key] for *_, blk in joint])   # noqa: E731
+    rows = np.concatenate([r for _, r, *_ in joint])
+    cols = np.concatenate([np.broadcast_to(c, r.shape) for c, r, *_ in joint])
+    d = np.concatenate([d_ for _, _, d_, *_ in joint])
+    plot = np.concatenate([p_ for _, _, _, p_, _ in joint])
+    n, cov_a, var_q, root_h = cat("n"), cat("cov_a"), cat("var_q"), np.sqrt(cat("huber"))
+    order = np.argsort(plot, kind="stable")
+    rows, cols, d, plot, n, cov_a, var_q, root_h = (v[order] for v in (rows, cols, d, plot, n, cov_a,
+                                                                        var_q, root_h))
+    start = np.flatnonzero(np.r_[True, plot[1:] != plot[:-1]])
+    size = np.diff(np.r_[start, plot.size])
+    info = np.zeros((n_glob, n_glob))
+    grad = np.zeros(n_glob)
+    h_air = np.zeros((n_air, n_glob, n_glob)) if per_aircraft else None
+    g_air = np.zeros((n_air, n_glob)) if per_aircraft else None
+    for g in np.unique(size):
+        idx = start[size == g][:, None] + np.arange(g)[None, :]          # (G, g) rows of each plot
+        ng = n[idx]
+        sigma = np.einsum("gic,gcd,gjd->gij", ng, cov_a[idx[:, 0]], ng)
+        sigma[:, np.arange(g), np.arange(g)] += var_q[idx]
+        weight = root_h[idx][:, :, None] * np.linalg.inv(sigma) * root_h[idx][:, None, :]
+        k = air[plot[idx[:, 0]]]
+        for i in range(g):
+            ri, ci = rows[idx[:, i]], cols[idx[:, i]]
+            for j in range(g):
+                rj, cj = rows[idx[:, j]], cols[idx[:, j]]
+                wij = weight[:, i, j]
+                outer = wij[:, None, None] * ri[:, :, None] * rj[:, None, :]
+                np.add.at(info, (ci[:, :, None], cj[:, None, :]), outer)
+                np.add.at(grad, ci, (wij * d[idx[:, j]])[:, None] * ri)
+                if per_aircraft:
+                    np.add.at(h_air, (k[:, None, None], ci[:, :, None], cj[:, None, :]), outer)
+                    np.add.at(g_air, (k[:, None], ci), (wij * d[idx[:, j]])[:, None] * ri)
+    return info, grad, h_air, g_air
+
+
 def solve_2x2_min_norm(normal, rhs, rcond=1e-3):
     """Minimum-norm solutions of a stack of symmetric 2x2 systems (eigen-directions with
     eigenvalue below rcond * largest are left at zero)."""
@@ -425,7 +516,7 @@ class GeometricEstimator(Estimator):
             if last:
                 h_air = np.zeros((n_air, n_glob, n_glob))
                 g_air = np.zeros((n_air, n_glob))
-            z_all = []
+            z_all, joint = [], []
             used = np.zeros(m, dtype=np.int64)
             chi2_r, rows_r = np.zeros(m), np.zeros(m)
             n_corr = 0
@@ -435,11 +526,14 @@ class GeometricEstimator(Estimator):
                                    first_pass=(it == 0), dnu=(dnu_pts, dnu_vtx))
                 if terms is None:
                     continue
-                rows, w, d, z, cells, pts_rows = terms
+                rows, w, d, z, cells, pts_rows, blocks = terms
                 cols = np.r_[ra * n_e + np.arange(n_e), rb * n_e + np.arange(n_e), nb + np.arange(n_alt)]
-                info_mat[np.ix_(cols, cols)] += np.einsum("n,ni,nj->ij", w, rows, rows)
-                grad[cols] += np.einsum("n,ni,n->i", w, rows, d)
-                if last:
+                if cfg.plot_blocks:
+                    joint.append((cols, rows, d, pts_rows, blocks))
+                else:
+                    info_mat[np.ix_(cols, cols)] += np.einsum("n,ni,nj->ij", w, rows, rows)
+                    grad[cols] += np.einsum("n,ni,n->i", w, rows, d)
+                if last and not cfg.plot_blocks:
                     k = air[pts_rows]
                     hk = np.zeros((n_air, cols.size, cols.size))
                     np.add.at(hk, k, np.einsum("n,ni,nj->nij", w, rows, rows))
@@ -458,6 +552,13 @@ class GeometricEstimator(Estimator):
                     diff_field.append(dict(radars=(sites[ra].radar_id, sites[rb].radar_id),
                                            **{k_: v for k_, v in cells.items()
                                               if k_ not in ("points_used", "vertices_used")}))
+            if joint:
+                h_j, g_j, hk_j, gk_j = plot_block_normal_equations(joint, n_glob, air, n_air, per_aircraft=last)
+                info_mat += h_j
+                grad += g_j
+                if last:
+                    h_air += hk_j
+                    g_air += gk_j
             eta = info_mat @ x + grad
             new, cinfo = combined_estimate(sites, est, info_mat, eta, cfg, n_alt, held)
             step, x_old, x = new - x, x, new
@@ -559,6 +660,12 @@ class GeometricEstimator(Estimator):
                                                     b[plots.radar[ia]], geo.frame, est, with_height=True)
         if n_alt:
             sens_a = np.concatenate([sens_a, -hgt_a[:, :, None] * dnu[0][ia][:, None, :]], axis=2)
+        vertex_share = polyline_share(fig, pts, p_rank, plots.time_s[ia], cfg.max_segment_m)
+        raw = getattr(fig, "cov_raw", fig.cov)
+
+        def raw_q(s_, u_):      # the raw vertices' covariance along the segment
+            return (1 - u_)[:, None, None] * raw[s_] + u_[:, None, None] * raw[s_ + 1]
+
         # cells by sample-point position
         cxy = np.floor(pts / cfg.cell_size_m).astype(np.int64)
         _, cell = np.unique(cxy, axis=0, return_inverse=True)
@@ -578,7 +685,12 @@ class GeometricEstimator(Estimator):
             # variance linearly (its value at full correlation is below that, so an upper bound)
             wq = (1 - u, u) if cfg.polyline_half_window > 0 else ((1 - u) ** 2, u ** 2)
             cov_q = wq[0][:, None, None] * fig.cov[s] + wq[1][:, None, None] * fig.cov[s + 1]
-            sigma = np.sqrt(np.einsum("ni,nij,nj->n", n, cov_a + cov_q, n))
+            var_a = np.einsum("ni,nij,nj->n", n, cov_a, n)
+            var_q = np.einsum("ni,nij,nj->n", n, cov_q, n)
+            sigma = np.sqrt(var_a + var_q)
+            # the weight's variance: the polyline's share over the track, not at one point
+            var_w = var_a + (np.maximum(var_q, vertex_share * np.einsum("ni,nij,nj->n", n, raw_q(s, u), n))
+                             if cfg.effective_polyline_variance else var_q)
             resid = d - np.einsum("nc,nc->n", n, shift[cell])
             z = resid / sigma
             ok = c["ok"] & np.isfinite(z) & low
@@ -586,8 +698,8 @@ class GeometricEstimator(Estimator):
                 ok &= np.abs(resid) <= cfg.max_distance_m
             else:
                 ok &= np.abs(z) <= cfg.outlier_sigma
-            w = np.where(ok, np.minimum(1.0, cfg.huber_k / np.maximum(np.abs(z), 1e-12)), 0.0) \
-                / sigma ** 2
+            huber = np.where(ok, np.minimum(1.0, cfg.huber_k / np.maximum(np.abs(z), 1e-12)), 0.0)
+            w = huber / var_w
             nn = np.einsum("k,ki,kj->kij", w, n, n)
             normal = np.zeros((n_cells, 2, 2))
             rhs = np.zeros((n_cells, 2))
@@ -626,4 +738,5 @@ class GeometricEstimator(Estimator):
                  "information": normal[count > 0], "points": count[count > 0],
                  "points_used": int(keep.sum()),
                  "vertices_used": int(np.unique(np.r_[s[keep], s[keep] + 1]).size)}
-        return rows[keep], w[keep], d[keep], z[keep], cells, ia[keep]
+        blocks = {"n": n[keep], "cov_a": cov_a[keep], "var_q": (var_w - var_a)[keep], "huber": huber[keep]}
+        return rows[keep], w[keep], d[keep], z[keep], cells, ia[keep], blocks
