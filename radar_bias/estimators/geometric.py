@@ -56,6 +56,20 @@ error is uncorrelated with d (``fused_positions``, ``fused_rows``). Corresponden
 above ``max_elevation_deg`` from either radar (the cone over a site, where a horizontal
 position moves tan(elevation) metres per metre of height error) are not used.
 
+The weight of a row counts the polyline's noise by its share over the track, not at the
+foot alone (``effective_polyline_variance``, ``polyline_share``): the smoothed vertices
+share their raw vertices' noise, so the feet of sample points fewer than a smoothing window
+apart have correlated errors; with rho polyline vertices per sample point the row's
+variance is n^T C_a n + max(n^T C_q n, n^T C_b,raw n / rho). Weighted with the smoothed
+n^T C_q n as if independent, rows against a dense polyline were overweighted relative to
+the others, and the cluster sandwich then raised the sigmas (paris-adsb.yaml seed 0: PAR_N's
+and PAR_E_PSR's published gain sigmas 2.70 and 2.52 Cramer-Rao sigmas, 2.56 and 2.36 so
+weighted). A plot of the slower radar is a sample point in several pairs; weighting those
+rows jointly (``plot_blocks``, Cov(d_i, d_j) = n_i^T C_a n_j) takes that plot's noise out of
+the difference of two polylines, but that difference then carries the polylines' own
+correlated errors and model errors (the noise-free paris-adsb.yaml PAR_E_PSR gain -0.58
+Cramer-Rao sigma, from 0.3), and the sandwich inflates the other radars: off.
+
 Plot times are never used as times: only the order of a radar's plots (to join them into
 polylines, which a time-stamp offset does not change) and, for plots without altitude,
 the aircraft's height interpolated from the secondary radars. Time offsets are therefore
