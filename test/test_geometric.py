@@ -10,8 +10,8 @@ from scipy.spatial import cKDTree
 from radar_bias.sim.scenario import load_scenario
 from radar_bias.sim.simulation import simulate
 from radar_bias.estimators import ESTIMATORS, EstimatorInput, make_estimator
-from radar_bias.estimators.geometric import (make_figure, nearest_segments, polyline_share,
-                                             smooth_figure, solve_2x2_min_norm)
+from radar_bias.estimators.geometric import (make_figure, nearest_segments, plot_block_normal_equations,
+                                             polyline_share, smooth_figure, solve_2x2_min_norm)
 
 from test_least_squares import SCENARIOS, check_accuracy
 
@@ -329,6 +329,35 @@ def test_polyline_share_is_the_feet_error_over_the_track():
     per_point = np.var(sums) / xa.size
     assert per_point == pytest.approx(share * sig ** 2, rel=4 * np.sqrt(2 / 300))
     assert figure(np.zeros(n_b)).cov[200, 1, 1] < 0.5 * per_point
+
+
+def test_plot_blocks_are_the_generalised_least_squares_of_shared_plots():
+    """``plot_blocks``: rows of two pairs sharing sample plots, weighted jointly, give the
+    normal equations of generalised least squares with the full covariance
+    Cov(d_i, d_j) = n_i^T C_a n_j + delta_ij var_qi (dense check on random rows)."""
+    g = np.random.default_rng(5)
+    n_plots, n_glob = 7, 5
+    cov = np.array([np.diag(g.uniform(1.0, 3.0, 2)) for _ in range(n_plots)])
+    joint, dense = [], []
+    for cols, plots in ((np.array([0, 1, 4]), np.arange(n_plots)), (np.array([0, 2, 3]), np.arange(2, n_plots))):
+        ang = g.uniform(0, 2 * np.pi, plots.size)
+        blk = {"n": np.c_[np.cos(ang), np.sin(ang)], "cov_a": cov[plots],
+               "var_q": g.uniform(0.5, 1.0, plots.size), "huber": g.uniform(0.5, 1.0, plots.size)}
+        rows, d = g.normal(size=(plots.size, cols.size)), g.normal(size=plots.size)
+        joint.append((cols, rows, d, plots, blk))
+        full = np.zeros((plots.size, n_glob))
+        full[:, cols] = rows
+        dense += [dict(a=f, d=d_, plot=p_, n=n_, var_q=v_, h=h_) for f, d_, p_, n_, v_, h_ in
+                  zip(full, d, plots, blk["n"], blk["var_q"], blk["huber"])]
+    sigma = np.array([[r["n"] @ cov[r["plot"]] @ s["n"] if r["plot"] == s["plot"] else 0.0
+                       for s in dense] for r in dense]) + np.diag([r["var_q"] for r in dense])
+    root_h = np.sqrt([r["h"] for r in dense])
+    w = root_h[:, None] * np.linalg.inv(sigma) * root_h[None, :]
+    a, d = np.array([r["a"] for r in dense]), np.array([r["d"] for r in dense])
+    air = np.zeros(n_plots, dtype=np.int64)
+    info, grad, h_air, g_air = plot_block_normal_equations(joint, n_glob, air, 1, per_aircraft=True)
+    assert np.allclose(info, a.T @ w @ a) and np.allclose(grad, a.T @ w @ d)
+    assert np.allclose(h_air[0], info) and np.allclose(g_air[0], grad)
 
 
 def test_numerical_failure_marks_radars_invalid(small, monkeypatch, caplog):
