@@ -339,7 +339,8 @@ def test_plot_blocks_are_the_generalised_least_squares_of_shared_plots():
     n_plots, n_glob = 7, 5
     cov = np.array([np.diag(g.uniform(1.0, 3.0, 2)) for _ in range(n_plots)])
     joint, dense = [], []
-    for cols, plots in ((np.array([0, 1, 4]), np.arange(n_plots)), (np.array([0, 2, 3]), np.arange(2, n_plots))):
+    for cols, plots in ((np.array([0, 1, 4]), np.arange(n_plots)),
+                        (np.array([0, 2, 3]), np.arange(2, n_plots))):
         ang = g.uniform(0, 2 * np.pi, plots.size)
         blk = {"n": np.c_[np.cos(ang), np.sin(ang)], "cov_a": cov[plots],
                "var_q": g.uniform(0.5, 1.0, plots.size), "huber": g.uniform(0.5, 1.0, plots.size)}

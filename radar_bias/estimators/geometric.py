@@ -567,7 +567,8 @@ class GeometricEstimator(Estimator):
                                            **{k_: v for k_, v in cells.items()
                                               if k_ not in ("points_used", "vertices_used")}))
             if joint:
-                h_j, g_j, hk_j, gk_j = plot_block_normal_equations(joint, n_glob, air, n_air, per_aircraft=last)
+                h_j, g_j, hk_j, gk_j = plot_block_normal_equations(joint, n_glob, air, n_air,
+                                                                   per_aircraft=last)
                 info_mat += h_j
                 grad += g_j
                 if last:
