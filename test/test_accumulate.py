@@ -11,6 +11,7 @@ from radar_bias.estimators import make_estimator
 from radar_bias.estimators.live.accumulate import AccumulatorConfig, StreamAccumulator
 from radar_bias.estimators.base import EstimatorInput, centroid_frame
 
+from _estimator_checks import swap_targets
 from _tracking_fixture import small_sim
 
 
@@ -217,15 +218,7 @@ def test_a_mis_associated_aircraft_does_not_move_the_live_estimate(sim):
     the live final estimate stays within one sigma of the clean stream's batch fit."""
     from types import SimpleNamespace
     p = sim.plots.select(sim.plots.truth_id >= 0)
-    c = 2                                     # C_PSR
-    ids, counts = np.unique(p.truth_id[p.radar == c], return_counts=True)
-    into = next(a for a in ids[np.argsort(-counts)] if len(np.unique(p.radar[p.truth_id == a])) == 3)
-    rows = np.flatnonzero((p.truth_id == into) & (p.radar == c))
-    t = p.time_s[rows]
-    swapped = rows[(t > np.quantile(t, 0.25)) & (t < np.quantile(t, 0.75))]
-    bad = p.with_columns(range_m=p.range_m.copy(), azimuth_rad=p.azimuth_rad.copy())
-    bad.range_m[swapped] += 2500.0
-    bad.azimuth_rad[swapped] = np.mod(bad.azimuth_rad[swapped] + np.radians(0.6), 2 * np.pi)
+    bad, _, _ = swap_targets(p, radar=2)          # C_PSR
     est = make_estimator("parametric")
     acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), est, AccumulatorConfig(close_after_s=120.0))
     _stream(acc, SimpleNamespace(sites=sim.sites, plots=bad))

@@ -7,7 +7,7 @@ import copy
 import numpy as np
 import pytest
 
-from _estimator_checks import truth_matrix
+from _estimator_checks import swap_targets, truth_matrix
 from radar_bias.estimators import METHODS, EstimatorInput, make_estimator
 from radar_bias.estimators.base import centroid_frame
 from radar_bias.estimators.checks import RadarCheck, apply_checks
@@ -68,15 +68,7 @@ def test_injected_mis_associated_aircraft_is_rejected(small):
     the first aircraft's label): the defended fit rejects them (the plots or the aircraft)
     and stays within 4 CRLB sigmas, within one sigma of the estimate without the swap."""
     p = small.plots
-    c = 2                                     # C_PSR
-    ids, counts = np.unique(p.truth_id[(p.truth_id >= 0) & (p.radar == c)], return_counts=True)
-    into = next(a for a in ids[np.argsort(-counts)] if len(np.unique(p.radar[p.truth_id == a])) == 3)
-    rows = np.flatnonzero((p.truth_id == into) & (p.radar == c))
-    t = p.time_s[rows]
-    swapped = rows[(t > np.quantile(t, 0.25)) & (t < np.quantile(t, 0.75))]
-    bad = p.with_columns(range_m=p.range_m.copy(), azimuth_rad=p.azimuth_rad.copy())
-    bad.range_m[swapped] += 2500.0
-    bad.azimuth_rad[swapped] = np.mod(bad.azimuth_rad[swapped] + np.radians(0.6), 2 * np.pi)
+    bad, into, swapped = swap_targets(p, radar=2)     # C_PSR
     data = EstimatorInput(small.sites, bad, p.truth_id)
     frame = data.frame
     bound = crlb(small.sites, p, p.truth_id, frame=frame,
