@@ -69,3 +69,27 @@ def test_score_aircraft_counts_misgrouped_plots():
     n_a = int(np.sum(data.aircraft_id == label_a) - moved.sum())
     # the smaller of the two groups under the merged label is misgrouped
     assert worse["misgrouped_plots"] >= s["misgrouped_plots"] + min(int(moved.sum()), n_a) - 5
+
+
+def test_candidate_pairs_are_every_close_pair_at_one_grid_time_sorted():
+    """_candidate_pairs (KD-tree, chunked queries, one int64 key per pair) against all
+    pairs by brute force: same grid index, within the pregate horizontally, different
+    radars, not both with an address; each once as (lo < hi), sorted by lo then hi."""
+    from radar_bias.tracking.crossradar import _candidate_pairs
+    rng = np.random.default_rng(5)
+    n_tracks, n = 40, 900
+    radar = rng.integers(0, 4, n_tracks)
+    address = np.where(rng.random(n_tracks) < 0.5, rng.integers(1, 1 << 24, n_tracks), 0).astype(np.uint32)
+    s_track = rng.integers(0, n_tracks, n)
+    s_k = rng.integers(100, 106, n).astype(np.int64)
+    s_pos = np.column_stack([rng.uniform(0, 4000, n), rng.uniform(0, 4000, n), rng.uniform(0, 9000, n)])
+    pregate = 600.0
+    lo, hi = _candidate_pairs(s_pos, s_k, s_track, radar, address, pregate, chunk=97)
+    i, j = np.triu_indices(n, 1)
+    close = ((s_k[i] == s_k[j]) & (np.hypot(*(s_pos[i, :2] - s_pos[j, :2]).T) <= pregate)
+             & (radar[s_track[i]] != radar[s_track[j]])
+             & ((address[s_track[i]] == 0) | (address[s_track[j]] == 0)))
+    assert close.sum() > 100
+    np.testing.assert_array_equal(lo, i[close])
+    np.testing.assert_array_equal(hi, j[close])
+    assert lo.dtype == np.int64 and hi.dtype == np.int64

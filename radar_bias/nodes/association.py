@@ -57,6 +57,7 @@ from radar_bias.model.types import RadarSite
 from radar_bias.ros import convert
 from radar_bias.ros import qos
 from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from radar_bias.ros.malloc import release_free_memory
 from radar_bias.ros.params import (TRACKING_DOC, TRACKING_READ_ONLY, ParameterGuard, declare,
                                      declare_config)
 from radar_bias.ros.runtime import EndOfStream, spin_node, take_stranded
@@ -618,6 +619,9 @@ class Association(Node):
         msg.aircraft_id = convert._to_array(labels, "q")
         self.aircraft_pub.publish(msg)
         self.published[self.maps_topic] += 1
+        del msg, tracks, labels
+        if final:
+            release_free_memory()     # the whole window's map: hundreds of MB of temporaries
         self.cross_seconds += time.perf_counter() - t0
 
     # -- end of stream

@@ -68,6 +68,7 @@ from radar_bias.monitoring.gate import GateConfig
 from radar_bias.monitoring.limits import LimitsConfig
 from radar_bias.monitoring.monitor import NetworkMonitor
 from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from radar_bias.ros.malloc import release_free_memory
 from radar_bias.ros.params import (CHANGE_DOC, GATE_DOC, LIMITS_DOC, ParameterGuard, declare,
                                    declare_config, prefixed)
 from radar_bias.ros.runtime import EndOfStream, spin_node
@@ -459,7 +460,9 @@ class Estimator(Node):
         result = acc.finish() if final else acc.step()
         self.acc_info = {k: result.info.get(k, 0) for k in
                          ("accumulated_aircraft", "open_aircraft", "held_rows")}
-        return result, time.perf_counter() - t0
+        seconds = time.perf_counter() - t0
+        release_free_memory()         # the period's temporaries (docs: ros/malloc.py)
+        return result, seconds
 
     def _fresh_rows(self, msg, a):
         """The rows not held yet: a restarted tracker smooths again rows its predecessor
@@ -511,7 +514,10 @@ class Estimator(Node):
     def _run(estimator, data):
         t0 = time.perf_counter()
         result = estimator.estimate(data)
-        return result, time.perf_counter() - t0
+        seconds = time.perf_counter() - t0
+        del data
+        release_free_memory()
+        return result, seconds
 
     def _failed(self, method, exc):
         self.failures += 1

@@ -37,6 +37,7 @@ from radar_bias.tracking.window import SmoothingWindow
 from radar_bias.ros import convert
 from radar_bias.ros import qos
 from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from radar_bias.ros.malloc import release_free_memory
 from radar_bias.ros.params import TRACKING_DOC, ParameterGuard, declare, declare_config
 from radar_bias.ros.runtime import EndOfStream, spin_node
 from radar_bias_msgs.msg import RadarSiteArray, TrackAircraft, TrackPlots, TrackSmoothed
@@ -431,6 +432,9 @@ class Tracker(Node):
             self.pub.publish(msg)
             self.published[qos.TRACK_SMOOTHED_TOPIC] += 1
         self.diag.count("rows_out", n)
+        del rows
+        part = msg = None
+        release_free_memory()             # the step's arrays (~0.2-0.5 kB a row) are free now
         if self.merge is not None:
             # identities and plot keys only while a row or a shard's map still names them
             self.merge.forget_before(self.window.newest - self.window.max_wait_s)

@@ -8,6 +8,8 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+from radar_bias.ros.malloc import limit_arenas
+
 
 def make_executor():
     """EventsExecutor (about 10x the default executor's message rate here) unless
@@ -25,8 +27,11 @@ def spin_node(node_factory, args=None) -> int:
     """Create the node, spin it until shutdown, return the process exit code.
 
     SIGTERM is turned into a normal shutdown so that a supervisor (``radar-bias
-    pipeline``) can stop nodes and still get their final output.
+    pipeline``) can stop nodes and still get their final output. Before any thread starts,
+    glibc's malloc arenas are capped (``ros.malloc.limit_arenas``: a worker thread's
+    temporaries and the main thread's then share their free space).
     """
+    limit_arenas()
     rclpy.init(args=sys.argv if args is None else args)
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     node = None

@@ -73,32 +73,39 @@ def _samples(data, inv, n_tracks, step):
     p = data.plots
     order = np.lexsort((p.time_s, inv))
     bounds = np.flatnonzero(np.diff(inv[order])) + 1
-    s_track, s_k, s_pos, s_alt, s_speed = [], [], [], [], []
-    for idx in np.split(order, bounds):
-        if len(idx) == 0:
+    pieces = [idx for idx in np.split(order, bounds) if len(idx)]
+    # grid points per track first, so that the outputs are filled in place (not a list of
+    # per-track pieces and their concatenation at once)
+    k_first = np.array([np.ceil(p.time_s[idx[0]] / step) for idx in pieces])
+    k_last = np.array([np.floor(p.time_s[idx[-1]] / step) for idx in pieces])
+    count = np.maximum(k_last - k_first + 1, 0).astype(np.int64) if pieces else np.zeros(0, np.int64)
+    total = int(count.sum())
+    s_track = np.empty(total, np.int64)
+    s_k = np.empty(total, np.int64)
+    s_pos = np.empty((total, 3))
+    s_alt = np.empty(total)
+    s_speed = np.empty(total)
+    at = 0
+    for idx, k0, k1, m in zip(pieces, k_first, k_last, count):
+        if m == 0:
             continue
         tr = inv[idx[0]]
         t = p.time_s[idx]
-        k = np.arange(np.ceil(t[0] / step), np.floor(t[-1] / step) + 1)
-        if len(k) == 0:
-            continue
+        k = np.arange(k0, k1 + 1)
         tg = k * step
         enu = data.filtered_enu[idx]
-        pos = np.stack([np.interp(tg, t, enu[:, c]) for c in range(3)], axis=-1)
+        out = slice(at, at + m)
+        for c in range(3):
+            s_pos[out, c] = np.interp(tg, t, enu[:, c])
         alt = p.altitude_m[idx]
         fin = np.isfinite(alt)
-        a = np.interp(tg, t[fin], alt[fin]) if fin.sum() >= 1 else np.full(len(tg), np.nan)
+        s_alt[out] = np.interp(tg, t[fin], alt[fin]) if fin.sum() >= 1 else np.nan
         dur = max(t[-1] - t[0], 1e-9)
-        speed = np.hypot(*(enu[-1, :2] - enu[0, :2])) / dur if len(t) > 1 else 0.0
-        s_track.append(np.full(len(k), tr))
-        s_k.append(k.astype(np.int64))
-        s_pos.append(pos)
-        s_alt.append(a)
-        s_speed.append(np.full(len(k), speed))
-    if not s_track:
-        return (np.zeros(0, np.int64),) * 2 + (np.zeros((0, 3)), np.zeros(0), np.zeros(0))
-    return (np.concatenate(s_track), np.concatenate(s_k), np.concatenate(s_pos),
-            np.concatenate(s_alt), np.concatenate(s_speed))
+        s_speed[out] = np.hypot(*(enu[-1, :2] - enu[0, :2])) / dur if len(t) > 1 else 0.0
+        s_track[out] = tr
+        s_k[out] = k.astype(np.int64)
+        at += m
+    return s_track, s_k, s_pos, s_alt, s_speed
 
 
 def associate_tracks(data, config) -> np.ndarray:
@@ -199,9 +206,12 @@ def _candidate_pairs(s_pos, s_k, s_track, radar, address, pregate, chunk=50_000)
     tree = cKDTree(pts)
     s_radar = radar[s_track]
     s_no_addr = address[s_track] == 0
-    out_a, out_b = [], []
+    n_s = np.int64(len(pts))
+    keys = []
     # queried in chunks, so that the raw neighbour lists (same-radar and duplicate pairs
-    # included) never exist for all samples at once
+    # included) never exist for all samples at once; each kept pair as one int64 key
+    # lo * n_samples + hi (lo < hi): 8 bytes a pair, sorted in place, instead of the two
+    # index arrays, their lexsort order and the sorted copies at once
     for start in range(0, len(no_addr), chunk):
         q = no_addr[start:start + chunk]
         found = cKDTree(pts[q]).sparse_distance_matrix(tree, pregate, output_type="ndarray")
@@ -210,11 +220,13 @@ def _candidate_pairs(s_pos, s_k, s_track, radar, address, pregate, chunk=50_000)
         del found
         keep = (s_radar[a] != s_radar[b]) & (~s_no_addr[b] | (a < b))
         a, b = a[keep], b[keep]
-        out_a.append(np.minimum(a, b))                 # the order of query_pairs (a < b)
-        out_b.append(np.maximum(a, b))
-    lo, hi = np.concatenate(out_a), np.concatenate(out_b)
-    order = np.lexsort((hi, lo))
-    return lo[order], hi[order]
+        keys.append(np.minimum(a, b) * n_s + np.maximum(a, b))   # the order of query_pairs (a < b)
+        del a, b, keep
+    del tree, pts
+    key = np.concatenate(keys)
+    del keys
+    key.sort()                                        # = lexsort((hi, lo)): lo major, hi minor
+    return key // n_s, key % n_s
 
 
 def _discrepancy(a, b, s_track, s_pos, s_alt, s_speed, radar, has_alt, models, site_enu, rsig, asig, config):

@@ -33,6 +33,9 @@ from radar_bias.tracking.chain import TrackedData, TrackingChain
 from radar_bias.model.types import PlotTable
 from radar_bias.tracking.window import AircraftMap
 
+# the plot columns the cross-radar association reads (crossradar.associate_tracks)
+CROSS_RADAR_COLUMNS = ("radar", "time_s", "altitude_m", "target_address")
+
 
 class StreamingChain(TrackingChain):
     """TrackingChain with an outbox of processed pieces (module docstring)."""
@@ -57,13 +60,16 @@ class StreamingChain(TrackingChain):
         return (PlotTable.concat([p[0] for p in pieces]), np.concatenate([p[1] for p in pieces]),
                 np.concatenate([p[2] for p in pieces]))
 
-    def window_data(self, since: float = -np.inf) -> TrackedData:
+    def window_data(self, since: float = -np.inf, columns=None) -> TrackedData:
         """The processed plots of the window's confirmed tracks as TrackedData with their
         cross-radar aircraft ids, no flush. With ``since``: only the tracks that have a plot
         at or after it, each with all its plots (its whole overlap with the others is the
         evidence, as in the offline chain). Plots of unconfirmed tracks are left out (the
         association would label them -1): on the whole window of a network that is a
-        tenth of the plots, and only the kept rows are copied, column by column."""
+        tenth of the plots, and only the kept rows are copied, column by column. With
+        ``columns`` (names of PlotTable columns): only those are copied; the others are
+        read-only placeholders of zeros that take no memory (not data: for a caller that
+        reads only ``columns``, as ``aircraft_map`` does)."""
         from radar_bias.tracking.crossradar import associate_tracks
         pieces = self._pieces
         if pieces:
@@ -77,20 +83,24 @@ class StreamingChain(TrackingChain):
             bounds = np.cumsum([0] + [len(p[1]) for p in pieces])
             masks = [keep[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:])]
             del keep
+            n_kept = len(tid)
             plots = PlotTable(**{f.name: np.concatenate([getattr(p[0], f.name)[m] for p, m in zip(pieces, masks)])
+                                 if columns is None or f.name in columns else
+                                 np.broadcast_to(np.zeros(1, getattr(pieces[0][0], f.name).dtype), (n_kept,))
                                  for f in fields(PlotTable)})
             enu = np.concatenate([p[2][m] for p, m in zip(pieces, masks)])
         else:
             plots, tid, enu = PlotTable.empty(), np.zeros(0, np.int64), np.zeros((0, 3))
-        data = TrackedData(self.sites, plots, tid, np.full(len(plots), -1, np.int64), self.frame,
-                           dict(self.rejected), enu)
+        none = np.full(len(plots), -1, np.int64) if columns is None else \
+            np.broadcast_to(np.int64(-1), (len(plots),))
+        data = TrackedData(self.sites, plots, tid, none, self.frame, dict(self.rejected), enu)
         data.aircraft_id = associate_tracks(data, self.config)
         return data
 
     def aircraft_map(self, window_s: float = np.inf):
         """(track_id, aircraft_label) of every confirmed track of the chain's window, the
         grouping decided on the plots of the last ``window_s`` seconds (module docstring)."""
-        data = self.window_data(self._newest - window_s)
+        data = self.window_data(self._newest - window_s, columns=CROSS_RADAR_COLUMNS)
         keep = data.track_id >= 0
         tracks, first = np.unique(data.track_id[keep], return_index=True)
         self.labels.regroup(tracks, data.aircraft_id[keep][first], fresh=lambda: int(self.tracker.ids.take(1)[0]))

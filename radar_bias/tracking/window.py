@@ -196,33 +196,50 @@ class SmoothingWindow:
         group = group_of_label[li]
         n_groups = int(group_of_label[-1]) + 1 if len(ul) else 0
         p = self.plots
-        parts = []
+        # per group: each published row's index into ``rows`` and its smoothed columns
+        # (covariance as upper triangles: 48 bytes a row, not 72)
+        names = ("at", "enu", "vel", "cov", "rng", "az", "alt")
+        parts = {k: [] for k in names}
         for g in range(n_groups):
             pos = np.flatnonzero(group == g) if n_groups > 1 else np.arange(len(rows))
             data = TrackedData(self.sites, p.select(rows[pos]), seg[pos], lab[pos], self.frame)
             sm = smooth_tracks(data, self.config)
             keep = np.flatnonzero(own[pos[sm.plot_index]])   # each ready row from its own segment
-            parts.append((pos[sm.plot_index[keep]], sm.enu[keep], sm.vel[keep], sm.cov[keep],
-                          sm.range_m[keep], sm.azimuth_rad[keep], sm.altitude_m[keep]))
+            for k, v in zip(names, (pos[sm.plot_index[keep]], sm.enu[keep], sm.vel[keep],
+                                    cov_to_upper(sm.cov[keep]).reshape(-1, 6), sm.range_m[keep],
+                                    sm.azimuth_rad[keep], sm.altitude_m[keep])):
+                parts[k].append(v)
             del sm, data
-        if not parts:
+        if not parts["at"]:
             return dict(empty_smoothed_rows(), window_row=np.zeros(0, np.int64))
-        at, enu, vel, cov, rng, az, alt = (np.concatenate([q[j] for q in parts]) for j in range(7))
-        del parts
+        at = np.concatenate(parts.pop("at"))
         src = rows[at]                                       # window row of each published row
-        if n_groups > 1:
-            # the order of one smooth_tracks call: radar, segment, time, then row
-            order = np.lexsort((at, p.time_s[src], seg[at], p.radar[src]))
-            at, src, enu, vel, cov, rng, az, alt = (x[order] for x in (at, src, enu, vel, cov, rng, az, alt))
-        return {"radar": p.radar[src], "time_s": p.time_s[src], "range_m": p.range_m[src],
-                "azimuth_rad": p.azimuth_rad[src], "altitude_m": p.altitude_m[src],
-                "target_address": p.target_address[src], "track_number": p.track_number[src],
-                "track_id": self.track_id[src], "aircraft_id": label[src],
-                "east_m": enu[:, 0], "north_m": enu[:, 1], "up_m": enu[:, 2],
-                "east_mps": vel[:, 0], "north_mps": vel[:, 1], "up_mps": vel[:, 2],
-                "position_covariance": cov_to_upper(cov),
-                "smoothed_range_m": rng, "smoothed_azimuth_rad": az, "smoothed_altitude_m": alt,
-                "window_row": src}
+        # the order of one smooth_tracks call: radar, segment, time, then row
+        order = np.lexsort((at, p.time_s[src], seg[at], p.radar[src])) if n_groups > 1 else None
+        del at
+        if order is not None:
+            src = src[order]
+
+        def column(name):
+            """One smoothed column of all groups, in the output order; its per-group parts
+            are released first (one column's copies exist at a time, not all of them)."""
+            col = np.concatenate(parts.pop(name))
+            return col if order is None else col[order]
+
+        out = {"radar": p.radar[src], "time_s": p.time_s[src], "range_m": p.range_m[src],
+               "azimuth_rad": p.azimuth_rad[src], "altitude_m": p.altitude_m[src],
+               "target_address": p.target_address[src], "track_number": p.track_number[src],
+               "track_id": self.track_id[src], "aircraft_id": label[src]}
+        enu = column("enu")
+        out.update(east_m=enu[:, 0].copy(), north_m=enu[:, 1].copy(), up_m=enu[:, 2].copy())
+        del enu
+        vel = column("vel")
+        out.update(east_mps=vel[:, 0].copy(), north_mps=vel[:, 1].copy(), up_mps=vel[:, 2].copy())
+        del vel
+        out["position_covariance"] = column("cov").ravel()
+        out.update(smoothed_range_m=column("rng"), smoothed_azimuth_rad=column("az"),
+                   smoothed_altitude_m=column("alt"), window_row=src)
+        return out
 
     def _segments(self, rows_c, inv, t, t_end, until, ready, n_tracks):
         """The smoothing problems of one step (module docstring): each track's ready rows
