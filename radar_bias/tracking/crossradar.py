@@ -141,28 +141,32 @@ def associate_tracks(data, config) -> np.ndarray:
         pregate = 2.0 * per_radar_max + 0.5 * config.assumed_altitude_sigma_m
         a, b = _candidate_pairs(s_pos, s_k, s_track, radar, address, pregate)
         if len(a):
-            # in blocks of pairs: the per-pair temporaries (positions in each reference
-            # radar's frame, gates) stay small however many pairs there are; each block
-            # keeps only its pairs' track-pair key, in-gate flag and (d / G)^2 (17 bytes a
-            # pair, not the ~90 of d, G and the track indices of every pair at once)
-            keys, in_parts, c_parts = [], [], []
-            for i in range(0, len(a), 200_000):
-                ai, bi = a[i:i + 200_000], b[i:i + 200_000]
+            # in blocks of pairs, so that the per-pair temporaries (positions in each
+            # reference radar's frame, gates) stay small however many pairs there are.
+            # Pass 1: the distinct track pairs (one int64 key min * n + max a pair).
+            # Pass 2: per block, its pairs' in-gate count and sum of (d / G)^2 added into
+            # the per-track-pair totals by np.add.at, which adds in pair order exactly as
+            # one bincount over all pairs would (the same sums, bit for bit), without the
+            # key, inverse index and weights of every pair at once
+            block = 200_000
+
+            def pair_key(lo, hi):
+                ta, tb = s_track[a[lo:hi]], s_track[b[lo:hi]]
+                return np.minimum(ta, tb) * n + np.maximum(ta, tb)
+
+            uk = np.unique(np.concatenate([np.unique(pair_key(i, i + block)) for i in range(0, len(a), block)]))
+            n_in = np.zeros(len(uk))
+            c_sum = np.zeros(len(uk))
+            for i in range(0, len(a), block):
+                ai, bi = a[i:i + block], b[i:i + block]
                 d, gate, alt_ok = _discrepancy(ai, bi, s_track, s_pos, s_alt, s_speed,
                                                radar, has_alt, models, site_enu, rsig, asig, config)
                 in_gate = (d <= gate) & alt_ok
-                ta, tb = s_track[ai], s_track[bi]
-                keys.append(np.minimum(ta, tb) * n + np.maximum(ta, tb))
-                in_parts.append(in_gate)
-                c_parts.append(np.where(in_gate, (d / gate) ** 2, 0.0))
-            del a, b, d, gate, alt_ok, ta, tb
-            key = np.concatenate(keys)
-            del keys
-            uk, ki = np.unique(key, return_inverse=True)
-            del key
-            n_in = np.bincount(ki, weights=np.concatenate(in_parts), minlength=len(uk))
-            c_sum = np.bincount(ki, weights=np.concatenate(c_parts), minlength=len(uk))
-            del ki, in_parts, c_parts
+                ki = np.searchsorted(uk, pair_key(i, i + block))
+                np.add.at(n_in, ki, in_gate.astype(float))
+                np.add.at(c_sum, ki, np.where(in_gate, (d / gate) ** 2, 0.0))
+                del d, gate, alt_ok, in_gate, ki
+            del a, b
             lo_u, hi_u = uk // n, uk % n
             k0 = np.ceil(np.maximum(t_first[lo_u], t_first[hi_u]) / step)
             k1 = np.floor(np.minimum(t_last[lo_u], t_last[hi_u]) / step)

@@ -84,11 +84,26 @@ class StreamingChain(TrackingChain):
             masks = [keep[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:])]
             del keep
             n_kept = len(tid)
-            plots = PlotTable(**{f.name: np.concatenate([getattr(p[0], f.name)[m] for p, m in zip(pieces, masks)])
+            counts = [int(np.count_nonzero(m)) for m in masks]
+
+            def gather(column):
+                """The kept rows of one column of every piece, written straight into the
+                output (no per-piece copies: on the whole window those are as large as
+                the column and leave the heap fragmented once freed)."""
+                first = column(pieces[0])
+                out = np.empty((n_kept,) + first.shape[1:], first.dtype)
+                at = 0
+                for piece, m, k in zip(pieces, masks, counts):
+                    if k:
+                        np.compress(m, column(piece), axis=0, out=out[at:at + k])
+                        at += k
+                return out
+
+            plots = PlotTable(**{f.name: gather(lambda piece, name=f.name: getattr(piece[0], name))
                                  if columns is None or f.name in columns else
                                  np.broadcast_to(np.zeros(1, getattr(pieces[0][0], f.name).dtype), (n_kept,))
                                  for f in fields(PlotTable)})
-            enu = np.concatenate([p[2][m] for p, m in zip(pieces, masks)])
+            enu = gather(lambda piece: piece[2])
         else:
             plots, tid, enu = PlotTable.empty(), np.zeros(0, np.int64), np.zeros((0, 3))
         none = np.full(len(plots), -1, np.int64) if columns is None else \

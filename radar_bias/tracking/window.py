@@ -37,8 +37,9 @@ SMOOTHED_COLUMNS = ("time_s", "range_m", "azimuth_rad", "altitude_m", "target_ad
                     "east_mps", "north_mps", "up_mps", "position_covariance",
                     "smoothed_range_m", "smoothed_azimuth_rad", "smoothed_altitude_m")
 # rows (with their context) smoothed at once by one step: bounds the smoother's per-row
-# arrays (~0.5 kB a row) however much data a step covers (SmoothingWindow._smooth_rows)
-MAX_SMOOTH_ROWS = 100_000
+# arrays however much data a step covers (SmoothingWindow._smooth_rows). Traced peak of
+# one smooth_tracks call on network12 rows: 90 MB at 100k rows, 62 MB at 50k (same CPU)
+MAX_SMOOTH_ROWS = 50_000
 _COV_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
