@@ -455,3 +455,28 @@ def test_smoothing_window_keeps_rows_until_a_late_map(sim):
     win.set_aircraft(tracks, labels, map_time_s=float(ref.plots.time_s.max()))
     got = len(win.step()["time_s"]) + len(win.step(final=True)["time_s"])
     assert got == int(conf.sum()) and win.held_rows() == 0
+
+
+def test_window_data_with_the_cross_radar_columns_only_gives_the_same_aircraft(sim):
+    """``window_data(columns=CROSS_RADAR_COLUMNS)`` (what ``aircraft_map`` passes: the other
+    plot columns are zero placeholders taking no memory) copies those columns, the track
+    ids and filtered positions exactly as the full copy does, and the association gives the
+    same aircraft: it reads no other column."""
+    from radar_bias.tracking.stream import CROSS_RADAR_COLUMNS
+    plots = sim.plots.select(np.argsort(sim.plots.time_s, kind="stable"))
+    chain = StreamingChain(sim.sites, TrackingConfig())
+    t = plots.time_s
+    for a in np.arange(t[0], t[-1] + 30.0, 30.0):          # many pieces, as live
+        chain.add(plots.select((t >= a) & (t < a + 30.0)))
+    chain.flush()
+    since = chain._newest - 900.0
+    for s in (-np.inf, since):
+        full = chain.window_data(s)
+        lean = chain.window_data(s, columns=CROSS_RADAR_COLUMNS)
+        assert len(full) > 1000
+        for c in CROSS_RADAR_COLUMNS:
+            np.testing.assert_array_equal(getattr(lean.plots, c), getattr(full.plots, c))
+        assert not lean.plots.range_m.any() and lean.plots.range_m.strides == (0,)
+        np.testing.assert_array_equal(lean.track_id, full.track_id)
+        np.testing.assert_array_equal(lean.filtered_enu, full.filtered_enu)
+        np.testing.assert_array_equal(lean.aircraft_id, full.aircraft_id)
