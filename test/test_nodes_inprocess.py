@@ -279,6 +279,41 @@ def test_estimator_switches_method_and_restores_state(ros, tmp_path):
         h.close()
 
 
+def test_estimator_logs_where_a_worker_failed_and_keeps_running(ros):
+    """A failing estimation is logged with the worker's own innermost frames (the
+    "Singular matrix" of a 24-h run was logged with only the node's polling frames, and
+    had to be reproduced offline to find where it came from), counted, and the node goes on."""
+    import concurrent.futures
+    from radar_bias.nodes.estimator import Estimator
+
+    def innermost_solver_step():
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    def worker_job():
+        return [innermost_solver_step() for _ in range(1)]
+
+    est = Estimator()
+    logged = []
+
+    class Log:
+        def __getattr__(self, level):
+            return lambda msg, *a, **k: logged.append((level, msg))
+
+    est.get_logger = lambda: Log()
+    try:
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            est.future = pool.submit(worker_job)
+            concurrent.futures.wait([est.future])
+        est.last_method = "parametric"
+        est.poll()
+        errors = [m for lvl, m in logged if lvl == "error"]
+        assert est.failures == 1 and "LinAlgError: Singular matrix" in est.last_error
+        assert errors and "innermost_solver_step" in errors[-1] and "worker_job" in errors[-1]
+        assert est.future is None          # the next period can start a new run
+    finally:
+        est.destroy_node()
+
+
 
 
 

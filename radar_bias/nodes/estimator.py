@@ -522,7 +522,10 @@ class Estimator(Node):
     def _failed(self, method, exc):
         self.failures += 1
         self.last_error = f"{method}: {type(exc).__name__}: {exc}"
-        self.get_logger().error(f"estimation failed: {self.last_error}\n{traceback.format_exc(limit=3)}")
+        # the innermost frames: where the worker failed (a future re-raises with the worker's
+        # traceback; its outermost frames are this node's polling, which says nothing)
+        where = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__, limit=-6))
+        self.get_logger().error(f"estimation failed: {self.last_error}\n{where}")
 
     # -- monitoring: block estimates, change detection, estimates since a change
     def _change_config(self):
