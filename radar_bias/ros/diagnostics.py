@@ -93,6 +93,7 @@ class Diagnostics:
         self._last_t = time.monotonic()
         self.rates = {}
         self.sequence = 0
+        self._sequence_lock = threading.Lock()   # the liveness thread counts beats too
         self.identity = [KeyValue(key="pid", value=str(os.getpid())),
                          KeyValue(key="incarnation", value=str(incarnation()))]
         self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
@@ -133,8 +134,7 @@ class Diagnostics:
                 progress, _ = self.heartbeat() if self.heartbeat is not None else (self._counted(), False)
             except Exception:                 # the node's state changed under this thread
                 progress = self._progress
-            self.sequence += 1
-            beat = self.identity + [KeyValue(key="heartbeat", value=str(self.sequence)),
+            beat = self.identity + [KeyValue(key="heartbeat", value=str(self._next_sequence())),
                                     KeyValue(key="progress", value=str(int(progress))),
                                     KeyValue(key="input_waiting", value="1")]
             late = time.monotonic() - self._published_at
@@ -146,6 +146,12 @@ class Diagnostics:
                 return
             self.liveness_beats += 1
 
+    def _next_sequence(self) -> int:
+        """The heartbeat's sequence number, strictly increasing across both publishers."""
+        with self._sequence_lock:
+            self.sequence += 1
+            return self.sequence
+
     def _counted(self) -> int:
         return sum(self.counters.get(k, 0) for k in self.rate_keys)
 
@@ -155,8 +161,7 @@ class Diagnostics:
         if self.heartbeat is not None:
             progress, waiting = self.heartbeat()
         self._progress = int(progress)
-        self.sequence += 1
-        return self.identity + [KeyValue(key="heartbeat", value=str(self.sequence)),
+        return self.identity + [KeyValue(key="heartbeat", value=str(self._next_sequence())),
                                 KeyValue(key="progress", value=str(int(progress))),
                                 KeyValue(key="input_waiting", value=str(int(bool(waiting))))]
 
