@@ -93,3 +93,34 @@ def test_candidate_pairs_are_every_close_pair_at_one_grid_time_sorted():
     np.testing.assert_array_equal(lo, i[close])
     np.testing.assert_array_equal(hi, j[close])
     assert lo.dtype == np.int64 and hi.dtype == np.int64
+
+
+def test_long_computations_count_their_steps_for_the_watchdog(monkeypatch):
+    """model.work: the association chain's chunks, the cross-radar map's blocks and
+    merges, and the smoother's steps each tick, so that a node inside one long call (an
+    ARTAS-size map ran for minutes in _candidate_pairs and the watchdog's stall rule
+    restarted the working association, twice) shows progress on its heartbeat."""
+    import sys
+    from collections import Counter
+    from radar_bias.model import work
+    from radar_bias.tracking.chain import TrackingConfig
+    from radar_bias.tracking.smoothing import smooth_tracks
+
+    ticks = Counter()
+    real = work.tick
+
+    def counted(n=1):
+        ticks[sys._getframe(1).f_code.co_filename.rsplit("/", 1)[-1]] += n
+        real(n)
+
+    monkeypatch.setattr(work, "tick", counted)
+    sim = small_sim(1)
+    before = work.done()
+    data = track_plots(sim.sites, stripped(sim.plots))      # no addresses: every pair compared
+    smooth_tracks(data, TrackingConfig())
+    # one tick a chunk (0.8 of the shortest scan over the hour) at least
+    shortest = min(s.scan_period_s for s in sim.sites)
+    span = float(sim.plots.time_s.max() - sim.plots.time_s.min())
+    assert ticks["association.py"] >= 0.9 * span / (0.8 * shortest), ticks
+    assert ticks["crossradar.py"] >= 2 and ticks["smoothing.py"] >= 10, ticks
+    assert work.done() - before == sum(ticks.values())

@@ -579,3 +579,23 @@ def test_association_counts_and_names_the_radar_of_plots_behind_the_processed_ch
         assert extra["out_of_order T2"] == 6
     finally:
         assoc.destroy_node()
+
+
+def test_association_and_tracker_heartbeats_count_the_steps_of_long_computations(ros):
+    """The watchdog's progress of the association and the tracker includes
+    ``model.work``: a node inside one long cross-radar map or smoothing step (minutes at
+    ARTAS size, no message taken meanwhile) is working, not stalled."""
+    from radar_bias.nodes.association import Association
+    from radar_bias.nodes.tracker import Tracker
+    from radar_bias.model import work
+
+    nodes = [Association(), Tracker()]
+    try:
+        for node in nodes:
+            before = node.diag.heartbeat()[0]
+            work.tick(7)
+            assert node.diag.heartbeat()[0] == before + 7, type(node).__name__
+    finally:
+        for node in nodes:
+            node.diag.stop()
+            node.destroy_node()

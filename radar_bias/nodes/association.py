@@ -269,11 +269,14 @@ class Association(Node):
             self.get_logger().error("/radar/sites changed; keeping the radars of the running chain")
 
     def _heartbeat(self):
-        """(progress, input waiting) for the watchdog: batches taken and plots tracked; input
-        waits at the end of stream, or while batches the replay announced are missing."""
+        """(progress, input waiting) for the watchdog: batches taken, plots tracked and the
+        steps of the long computations (``model.work``: a cross-radar map over a large
+        window runs for minutes without taking a batch); input waits at the end of stream,
+        or while batches the replay announced are missing."""
+        from radar_bias.model import work
         c = self.diag.counters
         waiting = self.end.pending(self.p["source_stage"]) or (self.intake is not None and bool(self.delayed().any()))
-        return c.get("batches", 0) + c.get("tracked_plots", 0), waiting
+        return c.get("batches", 0) + c.get("tracked_plots", 0) + work.done(), waiting
 
     def _start(self, sites, source):
         from radar_bias.ros.diagnostics import incarnation

@@ -34,6 +34,7 @@ from radar_bias.model.geodesy import LocalFrame
 from radar_bias.model.types import PlotTable
 from radar_bias.tracking.ekf import FilterParams
 from radar_bias.tracking.window import SmoothingWindow
+from radar_bias.model import work
 from radar_bias.ros import convert
 from radar_bias.ros import qos
 from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
@@ -119,8 +120,10 @@ class Tracker(Node):
         self.unknown_radar_rows = 0
         self.diag = Diagnostics(self, self.p["diagnostics_period_s"], self._status,
                                 rate_keys=("plots_in", "rows_out"),
+                                # the smoother's steps count too: one step over a large
+                                # window takes minutes without a message (model.work)
                                 heartbeat=lambda: (self.diag.counters.get("plots_in", 0)
-                                                   + self.diag.counters.get("rows_out", 0),
+                                                   + self.diag.counters.get("rows_out", 0) + work.done(),
                                                    self.end.pending("association")))
         self.map_incarnation = 0
         self.retracked = None             # tracking.dedup.RetrackedPlots (one association)

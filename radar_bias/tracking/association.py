@@ -53,6 +53,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from radar_bias.model.types import PlotTable, RadarSite
+from radar_bias.model import work
 from radar_bias.tracking.ekf import (STATE_DIM, MultiRadarModel, adapt_q_scale, axis_noise, innovation,
                                       inv3, predict, predict_position_cov, update)
 
@@ -278,6 +279,7 @@ class MultiRadarTracker:
         # numbers as per chunk)
         x0, p0 = self.model.initial_state(pos, radar, r_cov)
         for lo, hi in zip(bounds[:-1], bounds[1:]):          # loop over chunks
+            work.tick()
             sl = slice(lo, hi)
             dup = self._process_chunk(t[sl], radar[sl], z[sl], r_cov[sl], pos[sl], address[sl],
                                       track_of_plot[sl], filtered[sl], duplicate[sl], plot_var[sl],

@@ -41,6 +41,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from radar_bias.model.geodesy import enu_to_polar, wrap_angle
+from radar_bias.model import work
 
 
 def _track_summary(data, track_ids, inv):
@@ -158,6 +159,7 @@ def associate_tracks(data, config) -> np.ndarray:
             n_in = np.zeros(len(uk))
             c_sum = np.zeros(len(uk))
             for i in range(0, len(a), block):
+                work.tick()
                 ai, bi = a[i:i + block], b[i:i + block]
                 d, gate, alt_ok = _discrepancy(ai, bi, s_track, s_pos, s_alt, s_speed,
                                                radar, has_alt, models, site_enu, rsig, asig, config)
@@ -184,6 +186,7 @@ def associate_tracks(data, config) -> np.ndarray:
         order = with_addr[np.argsort(address[with_addr], kind="stable")]
         bounds = np.flatnonzero(np.diff(address[order])) + 1
         for grp in np.split(order, bounds):
+            work.tick()
             for ii, i in enumerate(grp):
                 for j in grp[ii + 1:]:
                     if radar[i] != radar[j]:
@@ -217,6 +220,7 @@ def _candidate_pairs(s_pos, s_k, s_track, radar, address, pregate, chunk=50_000)
     # lo * n_samples + hi (lo < hi): 8 bytes a pair, sorted in place, instead of the two
     # index arrays, their lexsort order and the sorted copies at once
     for start in range(0, len(no_addr), chunk):
+        work.tick()
         q = no_addr[start:start + chunk]
         found = cKDTree(pts[q]).sparse_distance_matrix(tree, pregate, output_type="ndarray")
         a = q[found["i"]].astype(np.int64)
@@ -284,6 +288,7 @@ def _greedy_merge(cost_of, radar, t_first, t_last, n, overlap_tol, address=None)
         return i
 
     for (i, j), _ in sorted(cost_of.items(), key=lambda kv: kv[1]):
+        work.tick()
         ri, rj = find(i), find(j)
         if ri == rj:
             continue

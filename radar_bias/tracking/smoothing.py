@@ -54,6 +54,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from radar_bias.model.geodesy import LocalFrame, ecef_to_geodetic, enu_to_polar
+from radar_bias.model import work
 from radar_bias.tracking.ekf import (MEAS_DIM, STATE_DIM, MultiRadarModel, RadarMeasurementModel,
                                       adapt_q_scale, cv_transition, height_arc_direction, innovation,
                                       predict, truncated_height_prior, update_iterated)
@@ -169,6 +170,7 @@ def _rts(t, xf, pf, xp, pp, start, length):
     """Rauch-Tung-Striebel backward pass over the batch laid out as in ``_forward``."""
     xs, ps = xf.copy(), pf.copy()
     for k in range(int(length.max()) - 2, -1, -1):
+        work.tick()
         act = np.flatnonzero(length > k + 1)
         cur = start[act] + k
         nxt = cur + 1
@@ -455,6 +457,7 @@ def smooth_tracks(data, config) -> SmoothedTracks:
         by_length = np.argsort(-lengths, kind="stable")
         batch = (np.cumsum(lengths[by_length]) - 1) // SMOOTH_BATCH_PLOTS
         for b in np.unique(batch):
+            work.tick()
             tb = by_length[batch == b]
             ln = lengths[tb]
             st = np.r_[0, np.cumsum(ln)[:-1]]
