@@ -7,6 +7,7 @@ association:
     max_batch_plots: 2000         # queued plots that trigger one chain step
     max_delay_s: 0.2              # longest a queued plot waits [s, wall clock]
     cross_radar_period_s: 5.0     # a cross-radar map at least this often while plots come in [s, wall clock]
+    cross_radar_max_share: 0.25   # ... but wall-clock maps take at most this share of the node's time (a map of M s waits M / share)
     cross_radar_data_period_s: 600.0  # ... and after this much data time [s]
     cross_radar_window_s: 600.0   # tracks with a plot this recent are re-associated by each map [s, data time]
     silence_scans: 3.0            # a radar is reported silent after this many scans

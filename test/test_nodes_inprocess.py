@@ -599,3 +599,28 @@ def test_association_and_tracker_heartbeats_count_the_steps_of_long_computations
         for node in nodes:
             node.diag.stop()
             node.destroy_node()
+
+
+def test_association_wall_clock_maps_leave_the_chain_most_of_the_time():
+    """A wall-clock cross-radar map waits the last map's duration / cross_radar_max_share
+    from its start (on a 48-radar network one map took minutes, and a map every 2.5 s of
+    wall clock would leave the chain no time); a fast map keeps the period."""
+    from types import SimpleNamespace
+    from radar_bias.nodes.association import Association
+
+    now = [100.0]
+    maps = []
+    node = SimpleNamespace(chain=SimpleNamespace(_newest=50.0), map_data=0.0, map_wall=100.0,
+                           clock=lambda: now[0], last_map_s=0.1,
+                           p={"cross_radar_period_s": 5.0, "cross_radar_max_share": 0.25})
+    node.publish_aircraft = lambda: (maps.append(now[0]), setattr(node, "map_wall", now[0]))
+    for t in (101.0, 102.6):
+        now[0] = t
+        Association.on_cross_timer(node)
+    assert maps == [102.6]                       # a fast map: every half period, as before
+    node.last_map_s = 120.0                      # the map at 102.6 took two minutes ...
+    for t in (105.2, 200.0, 500.0, 582.5, 583.0):
+        now[0] = t
+        node.chain._newest += 10.0
+        Association.on_cross_timer(node)
+    assert maps == [102.6, 583.0]                # ... the next waits 480 s from its start

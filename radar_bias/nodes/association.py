@@ -63,7 +63,8 @@ from radar_bias.ros.params import (TRACKING_DOC, TRACKING_READ_ONLY, ParameterGu
 from radar_bias.ros.runtime import EndOfStream, spin_node, take_stranded
 from radar_bias_msgs.msg import PlotBatch, RadarSiteArray, TrackAircraft, TrackPlots
 
-NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "cross_radar_data_period_s",
+NODE_PARAMS = ("max_batch_plots", "max_delay_s", "cross_radar_period_s", "cross_radar_max_share",
+               "cross_radar_data_period_s",
                "cross_radar_window_s", "silence_scans", "diagnostics_period_s", "reorder_hold_s",
                "late_hold_s", "end_timeout_s")
 # a stream announced longer than received, silent this long, is looked for in the reader by
@@ -112,6 +113,8 @@ def check_node_params(v: dict) -> None:
               "silence_scans", "diagnostics_period_s", "reorder_hold_s", "late_hold_s", "end_timeout_s"):
         if not (np.isfinite(v[k]) and v[k] > 0):
             raise ValueError(f"{k} must be finite and > 0")
+    if not 0.0 < v["cross_radar_max_share"] <= 1.0:
+        raise ValueError("cross_radar_max_share must be in (0, 1]")
 
 
 class Association(Node):
@@ -132,6 +135,10 @@ class Association(Node):
                                             "longest wall-clock time between cross-radar maps "
                                             "while plots come in [s, wall]",
                                             value_range=(0.01, 3600.0))
+        p["cross_radar_max_share"] = declare(self, "cross_radar_max_share", 0.25,
+                                             "wall-clock maps take at most this share of the "
+                                             "node's time (a map that took M s waits M / share "
+                                             "before the next one) [1]", value_range=(0.01, 1.0))
         p["cross_radar_data_period_s"] = declare(self, "cross_radar_data_period_s", 600.0,
                                                  "a cross-radar map after this much data time [s]",
                                                  value_range=(1.0, 86400.0))
@@ -186,6 +193,7 @@ class Association(Node):
         self.published = {qos.TRACK_PLOTS_TOPIC: 0, qos.TRACK_AIRCRAFT_TOPIC: 0}
         self.process_seconds = 0.0
         self.cross_seconds = 0.0
+        self.last_map_s = 0.0             # wall seconds of the last cross-radar map
         self.diag = Diagnostics(self, p["diagnostics_period_s"], self._status,
                                 rate_keys=("batches", "plots", "tracked_plots"), heartbeat=self._heartbeat)
         from radar_bias.ros.resend import ResendingPublisher
@@ -600,9 +608,13 @@ class Association(Node):
         self.diag.count("tracked_plots" if topic == qos.TRACK_PLOTS_TOPIC else "border_copies", len(plots))
 
     def on_cross_timer(self):
-        """A map at least every cross_radar_period_s of wall clock while data advance."""
+        """A map at least every cross_radar_period_s of wall clock while data advance, but
+        no sooner than last map's duration / cross_radar_max_share after its start: on a
+        large network a map takes minutes (48 radars, 15 min of data: > 2 min at load 10),
+        and maps every few seconds would leave the chain no time to take the plots."""
+        spacing = max(0.5 * self.p["cross_radar_period_s"], self.last_map_s / self.p["cross_radar_max_share"])
         if self.chain is not None and self.chain._newest > self.map_data and \
-                self.clock() - self.map_wall >= 0.5 * self.p["cross_radar_period_s"]:
+                self.clock() - self.map_wall >= spacing:
             self.publish_aircraft()
 
     def publish_aircraft(self, final=False):
@@ -625,7 +637,8 @@ class Association(Node):
         del msg, tracks, labels
         if final:
             release_free_memory()     # the whole window's map: hundreds of MB of temporaries
-        self.cross_seconds += time.perf_counter() - t0
+        self.last_map_s = time.perf_counter() - t0
+        self.cross_seconds += self.last_map_s
 
     # -- end of stream
     def _check_end(self):
