@@ -624,3 +624,55 @@ def test_association_wall_clock_maps_leave_the_chain_most_of_the_time():
         node.chain._newest += 10.0
         Association.on_cross_timer(node)
     assert maps == [102.6, 583.0]                # ... the next waits 480 s from its start
+
+
+def test_estimator_journal_bound_reads_stamps_from_cdr_and_does_not_repeat_itself(tmp_path):
+    """The journal bound keeps the newest map and the rows of the last window_s, reading
+    each stamp from the CDR bytes (io.cdr.header_stamp_sec = the deserialized stamp); when
+    the window itself is over journal_max_bytes (nothing to drop: a 48-radar network's
+    15 minutes) the next bound waits until the journal grew by half, instead of reading the
+    whole journal at every flush (minutes of a blocked executor, then watchdog restarts)."""
+    from types import SimpleNamespace
+    from rclpy.serialization import serialize_message
+    from radar_bias.io.cdr import header_stamp_sec
+    from radar_bias.io.journal import MessageJournal
+    from radar_bias.nodes.estimator import Estimator
+    from radar_bias_msgs.msg import TrackAircraft, TrackSmoothed
+
+    def smoothed(sec, n=2000):
+        m = TrackSmoothed()
+        m.header.stamp.sec = sec
+        m.time_s = np.full(n, float(sec)).tolist()
+        return serialize_message(m)
+
+    payloads = [smoothed(s) for s in range(0, 7200, 60)]
+    assert [header_stamp_sec(p) for p in payloads] == list(range(0, 7200, 60))
+    warned = []
+    node = SimpleNamespace(journal=MessageJournal(str(tmp_path / "j")), journal_bound_at=0.0,
+                           p={"journal_max_bytes": 2**20, "window_s": 3600.0},
+                           JOURNAL_SMOOTHED=1, JOURNAL_AIRCRAFT=2, JOURNAL_RENAMES=3,
+                           get_logger=lambda: SimpleNamespace(warning=warned.append, error=warned.append),
+                           diag=SimpleNamespace(count=lambda *a: None))
+    node._bound_journal = lambda: Estimator._bound_journal(node)
+    old_map, new_map = serialize_message(TrackAircraft()), serialize_message(TrackAircraft(track_id=[7]))
+    node.journal.append(2, old_map)
+    for p in payloads:
+        node.journal.append(1, p)
+    node.journal.append(2, new_map)
+    Estimator._flush_journal(node)                     # 120 x 16 kB: over 1 MiB, bound
+    kept = list(node.journal.records())
+    assert kept[0] == (2, new_map)
+    assert [header_stamp_sec(p) for _, p in kept[1:]] == list(range(3540, 7200, 60))
+    assert len(warned) == 1 and node.journal_bound_at == 1.5 * node.journal.bytes
+    # everything left is within the window: more flushes do not bound again ...
+    for s in range(7200, 7200 + 60 * 20, 60):
+        node.journal.append(1, smoothed(s))
+        Estimator._flush_journal(node)
+    assert node.journal.bytes > 2**20 and len(warned) == 1
+    # ... until the journal has grown by half
+    grown = 0
+    while len(warned) == 1:
+        node.journal.append(1, smoothed(9000 + grown))
+        Estimator._flush_journal(node)
+        grown += 1
+    assert grown > 5 and len(warned) == 2

@@ -247,3 +247,13 @@ def encode_plot_batch(radar_id: str, sec: int, nanosec: int, frame_id: str, floa
         np.ndarray((4, n), "<f8", out, q + lay.floats, (8 * n + 8, 8))[...] = floats
         np.ndarray((2, n), "<u4", out, q + lay.uints, (4 * n + 4, 4))[...] = uints
     return bytes(out)
+
+
+def header_stamp_sec(raw: bytes) -> int:
+    """``header.stamp.sec`` of any message whose first field is a std_msgs/Header, read
+    from its CDR bytes without deserializing the message (the estimator's journal bound
+    reads the stamp of every journaled TrackSmoothed: full deserialization of a network's
+    hour cost minutes). Little- or big-endian by the encapsulation header."""
+    if len(raw) < _ENCAPSULATION + 4:
+        raise ValueError("CDR message too short for a header stamp")
+    return struct.unpack_from("<i" if raw[1] & 1 else ">i", raw, _ENCAPSULATION)[0]

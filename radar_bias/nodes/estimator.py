@@ -197,6 +197,7 @@ class Estimator(Node):
         self.changes_pub = self.create_publisher(String, qos.CHANGES_TOPIC, qos.LATCHED)
         self.end = EndOfStream(self, "estimator", timeout_s=self.p["end_timeout_s"])
         self.journal = None
+        self.journal_bound_at = 0.0      # journal bytes at which the next bound runs (_bound_journal)
         if self.p["state_file"] and self.p["journal_period_s"] > 0:
             from radar_bias.io.journal import MessageJournal
             self.journal = MessageJournal(self.p["state_file"] + ".journal")
@@ -303,22 +304,30 @@ class Estimator(Node):
             self.diag.count("journal_errors")
             self.get_logger().error(f"cannot write the journal: {exc}", throttle_duration_sec=10.0)
             return
-        if self.journal.bytes > self.p["journal_max_bytes"]:
+        if self.journal.bytes > max(self.p["journal_max_bytes"], self.journal_bound_at):
             self._bound_journal()
 
     def _bound_journal(self):
-        """Keep the newest renames and aircraft map and the rows of the last window_s."""
-        from rclpy.serialization import deserialize_message
+        """Keep the newest renames and aircraft map and the rows of the last window_s.
+
+        The stamps are read from the CDR bytes (``io.cdr.header_stamp_sec``), and the next
+        bound waits until the journal has grown by half again: when the window holds more
+        than ``journal_max_bytes`` (a 48-radar network's 15 minutes), nothing can be dropped,
+        and bounding at every flush kept the executor busy for minutes (the watchdog then
+        restarted the estimator, which met the same journal)."""
+        from radar_bias.io.cdr import header_stamp_sec
         records = list(self.journal.records())
         maps = [r for r in records if r[0] == self.JOURNAL_RENAMES][-1:] + \
             [r for r in records if r[0] == self.JOURNAL_AIRCRAFT][-1:]
-        newest = max((deserialize_message(p, TrackSmoothed).header.stamp.sec
-                      for k, p in records if k == self.JOURNAL_SMOOTHED), default=0)
-        keep = [(k, p) for k, p in records if k == self.JOURNAL_SMOOTHED and
-                deserialize_message(p, TrackSmoothed).header.stamp.sec >= newest - self.p["window_s"]]
+        stamps = [header_stamp_sec(p) if k == self.JOURNAL_SMOOTHED else None for k, p in records]
+        newest = max((s for s in stamps if s is not None), default=0)
+        keep = [r for r, s in zip(records, stamps)
+                if s is not None and s >= newest - self.p["window_s"]]
         self.journal.keep(maps + keep)
+        self.journal_bound_at = 1.5 * self.journal.bytes
         self.get_logger().warning(f"journal over {self.p['journal_max_bytes']} bytes: kept the last "
-                                  f"{self.p['window_s']:g} s of rows ({self.journal.bytes} bytes)")
+                                  f"{self.p['window_s']:g} s of rows ({self.journal.bytes} bytes; next "
+                                  f"bound at {self.journal_bound_at:.0f})")
 
     # -- input
     def on_sites(self, msg):
