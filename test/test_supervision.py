@@ -58,6 +58,16 @@ def test_watchdog_silent_and_stalled():
     for t in range(1, 40):
         wd3.beat("a", 1, 7, False, float(t))
     assert wd3.check(40.0) == []
+    # ... nor the moment input comes after a long idle wait (a tracker idle for minutes
+    # during the association's final map was killed as the map's end marker arrived):
+    # the stall counts from the start of the wait
+    wd4 = Watchdog(WatchdogConfig(silence_s=5.0, stall_s=10.0, startup_s=20.0))
+    wd4.started("a", 1, 0.0)
+    for t in range(1, 50):
+        wd4.beat("a", 1, 7, t >= 40, float(t))
+        assert wd4.check(float(t) + 0.5) == []
+    (name, why), = wd4.check(50.5)
+    assert name == "a" and "10.5 s" in why
     # silence: heartbeats stop
     (name, why), = wd3.check(46.0)
     assert name == "a" and why.startswith("silent")

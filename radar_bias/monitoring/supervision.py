@@ -15,7 +15,8 @@ Watchdog (``Watchdog``). Every node's /diagnostics status is its heartbeat: ``pi
 ``incarnation``, ``progress`` (a count that grows while it works) and ``input_waiting``.
 A watched node is *silent* if no heartbeat of its current process came for ``silence_s``
 (from its start, once ``startup_s`` has passed), and *stalled* if it says input waits and
-its progress has not changed for ``stall_s``. Either is reported (ERROR) and the node is
+its progress has not changed for ``stall_s`` since the later of its last change and the
+start of the wait (a node idle without input is not stalled when input comes). Either is reported (ERROR) and the node is
 killed (SIGTERM, SIGKILL after ``kill_grace_s``), after which the restart policy applies.
 
 ``ProcessSupervisor`` runs the nodes: each in its own process group (and with the parent's
@@ -85,6 +86,7 @@ class _Beat:
     progress: int | None = None
     progress_at: float | None = None
     waiting: bool = False
+    waiting_since: float | None = None   # when input began to wait (the stall counts from here or progress)
     tripped: bool = False          # reported for this process already
 
 
@@ -110,6 +112,8 @@ class Watchdog:
             b.progress, b.progress_at = progress, now
         elif b.progress_at is None:
             b.progress_at = now
+        if waiting and not b.waiting:
+            b.waiting_since = now
         b.waiting = bool(waiting)
 
     def check(self, now: float) -> list[tuple[str, str]]:
@@ -125,8 +129,12 @@ class Watchdog:
                     reason = f"no heartbeat within {cfg.startup_s + cfg.silence_s:g} s of its start"
             elif now - b.last > cfg.silence_s:
                 reason = f"silent: no heartbeat for {now - b.last:.1f} s (limit {cfg.silence_s:g} s)"
-            elif b.waiting and b.progress_at is not None and now - b.progress_at > cfg.stall_s:
-                reason = (f"stalled: input waits and no progress for {now - b.progress_at:.1f} s "
+            elif b.waiting and b.progress_at is not None and \
+                    now - max(b.progress_at, b.waiting_since or -float("inf")) > cfg.stall_s:
+                # idle without input is not a stall: a tracker that waited minutes for the
+                # association's final map was killed the moment the map's end marker came
+                idle = now - max(b.progress_at, b.waiting_since or -float("inf"))
+                reason = (f"stalled: input waits and no progress for {idle:.1f} s "
                           f"(limit {cfg.stall_s:g} s)")
             if reason:
                 b.tripped = True
