@@ -99,8 +99,8 @@ def test_airport_traffic_takes_off_and_lands():
 
 def test_paris_pressure_reports_the_recorded_flight_levels():
     """Recorded barometric altitude -> true height on the day -> pressure altitude again:
-    the radars report the recording's altitudes (re-quantised), the truth is hundreds of
-    metres higher at cruise (warm, high-pressure day)."""
+    the radars report the recording's altitudes (dequantised, then rounded by their own
+    coding), the truth is hundreds of metres higher at cruise (warm, high-pressure day)."""
     cfg, sc = _short("paris-pressure", 900.0)
     assert all(r.reports_altitude for r in cfg.radars) and cfg.traffic.adsb.recorded_altitude == "pressure"
     day = sc.atmosphere
@@ -113,9 +113,12 @@ def test_paris_pressure_reports_the_recorded_flight_levels():
         high = pressure_alt > 9000.0
         assert np.all(h[high] - pressure_alt[high] > 450.0)
     assert cfg.radars[2].altitude_quantum_m == pytest.approx(100 * FEET)
-    # the truth's heights are the recorded altitudes converted on the day: the reported
-    # altitude at a sample time is the recorded one (25-ft steps) within interpolation
+    # the truth's heights are the recorded altitudes, dequantised (sim.adsb:
+    # dequantised_altitude_ft), converted on the day: in level flight the recorded level
+    # exactly, in climbs off the 25-ft grid, within a quantum of the record mostly
     tr = sc.traffic
     back = day.pressure_altitude_m(tr.height_m)
-    on_grid = np.abs(back / (25 * FEET) - np.round(back / (25 * FEET)))
-    assert np.median(on_grid) < 1e-6
+    off_grid = np.abs(back / (25 * FEET) - np.round(back / (25 * FEET)))
+    climbing = np.r_[np.abs(np.diff(back)) > 1.0, False] & np.r_[tr.aircraft[1:] == tr.aircraft[:-1], False]
+    assert np.median(off_grid[~climbing]) < 1e-6
+    assert np.median(off_grid[climbing]) > 0.05

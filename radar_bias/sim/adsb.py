@@ -27,8 +27,22 @@ plausible geometric trajectory, the historical behaviour), else as the pressure 
 on that day and converted to the height above the ellipsoid by
 ``Atmosphere.height_m`` (ISA hypsometric relation with QNH, temperature deviation and geoid
 undulation; radar_bias.model.atmosphere). Radars that report pressure altitude on the same
-day then report the recorded altitude again (re-quantised): the physically consistent
-reading of the recording (docs/design.md section 3 and the data README).
+day then report the aircraft's altitude again, quantised by their own coding: the
+physically consistent reading of the recording (docs/design.md section 3 and the data
+README).
+
+The recorded altitude is itself quantised (25 ft, held between changes), and the
+aircraft's altitude is not: a climb at 9 m/s recorded once a second is a staircase of
+7.6-m steps. Taken as the truth, that staircase (linear between the 1-s records) makes a
+radar that interrogates at a fixed fraction of the second (an integer scan period over an
+aircraft whose azimuth barely moves, every scenario here) report the record of the nearest
+second whenever its own coding is at least as fine: an altitude error of (nearest record
+time - true time) x vertical rate, constant over the aircraft's climb, not the white
+rounding error of real Mode C/S (a smooth altitude sampled at phases that move by
+rate x scan period / quantum cycles a scan). So the truth takes the altitude the record was
+quantised from (``dequantised_altitude_ft``, ``altitude_smoothing_s``): the local linear
+fit of the record over a window of that many seconds, which leaves level flight exactly at
+its recorded level and a steady climb on the straight line through the staircase.
 """
 from __future__ import annotations
 
@@ -198,9 +212,51 @@ def clean_adsb(rec: AdsbRecords, max_gap_s: float = 20.0, min_segment_s: float =
     return rec, segment.astype(np.int64), counts
 
 
-def records_to_traffic(rec: AdsbRecords, segment: np.ndarray, atmosphere=None) -> TrafficSamples:
+def dequantised_altitude_ft(time_s, altitude_ft, segment, window_s: float) -> np.ndarray:
+    """The altitude a quantised record was taken from: at each report, the value at its
+    time of the least-squares line through the segment's reports within +-window_s / 2,
+
+        a_hat(t_k) = mean(a) + cov(t, a) / var(t) (t_k - mean(t))   (over |t_j - t_k| <= w/2)
+
+    (the mean alone where the window holds a single time). Exact on level flight and on
+    a straight climb; a level-off's corner is rounded over the window (vertical
+    acceleration rate / window). ``segment`` (n,): the reports' segment labels, sorted by
+    segment then time (``clean_adsb``); windows never cross segments. ``window_s`` <= 0:
+    the record unchanged."""
+    t = np.asarray(time_s, dtype=float)
+    a = np.asarray(altitude_ft, dtype=float)
+    if window_s <= 0 or t.size == 0:
+        return a.copy()
+    seg = np.asarray(segment)
+    # times made strictly separate per segment, so one sorted array serves all windows
+    span = (t.max() - t.min()) + 10.0 * window_s + 1.0
+    _, seg_rank = np.unique(seg, return_inverse=True)
+    key = seg_rank * span + (t - t.min())
+    if np.any(np.diff(key) < 0):
+        raise ValueError("dequantised_altitude_ft: reports must be sorted by segment, then time")
+    lo = np.searchsorted(key, key - 0.5 * window_s, side="left")
+    hi = np.searchsorted(key, key + 0.5 * window_s, side="right")
+    tc = t - t.mean()           # centred: the sums below stay well conditioned
+
+    def window_sum(v):
+        c = np.concatenate([[0.0], np.cumsum(v)])
+        return c[hi] - c[lo]
+    n = (hi - lo).astype(float)
+    st, sa = window_sum(tc), window_sum(a)
+    stt, sta = window_sum(tc * tc), window_sum(tc * a)
+    mt, ma = st / n, sa / n
+    var_t = stt / n - mt * mt
+    cov_ta = sta / n - mt * ma
+    slope = np.where(var_t > 1e-9, cov_ta / np.where(var_t > 1e-9, var_t, 1.0), 0.0)
+    return ma + slope * (tc - mt)
+
+
+def records_to_traffic(rec: AdsbRecords, segment: np.ndarray, atmosphere=None,
+                       altitude_smoothing_s: float = 0.0) -> TrafficSamples:
     """Cleaned records -> TrafficSamples (aircraft index = rank of icao24); ``atmosphere``
-    (an ``Atmosphere``): the recorded altitude is pressure altitude on that day."""
+    (an ``Atmosphere``): the recorded altitude is pressure altitude on that day;
+    ``altitude_smoothing_s`` > 0: the altitude is the record dequantised over that window
+    (``dequantised_altitude_ft``, module docstring)."""
     icaos, aircraft = np.unique(rec.icao24, return_inverse=True)
     address = np.array([int(a, 16) & 0xFFFFFF if all(c in "0123456789abcdef" for c in a) else 0
                         for a in icaos], dtype=np.uint32)
@@ -209,7 +265,7 @@ def records_to_traffic(rec: AdsbRecords, segment: np.ndarray, atmosphere=None) -
         names = rec.callsign[aircraft == i]
         names = names[names != ""]
         callsign.append(str(names[0]) if len(names) else "")
-    altitude_m = rec.altitude_ft * FEET
+    altitude_m = dequantised_altitude_ft(rec.time_s, rec.altitude_ft, segment, altitude_smoothing_s) * FEET
     height_m = altitude_m if atmosphere is None else atmosphere.height_m(altitude_m)
     return TrafficSamples.from_geodetic(aircraft, segment, rec.time_s, np.radians(rec.latitude_deg),
                                         np.radians(rec.longitude_deg), height_m, address, callsign)
@@ -217,16 +273,16 @@ def records_to_traffic(rec: AdsbRecords, segment: np.ndarray, atmosphere=None) -
 
 def load_adsb(path, max_gap_s: float = 20.0, min_segment_s: float = 60.0,
               max_altitude_jump_m: float = 300.0, report: dict | None = None,
-              atmosphere=None) -> TrafficSamples:
+              atmosphere=None, altitude_smoothing_s: float = 0.0) -> TrafficSamples:
     """Read and clean an ADS-B JSON file; ``report`` (a dict) receives the removal counts;
-    ``atmosphere``: see ``records_to_traffic``."""
+    ``atmosphere``, ``altitude_smoothing_s``: see ``records_to_traffic``."""
     rec = read_adsb_json(path)
     n_in = len(rec)
     rec, segment, counts = clean_adsb(rec, max_gap_s=max_gap_s, min_segment_s=min_segment_s,
                                       max_altitude_jump_m=max_altitude_jump_m)
     if report is not None:
         report.update(counts, records_in=n_in, records_kept=len(rec))
-    return records_to_traffic(rec, segment, atmosphere)
+    return records_to_traffic(rec, segment, atmosphere, altitude_smoothing_s)
 
 
 def resample(traffic: TrafficSamples, step_s: float) -> TrafficSamples:

@@ -319,8 +319,14 @@ class AdsbTrafficConfig:
     # ellipsoid as it stands; "pressure" = pressure altitude on the scenario's day
     # (ScenarioConfig.altitude), converted to the height above the ellipsoid
     recorded_altitude: str = "geometric"
+    # the recorded altitude is quantised (25 ft) and the aircraft's is not: the truth is
+    # the record's local linear fit over this window (s; 0 = the staircase itself;
+    # sim.adsb.dequantised_altitude_ft)
+    altitude_smoothing_s: float = 16.0
 
     def __post_init__(self):
+        if self.altitude_smoothing_s < 0:
+            raise ValueError("adsb.altitude_smoothing_s must be >= 0")
         if self.recorded_altitude not in ("geometric", "pressure"):
             raise ValueError("adsb.recorded_altitude must be 'geometric' or 'pressure'")
 

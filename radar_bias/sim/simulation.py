@@ -75,7 +75,7 @@ def build_traffic(config: ScenarioConfig, frame: LocalFrame, rng: np.random.Gene
     atmosphere = config.altitude.atmosphere if a.recorded_altitude == "pressure" else None
     traffic = load_adsb(config.resolve(a.path), max_gap_s=a.max_gap_s,
                         min_segment_s=a.min_segment_s, max_altitude_jump_m=a.max_altitude_jump_m,
-                        atmosphere=atmosphere)
+                        atmosphere=atmosphere, altitude_smoothing_s=a.altitude_smoothing_s)
     if a.step_s > 0:
         traffic = resample(traffic, a.step_s)
     start = float(traffic.time_s.min()) if config.start_time_s is None else float(config.start_time_s)
