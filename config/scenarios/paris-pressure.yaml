@@ -8,7 +8,9 @@
 # 1028 hPa, 12 K warmer than ISA, geoid 45 m above the ellipsoid (about right for Paris).
 # The radars report the pressure altitude of the true height on the same day
 # (altitude.reported: pressure), so they give back the recorded flight levels, in 25-ft
-# (Mode S) steps and, for PAR_SE, 100-ft (Mode C) steps. True height minus reported
+# (Mode S) steps and, for PAR_SE, 100-ft (Mode C) steps; in climbs, the rounding of the
+# smooth altitude the record was quantised from (adsb.altitude_smoothing_s, default 16 s:
+# radar_bias/sim/adsb.py), not the record of the nearest second. True height minus reported
 # altitude: about 170 m near the ground, 350 m at FL100, 630 m at FL350.
 # Biases within the EUROCONTROL limits.
 name: paris-pressure
