@@ -16,8 +16,9 @@ Watchdog (``Watchdog``). Every node's /diagnostics status is its heartbeat: ``pi
 A watched node is *silent* if no heartbeat of its current process came for ``silence_s``
 (from its start, once ``startup_s`` has passed), and *stalled* if it says input waits and
 its progress has not changed for ``stall_s`` since the later of its last change and the
-start of the wait (a node idle without input is not stalled when input comes). Either is reported (ERROR) and the node is
-killed (SIGTERM, SIGKILL after ``kill_grace_s``), after which the restart policy applies.
+start of the wait (a node idle without input is not stalled when input comes). Either is
+reported (ERROR) and the node is killed (SIGTERM, SIGKILL after ``kill_grace_s``), after
+which the restart policy applies.
 
 ``ProcessSupervisor`` runs the nodes: each in its own process group (and with the parent's
 death signal, so that none outlives the supervisor), output appended to
@@ -130,10 +131,9 @@ class Watchdog:
             elif now - b.last > cfg.silence_s:
                 reason = f"silent: no heartbeat for {now - b.last:.1f} s (limit {cfg.silence_s:g} s)"
             elif b.waiting and b.progress_at is not None and \
-                    now - max(b.progress_at, b.waiting_since or -float("inf")) > cfg.stall_s:
+                    (idle := now - max(b.progress_at, b.waiting_since or b.progress_at)) > cfg.stall_s:
                 # idle without input is not a stall: a tracker that waited minutes for the
                 # association's final map was killed the moment the map's end marker came
-                idle = now - max(b.progress_at, b.waiting_since or -float("inf"))
                 reason = (f"stalled: input waits and no progress for {idle:.1f} s "
                           f"(limit {cfg.stall_s:g} s)")
             if reason:
