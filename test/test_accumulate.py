@@ -39,7 +39,7 @@ def _repeated(sim, copies):
                              for k in range(copies)]).sorted_by_time()
 
 
-def _stream(acc, sim, piece_s=60.0, copies=1):
+def _stream(acc, sim, piece_s=60.0, copies=1, refresh_open=True, infos=None):
     plots = _repeated(sim, copies)
     ids = [s.radar_id for s in sim.sites]
     t = plots.time_s
@@ -51,7 +51,10 @@ def _stream(acc, sim, piece_s=60.0, copies=1):
         cols, radar = _rows(plots, sel)
         acc.add(ids, radar, cols)
         f0 = acc.fits
-        acc.step()
+        closed0 = acc.closed + acc.rejected
+        r = acc.step(refresh_open=refresh_open)
+        if infos is not None:
+            infos.append((r.info, acc.closed + acc.rejected - closed0))
         held.append(acc.held_rows())
         fits.append(acc.fits - f0)
     return plots, held, fits
@@ -229,3 +232,27 @@ def test_a_mis_associated_aircraft_does_not_move_the_live_estimate(sim):
         sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))
         ok = sig > 0
         assert np.all(np.abs(a.vector() - b.vector())[ok] < sig[ok]), (a.radar_id, a.vector(), b.vector())
+
+
+def test_a_step_behind_the_stream_fits_only_the_closing_aircraft(sim, started_at_estimate):
+    """The node behind the stream (``open_refresh_due`` false) steps without refitting open
+    aircraft: each step then fits exactly the aircraft it closes, open ones enter with the
+    contributions they had (none here: they were never refreshed), and the final estimate,
+    made of the closes alone, is the default one's to a small fraction of sigma."""
+    from radar_bias.estimators.live.accumulate import open_refresh_due
+    assert open_refresh_due(50.0, 30.0) and not open_refresh_due(61.0, 30.0)
+    acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), make_estimator("parametric"),
+                            AccumulatorConfig(close_after_s=120.0))
+    infos = []
+    _, _, fits = _stream(acc, sim, refresh_open=False, infos=infos)
+    assert all(f == n for f, (_, n) in zip(fits, infos)), list(zip(fits, [n for _, n in infos]))
+    assert sum(i["open_refits_skipped"] for i, _ in infos) > 0
+    assert all(i["open_aircraft"] == 0 for i, _ in infos)
+    live = acc.finish()
+    _, ref = started_at_estimate
+    assert acc.closed > 10
+    for a, b in zip(live.biases, ref.biases):
+        assert a.valid == b.valid
+        sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))
+        ok = sig > 0
+        assert np.all(np.abs(a.vector() - b.vector())[ok] < 0.1 * sig[ok]), a.radar_id

@@ -161,6 +161,8 @@ class Estimator(Node):
         self.window = None
         self.accumulator = None
         self.acc_pending = []          # rows / maps for the accumulator, taken by the worker
+        self.acc_pending_since = None  # monotonic time the oldest of them came
+        self.acc_behind_runs = 0       # steps behind the stream (open aircraft not refitted)
         self.acc_lock = threading.Lock()
         self.acc_info = {}
         self.data_newest = self.run_data = -float("inf")   # newest row, and at the last run [s, data]
@@ -431,6 +433,8 @@ class Estimator(Node):
                     self.acc_pending.append(("map", (self.window.aircraft.tracks.copy(),
                                                      self.window.aircraft.labels.copy())))
             with self.acc_lock:
+                if self.acc_pending_since is None:
+                    self.acc_pending_since = time.monotonic()
                 self.acc_pending.append(("rows", (list(msg.radar_ids), a["radar_index"], a)))
             self.diag.count("rows_in", n)
             newest = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
@@ -457,18 +461,25 @@ class Estimator(Node):
 
     def _run_accumulator(self, final):
         """Worker thread: take the rows that came in, then one accumulator step."""
+        from radar_bias.estimators.live.accumulate import open_refresh_due
         acc = self.accumulator
         with self.acc_lock:
             pending, self.acc_pending = self.acc_pending, []
+            since, self.acc_pending_since = self.acc_pending_since, None
+        waited = 0.0 if since is None else time.monotonic() - since
+        # behind the stream: no refits of open aircraft this step (they would cost more than
+        # the closes, and the rows waiting meanwhile are memory)
+        refresh = open_refresh_due(waited, self.p["period_s"])
+        self.acc_behind_runs += 0 if refresh else 1     # written by the worker only
         for kind, item in pending:
             if kind == "map":
                 acc.aircraft.update(*item)
             else:
                 acc.add(*item)
         t0 = time.perf_counter()
-        result = acc.finish() if final else acc.step()
+        result = acc.finish() if final else acc.step(refresh_open=refresh)
         self.acc_info = {k: result.info.get(k, 0) for k in
-                         ("accumulated_aircraft", "open_aircraft", "held_rows")}
+                         ("accumulated_aircraft", "open_aircraft", "held_rows", "open_refits_skipped")}
         seconds = time.perf_counter() - t0
         release_free_memory()         # the period's temporaries (docs: ros/malloc.py)
         return result, seconds
@@ -774,6 +785,7 @@ class Estimator(Node):
                  "accumulated_aircraft": self.acc_info.get("accumulated_aircraft", 0),
                  "accumulator_open_aircraft": self.acc_info.get("open_aircraft", 0),
                  "accumulator_rows": self.acc_info.get("held_rows", 0),
+                 "accumulator_behind_runs": self.acc_behind_runs,
                  "received_batches": self.received[qos.TRACK_SMOOTHED_TOPIC]}
         extra["gate_rejections"] = self.monitor.guard.rejected_total()
         extra["block_runs"] = self.block_runs

@@ -21,6 +21,15 @@ cost per period that does not grow with it:
   open aircraft's contribution is recomputed only when its rows have grown by
   ``refresh_fraction`` or the estimate has moved by more than ``relinearise_sigma`` of its
   own sigma since that contribution was linearised (cached otherwise);
+* a step may be told not to refresh (``step(refresh_open=False)``): the open aircraft then
+  enter with their cached contributions only (the rows they had, the linearisation point
+  they had), and an open aircraft without one is left out of that step. The node does this
+  when it is behind the stream (estimators/live/__init__.py, ``open_refresh_due``): an open
+  aircraft's rows grow by ``refresh_fraction`` many times over its life, so its refits
+  cost several times its one fit at closing, and a node that cannot keep up would hold a
+  growing backlog of rows for them. The estimate of such a step uses fewer rows (a
+  subset: still unbiased, its covariance says so); the closed sums and ``finish`` are
+  unchanged;
 * optional exponential forgetting (``forget_s`` > 0, data time): the closed sums are
   weighted by exp(-age / forget_s), so that the estimate follows drifting biases with an
   effective memory of ``forget_s``.
@@ -55,6 +64,14 @@ class AccumulatorConfig:
         if not (self.forget_s >= 0 and np.isfinite(self.forget_s)):
             raise ValueError("forget_s must be finite and >= 0 (0 = no forgetting)")
         return self
+
+
+def open_refresh_due(waited_s: float, period_s: float) -> bool:
+    """Whether a step refreshes its open aircraft: only while the node keeps up, i.e. the
+    oldest row the step takes came at most two periods ago (one period between steps, one
+    for the step and the monitoring jobs before it). A node further behind does the work
+    it cannot skip first: closing aircraft, whose rows it would otherwise hold."""
+    return waited_s <= 2.0 * period_s
 
 
 class StreamAccumulator:
@@ -173,9 +190,10 @@ class StreamAccumulator:
         return bool(np.nanmax(d) > self.config.relinearise_sigma)
 
     # -- a period
-    def step(self, final: bool = False) -> EstimateResult:
+    def step(self, final: bool = False, refresh_open: bool = True) -> EstimateResult:
         """Close what is due (everything if ``final``), refresh the open aircraft that
-        need it, solve. Returns the parametric method's EstimateResult."""
+        need it (only if ``refresh_open``; else their cached contributions), solve.
+        Returns the parametric method's EstimateResult."""
         labels = self.window.labels()
         if len(labels):
             t = self.window.rows["time_s"]
@@ -193,16 +211,20 @@ class StreamAccumulator:
             self.window.drop(stale)
             labels = self.window.labels()
         open_contribs = []
+        skipped = 0
         if len(labels):
             ok = labels >= 0
             uniq, counts = np.unique(labels[ok], return_counts=True)
             refresh = []
             for lab, n in zip(uniq.tolist(), counts.tolist()):
                 cached = self.open_cache.get(lab)
-                if cached is None or n > cached[0] * (1.0 + self.config.refresh_fraction) \
-                        or self._moved(cached[1]):
+                due = cached is None or n > cached[0] * (1.0 + self.config.refresh_fraction) \
+                    or self._moved(cached[1])
+                if due and refresh_open:
                     refresh.append(lab)
-                elif cached[2] is not None:
+                    continue
+                skipped += int(due)
+                if cached is not None and cached[2] is not None:
                     open_contribs.append(cached[2])
             if refresh:
                 fresh = self._contributions(np.isin(labels, refresh), labels)
@@ -236,7 +258,8 @@ class StreamAccumulator:
         if any(b.valid for b in biases):
             self.current, self.current_sigma = vec, sig
         info = dict(cinfo, accumulated_aircraft=self.closed, rejected_aircraft=self.rejected,
-                    open_aircraft=len(open_contribs), held_rows=self.held_rows(),
+                    open_aircraft=len(open_contribs), open_refits_skipped=skipped,
+                    held_rows=self.held_rows(),
                     estimated_parameters=[BIAS_PARAMETERS[i] for i in est])
         self.last_result = EstimateResult(self.estimator.name, biases, info, 0.0)
         return self.last_result
