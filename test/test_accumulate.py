@@ -105,7 +105,10 @@ def started_at_estimate(sim):
 
 
 def test_started_at_the_estimate_it_stays_within_a_small_fraction_of_sigma(sim, started_at_estimate):
+    """Also with the closes that sum an aircraft's last open refit instead of fitting it
+    again (same rows, linearised within relinearise_sigma): some do here."""
     plots, live = started_at_estimate
+    assert live.info["reused_contributions"] > 0
     ref = _offline(sim, plots)
     for a, b in zip(live.biases, ref.biases):
         sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))

@@ -13,8 +13,9 @@ cost per period that does not grow with it:
   aircraft is *open*;
 * an aircraft is *closed* once the newest row is ``close_after_s`` (data time) past its
   own newest row (the tracker has then published all its rows); its contribution is
-  computed once -- each per-aircraft problem starting from the current estimate, the
-  linearisation point -- put through the method's own per-aircraft outlier test
+  computed once (or is its last open refit, if that holds the same rows and was
+  linearised within ``relinearise_sigma``) -- each per-aircraft problem starting from the
+  current estimate, the linearisation point -- put through the method's own per-aircraft outlier test
   (``ParametricEstimator.contribution_outliers``, so that what the offline method
   rejects is rejected here), added to the running sums, and its rows are dropped;
 * each ``step`` solves the closed sums plus the contributions of the open aircraft; an
@@ -103,6 +104,7 @@ class StreamAccumulator:
         self.current_sigma = None         # (n_sites, 4) their sigmas (inf where unknown)
         self.last_result = None
         self.fits = 0                     # per-aircraft problems solved (cost counter)
+        self.reused = 0                   # closes that summed the open contribution (no fit)
 
     # -- input
     def add(self, radar_ids, radar_index, columns) -> int:
@@ -139,10 +141,32 @@ class StreamAccumulator:
             return 1.0
         return float(np.exp(-max(t - self.sums_time, 0.0) / f))
 
+    def _row_digest(self, labels, select):
+        """label -> (rows, sum of their times) of the rows where ``select``: an aircraft
+        whose digest is unchanged holds the same rows."""
+        lab = labels[select]
+        if lab.size == 0:
+            return {}
+        uniq, inv, counts = np.unique(lab, return_inverse=True, return_counts=True)
+        tsum = np.bincount(inv.ravel(), weights=self.window.rows["time_s"][select], minlength=uniq.size)
+        return {int(u): (int(n), float(t)) for u, n, t in zip(uniq, counts, tsum)}
+
     def _close(self, labels, closing):
-        """Close the aircraft of the labels in ``closing``: test, sum, drop their rows."""
+        """Close the aircraft of the labels in ``closing``: test, sum, drop their rows.
+        An aircraft whose cached open contribution holds the same rows, linearised within
+        ``relinearise_sigma`` of the current estimate, is summed with it (no second fit:
+        at real time most aircraft end long before they close)."""
         select = np.isin(labels, closing)
-        contrib = self._contributions(select, labels)
+        digest = self._row_digest(labels, select)
+        contrib = {}
+        for lab in closing:
+            cached = self.open_cache.get(int(lab))
+            if cached is not None and cached[2] is not None \
+                    and cached[3] == digest.get(int(lab)) and not self._moved(cached[1]):
+                contrib[int(lab)] = cached[2]
+        self.reused += len(contrib)
+        fit = select & ~np.isin(labels, list(contrib)) if contrib else select
+        contrib.update(self._contributions(fit, labels))
         cs = list(contrib.values())
         if cs:
             ref = self._reference()
@@ -227,12 +251,14 @@ class StreamAccumulator:
                 if cached is not None and cached[2] is not None:
                     open_contribs.append(cached[2])
             if refresh:
-                fresh = self._contributions(np.isin(labels, refresh), labels)
+                sel = np.isin(labels, refresh)
+                fresh = self._contributions(sel, labels)
+                digest = self._row_digest(labels, sel)
                 rows = dict(zip(uniq.tolist(), counts.tolist()))
                 now = None if self.current is None else self.current.copy()
                 for lab in refresh:
                     c = fresh.get(lab)
-                    self.open_cache[lab] = (rows[lab], now, c)
+                    self.open_cache[lab] = (rows[lab], now, c, digest.get(lab))
                     if c is not None:
                         open_contribs.append(c)
             # open aircraft that no longer hold rows (relabelled) leave the cache
@@ -258,6 +284,7 @@ class StreamAccumulator:
         if any(b.valid for b in biases):
             self.current, self.current_sigma = vec, sig
         info = dict(cinfo, accumulated_aircraft=self.closed, rejected_aircraft=self.rejected,
+                    reused_contributions=self.reused,
                     open_aircraft=len(open_contribs), open_refits_skipped=skipped,
                     held_rows=self.held_rows(),
                     estimated_parameters=[BIAS_PARAMETERS[i] for i in est])
