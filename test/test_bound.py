@@ -87,3 +87,37 @@ def test_no_plots_at_all_is_unobservable_not_nan():
     none = np.full(len(sc.plots), -1)
     b = crlb(sc.sites, sc.plots, none, frame=sc.frame)
     assert not b.observable.any() and np.all(b.sigma == 0)
+
+
+def test_fitted_tracks_bound_of_an_aircraft_over_a_primary_radar_is_the_true_positions_bound():
+    """Issue 12: without true positions the bound is evaluated at tracks fitted to the plots.
+    An aircraft of paris-three-primary.yaml climbing out right over CDG_PSR (primary, no
+    altitude) has its last CDG plots at slant ranges of ~2 km, below its segment's mean
+    height (3.5 km): converted there they are not points, the linear fit runs off at the
+    segment's end and the one Gauss-Newton step makes it worse; the spurious velocities
+    gave CDG_PSR's time offset 20 times the information of the true track (a 0.49-ms bound
+    against 1.18 over the 3-h bag). Heights interpolated in time along the segment give
+    the true-position bound."""
+    from pathlib import Path
+    from radar_bias.estimators.base import centroid_frame
+    from radar_bias.sim.scenario import load_scenario
+    from radar_bias.sim.simulation import simulate
+    cfg = load_scenario(Path(__file__).resolve().parents[1] / "config/scenarios/paris-three-primary.yaml")
+    cfg.altitude.reported = "geometric"          # the start, not the pressure nuisance, is tested
+    cfg.start_time_s, cfg.duration_s = 1633616900.0, 1600.0     # 2021-10-07 14:28 UTC, 27 min
+    sc = simulate(cfg, seed=21)
+    frame = centroid_frame(sc.sites)
+    cdg = [s.radar_id for s in sc.sites].index("CDG_PSR")
+    pos = frame.ecef_to_enu(sc.true_ecef)
+    # the aircraft seen by CDG_PSR closest in (the departure over the radar)
+    ids = np.unique(sc.plots.truth_id[(sc.plots.radar == cdg) & (sc.plots.truth_id >= 0)])
+    closest = min(ids, key=lambda a: sc.plots.range_m[(sc.plots.truth_id == a) & (sc.plots.radar == cdg)].min())
+    keep = sc.plots.truth_id == closest
+    assert sc.plots.range_m[keep & (sc.plots.radar == cdg)].min() < 3000.0
+    plots = sc.plots.select(keep)
+    args = dict(frame=frame, biases=sc.true_biases, estimate_gain=True, estimate_time=True)
+    true = crlb(sc.sites, plots, plots.truth_id, positions=pos[keep], **args)
+    fitted = crlb(sc.sites, plots, plots.truth_id, **args)
+    assert true.sigma[cdg, 3] > 0
+    ratio = fitted.sigma[cdg] / true.sigma[cdg]
+    assert np.all(np.abs(ratio - 1.0) < 0.1), ratio

@@ -64,8 +64,9 @@ def measure(bag_path, method, params_path) -> dict:
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     rss_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    bound = ev.bound_for(bag.sites, tracked, config, result.biases,
-                         altitude_nuisance=result.info.get("altitude_model", {}).get("model") == "pressure")
+    pressure, nuisance = ev.nuisance_of(result)
+    bound = ev.bound_for(bag.sites, tracked, config, result.biases, altitude_nuisance=pressure,
+                         nuisance=nuisance)
     rows = ev.comparison_rows(result.biases, bound, bag.truth_biases)
     out = {"method": method, "rows": rows, "estimated_parameters": bound.estimated_parameters,
            "track_seconds": track_s, "estimator_seconds": est_s,

@@ -625,14 +625,17 @@ class TrackBiasProblem:
             p0 += np.outer(u, u) / 1e-3 ** 2
         return p0
 
-    def initial_state(self, biases: np.ndarray | None = None, nuisance=None) -> np.ndarray:
+    def initial_state(self, biases: np.ndarray | None = None, nuisance=None,
+                      heights_in_time: bool = False) -> np.ndarray:
         """Control points fitted to the plots converted with ``biases`` (n_sites, 4) and the
-        altitude nuisance."""
+        altitude nuisance. A plot without altitude is converted at its segment's mean
+        height, or with ``heights_in_time`` at the segment's heights interpolated at its
+        time (``_heights_in_time``)."""
         b = self.fixed if biases is None else np.asarray(biases, float)
         nu = None if nuisance is None or not self.n_alt else np.asarray(nuisance, float)
         p = self.plots
         alt = np.where(self.has_alt, geometric_height(p.altitude_m, nu), np.nan)
-        height = self._fill_heights(alt)
+        height = self._heights_in_time(alt) if heights_in_time else self._fill_heights(alt)
         pos, t_true = plots_to_enu(self.geometry.sites, p.with_columns(altitude_m=alt), self.frame,
                                    b, height)
         pos[~self.active] = np.nan
@@ -647,6 +650,24 @@ class TrackBiasProblem:
         c = np.bincount(self.segment, has.astype(float), minlength=self.segment_labels.size)
         mean = np.where(c > 0, s / np.maximum(c, 1), self.model.default_height_m)
         return mean[self.segment]
+
+    def _heights_in_time(self, alt):
+        """Heights for plots without altitude: the segment's heights (``alt``, finite where
+        reported) linearly interpolated at the plot's time (held beyond its first and last),
+        else the default height. The segment's mean misplaces the plots of an aircraft
+        climbing out over a primary radar (mean 3.5 km, slant ranges of 2 km: not
+        convertible, left out of the linear fit, which then runs off at the segment's end)."""
+        t = self.plots.time_s
+        out = self._fill_heights(alt)
+        has = np.isfinite(alt) & self.active
+        for s in np.unique(self.segment[~has]):
+            mine = self.segment == s
+            known = np.flatnonzero(mine & has)
+            if known.size:
+                order = known[np.argsort(t[known])]
+                todo = np.flatnonzero(mine & ~has)
+                out[todo] = np.interp(t[todo], t[order], alt[order])
+        return out
 
     # --- residuals and Jacobian
     def residuals(self, x):

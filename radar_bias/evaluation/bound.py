@@ -14,7 +14,7 @@ Model (the one the parametric and maximum-likelihood estimators use,
 
 The Fisher information of all parameters is J^T J (J: Jacobian of the whitened
 residuals, evaluated at the true positions when given, else at the tracks fitted to the
-plots with the given biases). The bias block with the tracks eliminated is the Schur
+plots with the given biases and altitude nuisance). The bias block with the tracks eliminated is the Schur
 complement S = J_b^T J_b - J_b^T J_c (J_c^T J_c)^-1 J_c^T J_b, and the bound is its
 inverse, under the constraint that the time offsets of radars linked by common aircraft sum
 to zero (a common time offset is unobservable). Radars with no information (no overlap with
@@ -144,8 +144,13 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
             else:
                 # one Gauss-Newton step from the linear fit of the converted plots: the
                 # bound moves by < 2e-5 relative with more (default.yaml: 1.7e-5 after 1
-                # step against 3, 9e-2 with none)
-                x = prob.solve_trajectory(prob.initial_state(b_all, nuisance), iterations=1)
+                # step against 3, 9e-2 with none) once that fit is close: plots without
+                # altitude converted at the heights of their segment interpolated in time
+                # (at its mean height, an aircraft over CDG_PSR on paris-three-primary.yaml
+                # had its track run thousands of km off, and the spurious velocities made
+                # that radar's time-offset bound 0.49 ms, against 1.18 at the true positions)
+                x = prob.solve_trajectory(prob.initial_state(b_all, nuisance, heights_in_time=True),
+                                          iterations=1)
             s, *_ = prob.reduced_normal(x)       # banded track block (estimators.normal)
             return (prob.global_index(m), s, prob.radar_slots.copy(),
                     np.bincount(prob.slot, minlength=prob.radar_slots.size))

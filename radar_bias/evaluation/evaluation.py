@@ -173,21 +173,40 @@ def run_tracking(sites, plots, trk_params: dict | None = None):
     return track_plots(sites, plots, tracking_config(trk_params))
 
 
-def bound_for(sites, tracked, config, biases, altitude_nuisance: bool = False):
+def bound_for(sites, tracked, config, biases, altitude_nuisance: bool = False, nuisance=None):
     """CRLB for the traffic of ``tracked`` with the trajectory model of ``config`` (an
     estimator config), evaluated at ``biases`` (the valid ones); ``altitude_nuisance`` when
-    the estimator took the altitudes as pressure altitudes (its ``altitude_model``)."""
+    the estimator took the altitudes as pressure altitudes (its ``altitude_model``), and
+    ``nuisance`` its fitted (a, dT) (``nuisance_of``), at which the tracks are fitted: held
+    at exact heights instead, the SSR heights of a day 160 m and 12 K off bend the tracks
+    the primary plots share (CDG_PSR's time-offset bound 0.96 ms with it, 0.49 without, on
+    paris-three-primary.yaml, with one undamped track step; 1.18 at the true positions)."""
     from radar_bias.evaluation.bound import crlb
     return crlb(sites, tracked.plots, tracked.aircraft_id,
                 altitude_nuisance=altitude_nuisance,
+                nuisance=nuisance if altitude_nuisance else None,
                 grid_step_s=getattr(config, "grid_step_s", 10.0),
                 spline_degree=getattr(config, "spline_degree", 3),
                 altitude_sigma_m=getattr(config, "altitude_sigma_m", 8.0),
+                max_gap_s=getattr(config, "max_gap_s", 60.0),
+                accel_sigma_mps2=getattr(config, "accel_sigma_mps2", 50.0),
                 # what the method really estimates (geometric is time-free whatever its flag)
                 estimate_gain=BIAS_PARAMETERS.index("range_gain") in config.estimated_parameters,
                 estimate_time=BIAS_PARAMETERS.index("time_offset_s") in config.estimated_parameters,
                 frame=tracked.frame, biases=[b for b in biases if b.valid],
                 workers=getattr(config, "workers", 1))
+
+
+def nuisance_of(result):
+    """(pressure, nuisance) of an estimate: whether its altitude model is ``pressure`` and
+    then its fitted (altitude offset m, ISA deviation K), else None."""
+    from radar_bias.estimators.altitude import ALTITUDE_NUISANCE
+    alt = result.info.get("altitude_model", {}) if isinstance(result.info, dict) else {}
+    if alt.get("model") != "pressure":
+        return False, None
+    if all(k in alt for k in ALTITUDE_NUISANCE):
+        return True, np.array([float(alt[k]) for k in ALTITUDE_NUISANCE])
+    return True, None
 
 
 def make_method(method: str, est_params: dict | None = None):
@@ -213,9 +232,9 @@ def estimate_on_tracked(sites, tracked, method, est_params: dict | None = None,
     estimator = make_method(method, est_params) if isinstance(method, str) else method
     data = EstimatorInput(sites, tracked.plots, tracked.aircraft_id, frame=tracked.frame)
     result = estimator.estimate(data)
-    alt = result.info.get("altitude_model", {}) if isinstance(result.info, dict) else {}
-    bound = bound_for(sites, tracked, estimator.config, result.biases,
-                      altitude_nuisance=alt.get("model") == "pressure") if with_bound else None
+    pressure, nuisance = nuisance_of(result)
+    bound = bound_for(sites, tracked, estimator.config, result.biases, altitude_nuisance=pressure,
+                      nuisance=nuisance) if with_bound else None
     return result, bound, estimator.config
 
 
