@@ -99,7 +99,7 @@ class StreamAccumulator:
         self.sums_time = -np.inf          # data time the forgetting weight of the sums refers to
         self.closed = 0
         self.rejected = 0
-        self.open_cache = {}              # label -> (rows when computed, estimate then, contribution)
+        self.open_cache = {}              # label -> ((rows, time sum) when computed, estimate then, contribution)
         self.current = None               # (n_sites, 4) biases of the last step (linearisation point)
         self.current_sigma = None         # (n_sites, 4) their sigmas (inf where unknown)
         self.last_result = None
@@ -162,7 +162,7 @@ class StreamAccumulator:
         for lab in closing:
             cached = self.open_cache.get(int(lab))
             if cached is not None and cached[2] is not None \
-                    and cached[3] == digest.get(int(lab)) and not self._moved(cached[1]):
+                    and cached[0] == digest.get(int(lab)) and not self._moved(cached[1]):
                 contrib[int(lab)] = cached[2]
         self.reused += len(contrib)
         fit = select & ~np.isin(labels, list(contrib)) if contrib else select
@@ -242,7 +242,7 @@ class StreamAccumulator:
             refresh = []
             for lab, n in zip(uniq.tolist(), counts.tolist()):
                 cached = self.open_cache.get(lab)
-                due = cached is None or n > cached[0] * (1.0 + self.config.refresh_fraction) \
+                due = cached is None or n > cached[0][0] * (1.0 + self.config.refresh_fraction) \
                     or self._moved(cached[1])
                 if due and refresh_open:
                     refresh.append(lab)
@@ -254,11 +254,10 @@ class StreamAccumulator:
                 sel = np.isin(labels, refresh)
                 fresh = self._contributions(sel, labels)
                 digest = self._row_digest(labels, sel)
-                rows = dict(zip(uniq.tolist(), counts.tolist()))
                 now = None if self.current is None else self.current.copy()
                 for lab in refresh:
                     c = fresh.get(lab)
-                    self.open_cache[lab] = (rows[lab], now, c, digest.get(lab))
+                    self.open_cache[lab] = (digest[lab], now, c)
                     if c is not None:
                         open_contribs.append(c)
             # open aircraft that no longer hold rows (relabelled) leave the cache
