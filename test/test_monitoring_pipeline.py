@@ -114,5 +114,8 @@ def test_no_change_without_a_step(no_step_bag, tmp_path):
     st = statuses(tmp_path / "rec")
     blocks = int(st["radar_bias/estimator"][2]["block_runs"])
     assert blocks >= 9                              # 30 minutes: 10 blocks of 180 s
+    # the altitude model of the last run, for the report's CRLB (small.yaml: exact heights)
+    from radar_bias.estimators.altitude import report_of_status_values
+    assert report_of_status_values(st["radar_bias/estimator"][2]) == {"model": "geometric"}
     for r in ("A", "B", "C_PSR"):
         assert st[f"radar_bias/estimator/{r}"][2]["change_state"] == "none"

@@ -115,6 +115,36 @@ def test_report_figures_from_a_recording(small, tmp_path):
     assert "## Monitoring" in md and "|bias| / limit" in md
 
 
+def test_report_bound_has_the_altitude_nuisance_of_the_estimator(tmp_path):
+    """Pressure altitudes of a warm high-pressure day (QNH 1030 hPa, ISA + 12 K): the
+    estimator fits the day's (a, dT) and its node puts them on /diagnostics; the report's
+    CRLB from that status is the one ``radar-bias evaluate`` computes (``nuisance_of``), not
+    the exact-height bound."""
+    import copy
+    from radar_bias.estimators.altitude import nuisance_status_values
+    cfg = copy.deepcopy(load_scenario("config/scenarios/small.yaml"))
+    cfg.altitude.reported = "pressure"
+    cfg.altitude.qnh_hpa, cfg.altitude.isa_deviation_k, cfg.altitude.geoid_undulation_m = 1030.0, 12.0, 45.0
+    path = tmp_path / "bag"
+    write_scenario_bag(path, simulate(cfg, seed=11), seed=11)
+    bag = read_bag(path)
+    tracked = ev.run_tracking(bag.sites, bag.plots)
+    result, bound, config = ev.estimate_on_tracked(bag.sites, tracked, "least-squares")
+    alt = result.info["altitude_model"]
+    assert alt["model"] == "pressure", alt
+    statuses = {report.ESTIMATOR_STATUS: (0, "3 radars estimated", nuisance_status_values(alt))}
+    s = report.build_report(tmp_path / "report", bag, result.biases, "least-squares",
+                            statuses=statuses, log=lambda _: None)
+    got = np.array([r["crlb"] for r in s["rows"]])
+    want = np.array([bound.sigma_of(r["radar_id"])[r["parameter"]] for r in s["rows"]])
+    assert np.all(want > 0)
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    # what the report gave before: the bound with the altitudes taken as exact heights
+    exact = ev.bound_for(bag.sites, tracked, config, result.biases)
+    plain = np.array([exact.sigma_of(r["radar_id"])[r["parameter"]] for r in s["rows"]])
+    assert np.max(np.abs(plain / want - 1.0)) > 0.05, plain / want
+
+
 def test_report_monitoring_shows_the_recorded_statuses(small):
     path, bag, _ = small
     statuses = {"radar_bias/estimator/A": (2, "estimate rejected by the safety gate: range_offset_m = 5000 m "

@@ -100,6 +100,29 @@ def nuisance_report(estimate, covariance, model: str) -> dict:
     return out
 
 
+def nuisance_status_values(report: dict | None) -> dict:
+    """The estimator node's /diagnostics values of an ``info["altitude_model"]`` report:
+    ``altitude_model`` (pressure | geometric) and, when fitted, (a, dT) as ``repr`` strings
+    (exact round trip through ``report_of_status_values``); {} without a report."""
+    if not report or "model" not in report:
+        return {}
+    out = {"altitude_model": str(report["model"])}
+    if report["model"] == "pressure":
+        out.update({name: repr(float(report[name])) for name in ALTITUDE_NUISANCE if name in report})
+    return out
+
+
+def report_of_status_values(values: dict) -> dict | None:
+    """The altitude report ({"model": ..., a, dT}) back from the estimator node's
+    /diagnostics values (``nuisance_status_values``); None when they hold none."""
+    model = (values or {}).get("altitude_model")
+    if model not in ALTITUDE_MODELS:
+        return None
+    out = {"model": model}
+    out.update({name: float(values[name]) for name in ALTITUDE_NUISANCE if name in values})
+    return out
+
+
 def wald_statistic(nuisance, covariance) -> float:
     """nu^T C^-1 nu: how far the fitted nuisance is from exact heights (nu = 0), chi^2
     with 2 degrees of freedom when the altitudes are exact heights."""

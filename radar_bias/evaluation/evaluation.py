@@ -200,8 +200,15 @@ def bound_for(sites, tracked, config, biases, altitude_nuisance: bool = False, n
 def nuisance_of(result):
     """(pressure, nuisance) of an estimate: whether its altitude model is ``pressure`` and
     then its fitted (altitude offset m, ISA deviation K), else None."""
-    from radar_bias.estimators.altitude import ALTITUDE_NUISANCE
     alt = result.info.get("altitude_model", {}) if isinstance(result.info, dict) else {}
+    return nuisance_of_report(alt)
+
+
+def nuisance_of_report(alt: dict | None):
+    """``nuisance_of`` from an estimator's altitude report (``info["altitude_model"]``, or
+    ``altitude.report_of_status_values`` of the estimator node's /diagnostics)."""
+    from radar_bias.estimators.altitude import ALTITUDE_NUISANCE
+    alt = alt or {}
     if alt.get("model") != "pressure":
         return False, None
     if all(k in alt for k in ALTITUDE_NUISANCE):

@@ -37,6 +37,7 @@ UNITS = {"range_offset_m": (1.0, "m"), "range_gain": (1e6, "ppm"),
 LABELS = {"range_offset_m": "range offset", "range_gain": "range gain",
           "azimuth_offset_rad": "azimuth offset", "time_offset_s": "time offset"}
 DPI = 90
+ESTIMATOR_STATUS = "radar_bias/estimator"     # the estimator node's own /diagnostics status
 
 
 def radar_colors(n: int):
@@ -380,13 +381,18 @@ def monitoring_section(summary) -> str:
 
 def build_report(out_dir, bag, final_biases, method: str, history=None, corrected=None,
                  est_params=None, trk_params=None, crlb_points: int = 6, field=None,
-                 title="radar_bias demo", log=print, statuses=None) -> dict:
+                 title="radar_bias demo", log=print, statuses=None, altitude_model=None) -> dict:
     """Everything the demo writes, from a scenario or user bag (``BagContents``) and the
     pipeline's output: ``final_biases`` (the estimate the corrector applies at the end),
     ``history`` (``EstimateHistory`` of /bias/estimates) and ``corrected`` (PlotTable of the
     /radar/<id>/plots_corrected, optional). ``field``: an estimated fieldio.BiasField to draw
-    next to the true one. Writes PNGs, report.md and report.json into ``out_dir``; returns
-    the report.json content."""
+    next to the true one. ``altitude_model``: the estimator's altitude report
+    (``info["altitude_model"]``); by default the one the estimator node's status
+    ``radar_bias/estimator`` in ``statuses`` (/diagnostics) carries: the CRLB then has the
+    altitude nuisance the estimate had, at its fitted (a, dT), as ``radar-bias evaluate``
+    computes it (``evaluation.nuisance_of``). Writes PNGs, report.md and report.json into
+    ``out_dir``; returns the report.json content."""
+    from radar_bias.estimators.altitude import report_of_status_values
     from radar_bias.evaluation import evaluation as ev
     os.makedirs(out_dir, exist_ok=True)
     sites = bag.sites
@@ -394,13 +400,18 @@ def build_report(out_dir, bag, final_biases, method: str, history=None, correcte
     has_truth = bool(bag.truth_biases)
     tracked = ev.run_tracking(sites, bag.plots, trk_params)
     cfg = ev.make_method(method, est_params).config
-    bound = ev.bound_for(sites, tracked, cfg, final_biases)
+    if altitude_model is None:
+        altitude_model = report_of_status_values((statuses or {}).get(ESTIMATOR_STATUS, (0, "", {}))[2])
+    pressure, nuisance = ev.nuisance_of_report(altitude_model)
+    bound = ev.bound_for(sites, tracked, cfg, final_biases, altitude_nuisance=pressure, nuisance=nuisance)
     est_names = bound.estimated_parameters
     by_id = {b.radar_id: b for b in final_biases}
     biases = [by_id.get(r, ev.RadarBias(r, valid=False)) for r in ids]
     rows = ev.comparison_rows(biases, bound, bag.truth_biases)
     summary = {"method": method, "radars": ids, "estimated_parameters": est_names,
                "rows": rows, "has_truth": has_truth, "figures": {},
+               # the altitude report the CRLB used (None: not known, reported altitudes exact)
+               "crlb_altitude_model": altitude_model,
                "monitoring": monitoring_rows(ids, final_biases, statuses)}
     if has_truth:
         summary["accuracy"] = ev.accuracy_summary(rows)
@@ -486,7 +497,8 @@ def build_report(out_dir, bag, final_biases, method: str, history=None, correcte
             keep = t_plots <= tc
             sub = type(tracked)(sites, tracked.plots.select(keep), tracked.track_id[keep],
                                 tracked.aircraft_id[keep], tracked.frame)
-            c_sig.append(ev.bound_for(sites, sub, cfg, biases).sigma)
+            c_sig.append(ev.bound_for(sites, sub, cfg, biases, altitude_nuisance=pressure,
+                                      nuisance=nuisance).sigma)
         c_sig = np.array(c_sig)
         # no information yet (sigma 0 = not determined): leave the band out there
         c_sig[c_sig <= 0] = np.nan

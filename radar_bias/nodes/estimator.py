@@ -42,6 +42,10 @@ stands rejected by the gate (with the reason), WARN when a bias exceeds its EURO
 limit (``limits.*``) or the estimator's self-check of the radar failed, OK otherwise; the
 values are the applied estimate, its sigmas, the limit margins, the gate's decision and the
 estimator's self-checks (``result.info["checks"][radar_id]``, when the method reports them).
+The node's own status carries the last run's altitude model (``altitude_model``, and when
+it is ``pressure`` the fitted ``altitude_offset_m`` and ``isa_deviation_k``:
+``estimators.altitude.nuisance_status_values``), from which the demo report's CRLB is
+computed with the same altitude nuisance.
 
 At the end of a replay (the tracker's end-of-stream marker, see runtime.EndOfStream) the
 node runs one final estimate over everything received, publishes it and sends its own
@@ -61,6 +65,7 @@ from radar_bias.model.geodesy import LocalFrame
 from radar_bias.io.estimate_state import EstimateState, describe_change
 from radar_bias.estimators.live.window import EstimateWindow
 from radar_bias.estimators import ESTIMATORS, METHODS, make_estimator
+from radar_bias.estimators.altitude import nuisance_status_values
 from radar_bias.ros import convert
 from radar_bias.ros import qos
 from radar_bias.monitoring.change import ChangeConfig
@@ -179,6 +184,7 @@ class Estimator(Node):
         self.runs = self.failures = 0
         self.last_error = ""
         self.last_seconds = 0.0
+        self.altitude_report = None     # the last run's info["altitude_model"], for /diagnostics
         self.last_method = ""
         self.worker = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         self.future = None
@@ -678,6 +684,8 @@ class Estimator(Node):
                 self.runs += 1
                 self.last_seconds = seconds
                 self.last_error = ""
+                if isinstance(result.info, dict) and result.info.get("altitude_model"):
+                    self.altitude_report = result.info["altitude_model"]
                 changes = self.state.merge(result.method, self._gated(result))
                 for rid, old, new in changes:
                     if old is None or not np.array_equal(old.vector(), new.vector()):
@@ -787,6 +795,8 @@ class Estimator(Node):
                  "accumulator_rows": self.acc_info.get("held_rows", 0),
                  "accumulator_behind_runs": self.acc_behind_runs,
                  "received_batches": self.received[qos.TRACK_SMOOTHED_TOPIC]}
+        # the altitude model of the last run and its fitted (a, dT): the report's CRLB uses them
+        extra.update(nuisance_status_values(self.altitude_report))
         extra["gate_rejections"] = self.monitor.guard.rejected_total()
         extra["block_runs"] = self.block_runs
         extra["changes_confirmed"] = len(self.changes)
