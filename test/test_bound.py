@@ -121,3 +121,40 @@ def test_fitted_tracks_bound_of_an_aircraft_over_a_primary_radar_is_the_true_pos
     assert true.sigma[cdg, 3] > 0
     ratio = fitted.sigma[cdg] / true.sigma[cdg]
     assert np.all(np.abs(ratio - 1.0) < 0.1), ratio
+
+
+def test_fitted_tracks_bound_leaves_out_plots_of_another_aircraft():
+    """Tracker labels put a primary radar's plot on the wrong aircraft now and then (on the
+    four-primary network12 layout 0.36 % of the plots, all on the primaries). At tracks
+    fitted to the plots, such plots bend the track and its spurious velocities made the
+    time-offset bound of every radar on it optimistic (N_C 0.27 ms, S_E 0.27, N_E 0.58
+    against 1.32, 1.89, 1.48 without those plots); the estimators reject them as outliers
+    (chi^2 tail 1e-6), and so does the bound now. Here: 12 C_PSR plots of one aircraft of
+    small.yaml labelled as another seen at the same time."""
+    from radar_bias.estimators.base import centroid_frame
+    from radar_bias.sim.scenario import load_scenario
+    from radar_bias.sim.simulation import simulate
+    sc = simulate(load_scenario("config/scenarios/small.yaml"), seed=7)
+    frame = centroid_frame(sc.sites)
+    p = sc.plots
+    psr = [s.radar_id for s in sc.sites].index("C_PSR")
+    label = np.asarray(p.truth_id, np.int64)
+    seen = np.unique(label[(p.radar == psr) & (label >= 0)])
+    # the pair (a, b) of C_PSR aircraft with the most C_PSR plots of b inside a's time span
+    span = {a: (p.time_s[label == a].min() + 60.0, p.time_s[label == a].max() - 60.0) for a in seen}
+
+    def inside(a, b):
+        return (label == b) & (p.radar == psr) & (p.time_s > span[a][0]) & (p.time_s < span[a][1])
+    a, b = max(((a, b) for a in seen for b in seen if a != b), key=lambda ab: inside(*ab).sum())
+    rows = np.flatnonzero(inside(a, b))[:12]
+    assert rows.size == 12
+    swapped, clean = label.copy(), label.copy()
+    swapped[rows], clean[rows] = a, -1
+    args = dict(frame=frame, biases=sc.true_biases)
+    want = crlb(sc.sites, p, clean, **args).sigma
+    got = crlb(sc.sites, p, swapped, **args).sigma
+    kept = crlb(sc.sites, p, swapped, outlier_probability=None, **args).sigma
+    assert np.all(want[:, 3] > 0)
+    assert np.all(np.abs(got / want - 1.0) < 0.02), got / want
+    # with the swapped plots kept, the time-offset bounds come out ~20 % too small
+    assert np.all(kept[:, 3] / want[:, 3] < 0.9), kept / want

@@ -916,14 +916,16 @@ class TrackBiasProblem:
         f = self.evaluate(x, jacobian=False)[:3 * self.n].reshape(self.n, 3)
         return np.einsum("ni,ni->n", f, f)
 
-    def reject_outliers(self, x, tail_probability: float) -> int:
+    def reject_outliers(self, x, tail_probability: float, per_segment: bool = False) -> int:
         """Make plots whose residual chi^2, divided by their radar's robust scale, has a tail
         probability below ``tail_probability`` inactive (mis-associated plots: another
         aircraft, a track swap; 1e-6 is about 5.3 sigma on one axis). The scale is
         the problem's median plot chi^2 over its median under the noise model (2 or 3 dof),
         clipped to [1, 4], so radars noisier than declared do not lose their good plots.
         Only plots within a factor 10 of the worst go in one call (a block of wrong plots
-        makes its good neighbours look bad until the fit is redone without it). Returns the
+        makes its good neighbours look bad until the fit is redone without it); with
+        ``per_segment`` the worst of each track segment (a problem of many aircraft, as the
+        CRLB's groups: each aircraft's worst plots go in the same call). Returns the
         number of plots newly rejected."""
         chi = self.plot_chi2(x)
         ok = self.active
@@ -935,7 +937,11 @@ class TrackBiasProblem:
         bad = ok & (chi2_distribution.sf(chi / scale, dof) < tail_probability)
         # the grossest first: a block of wrong plots distorts the fit, and the good plots
         # next to them look bad until it is refitted without them
-        if bad.any():
+        if bad.any() and per_segment:
+            worst = np.zeros(self.segment_labels.size)
+            np.maximum.at(worst, self.segment[bad], chi[bad])
+            bad &= chi >= 0.1 * worst[self.segment]
+        elif bad.any():
             bad &= chi >= 0.1 * chi[bad].max()
         self.active = ok & ~bad
         return int(bad.sum())

@@ -14,7 +14,9 @@ Model (the one the parametric and maximum-likelihood estimators use,
 
 The Fisher information of all parameters is J^T J (J: Jacobian of the whitened
 residuals, evaluated at the true positions when given, else at the tracks fitted to the
-plots with the given biases and altitude nuisance). The bias block with the tracks eliminated is the Schur
+plots with the given biases and altitude nuisance, the plots that do not fit their track
+left out as the estimators leave them out: another aircraft's, put on this one by the
+association). The bias block with the tracks eliminated is the Schur
 complement S = J_b^T J_b - J_b^T J_c (J_c^T J_c)^-1 J_c^T J_b, and the bound is its
 inverse, under the constraint that the time offsets of radars linked by common aircraft sum
 to zero (a common time offset is unobservable). Radars with no information (no overlap with
@@ -86,7 +88,8 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
          altitude_sigma_m: float = 8.0, max_gap_s: float = 60.0, accel_sigma_mps2: float = 50.0,
          frame: LocalFrame | None = None, positions: np.ndarray | None = None,
          biases: list[RadarBias] | None = None, chunk_plots: int = 20_000,
-         altitude_nuisance: bool = False, nuisance=None, workers: int = 1) -> BoundResult:
+         altitude_nuisance: bool = False, nuisance=None, workers: int = 1,
+         outlier_probability: float | None = 1e-6, outlier_rounds: int = 10) -> BoundResult:
     """CRLB of the bias parameters (see the module docstring for the model).
 
     ``positions`` (n, 3): true positions of the plots in ``frame`` (ENU), e.g. from the
@@ -100,6 +103,15 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
     parameters as nuisance, as the estimators fit them (``nuisance`` their value, default
     0); False (default) for altitudes that are the heights themselves. ``workers``: processes
     reducing the groups (``estimators.parallel``; 0 = one per available CPU).
+
+    ``outlier_probability`` (fitted tracks only; None = off): a plot whose residual chi^2 at
+    the fitted track has a smaller tail probability is left out and the tracks refitted,
+    up to ``outlier_rounds`` times (``TrackBiasProblem.reject_outliers`` per segment, the
+    parametric estimator's rule and default). Such a plot is another aircraft's (a
+    primary radar's plot on the wrong track): kept, it bends the fitted track, whose
+    spurious velocities give time-offset information no estimator has (the four-primary
+    network12 layout: N_C 0.27 ms, S_E 0.27 ms, against 1.32 and 1.89 without those 0.36 %
+    of the plots; the estimators reject them and their sigmas were 5.0 and 7.0 bounds).
     """
     from radar_bias.estimators.parallel import map_tasks
     from radar_bias.estimators.base import (EstimatorConfig, SiteFrames, TrackBiasProblem,
@@ -151,9 +163,13 @@ def crlb(sites: list[RadarSite], plots: PlotTable, aircraft_id, grid_step_s: flo
                 # that radar's time-offset bound 0.49 ms, against 1.18 at the true positions)
                 x = prob.solve_trajectory(prob.initial_state(b_all, nuisance, heights_in_time=True),
                                           iterations=1)
+                for _ in range(outlier_rounds if outlier_probability else 0):
+                    if not prob.reject_outliers(x, outlier_probability, per_segment=True):
+                        break
+                    x = prob.solve_trajectory(x, iterations=2)
             s, *_ = prob.reduced_normal(x)       # banded track block (estimators.normal)
             return (prob.global_index(m), s, prob.radar_slots.copy(),
-                    np.bincount(prob.slot, minlength=prob.radar_slots.size))
+                    np.bincount(prob.slot, prob.active, minlength=prob.radar_slots.size).astype(np.int64))
         # groups summed in order: the same sum whatever the number of workers
         for gidx, s, slots, counts in map_tasks(reduce_group, list(segment_groups(segment, max_plots=chunk_plots)),
                                                 workers=workers, min_tasks_per_worker=2):
