@@ -174,6 +174,8 @@ def main():
     ap.add_argument("--duration-s", type=float, default=0.0,
                     help="replay only the first seconds of the bag (0 = all)")
     ap.add_argument("--association-shards", type=int, default=1)
+    ap.add_argument("--params", default=str(ROOT / "config" / "pipeline.yaml"),
+                    help="ROS parameter file of the nodes (e.g. one with replay max_lead_s: 0)")
     args = ap.parse_args()
     from radar_bias.commands.pipeline import (Supervisor, bag_radar_ids, node_command, pipeline_env,
                                               shard_commands)
@@ -198,7 +200,8 @@ def main():
     logs = work / "logs"
     logs.mkdir()
     sup = Supervisor(env, logs)
-    params = str(ROOT / "config" / "pipeline.yaml")
+    params = str(Path(args.params).resolve())
+    result["params"] = params
     sink_out = work / "sink.json"
     sampler = Sampler(sup.procs)
     try:

@@ -100,6 +100,8 @@ replay:
   ros__parameters:
     rate: 1.0
     wait_subscribers: 1
+    max_lead_s: 3600.0            # hold plots this far (data time) ahead of the slowest stage (0 = off)
+    pace_timeout_s: 60.0          # a stage silent this long (wall) no longer holds the replay
 record:
   ros__parameters:
     storage: sqlite3

@@ -193,6 +193,9 @@ class Estimator(Node):
         self.mon_queue = []
         self.mon_future = None
         self.block_runs = 0
+        # flow control (monitoring.pacing): the data time up to which the input is processed
+        self.run_newest = float("nan")           # newest row time the running estimation took
+        self.processed_newest = float("nan")     # ... the last finished one took
         self.post_final_done = False
         self.final_waiting = False
         self.changes = []
@@ -519,6 +522,7 @@ class Estimator(Node):
                 return False
             self.last_method = method
             self.run_data = self.data_newest
+            self.run_newest = self.data_newest
             self.future = self.worker.submit(self._run_accumulator, final)
             return True
         if not final and len(self.window) < self.p["min_rows"]:
@@ -530,6 +534,7 @@ class Estimator(Node):
             self._failed(method, exc)
             return False
         self.last_method = method
+        self.run_newest = self.window.newest
         self.future = self.worker.submit(self._run, estimator, data)
         return True
 
@@ -676,6 +681,8 @@ class Estimator(Node):
             self.diag.publish()
         if self.future is not None and self.future.done():
             fut, self.future = self.future, None
+            if np.isfinite(self.run_newest):
+                self.processed_newest = float(np.fmax(self.processed_newest, self.run_newest))
             try:
                 result, seconds = fut.result()
             except Exception as exc:
@@ -733,6 +740,14 @@ class Estimator(Node):
         waiting = (self.end.pending("tracker") and self.future is None and self.mon_future is None
                    and not self.final_pending)
         return self.diag.counters.get("rows_in", 0) + self.runs + self.failures + self.block_runs, waiting
+
+    def _processed_data_time(self) -> float:
+        """Data time up to which the input is processed (monitoring.pacing): the newest row
+        the last finished estimation took, or the end of the oldest block still waiting for
+        its estimate if that is earlier; nan before the first estimation."""
+        t = self.processed_newest
+        blocks = [meta[1] for kind, meta in self.mon_queue if kind == "block"]
+        return min(t, min(blocks)) if blocks and np.isfinite(t) else t
 
     def _radar_statuses(self):
         ids = list(self.state.radar_ids) + [r for r in self.monitor.guard.state if r not in self.state.radar_ids]
@@ -799,6 +814,7 @@ class Estimator(Node):
         extra.update(nuisance_status_values(self.altitude_report))
         extra["gate_rejections"] = self.monitor.guard.rejected_total()
         extra["block_runs"] = self.block_runs
+        extra["processed_data_time_s"] = f"{self._processed_data_time():.3f}"
         extra["changes_confirmed"] = len(self.changes)
         if self.end.incomplete():
             extra["incomplete"] = str(self.end.incomplete())

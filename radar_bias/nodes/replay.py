@@ -8,7 +8,10 @@ publisher and a subscriber in the graph, e.g. the corrected topics a recorder re
 ``start_delay_s``, ``exit_when_done``, ``duration_s`` (play only the first seconds),
 ``progress_every`` (progress markers for the consumers' reorder buffers), ``resend_s`` (the
 last this many seconds of each plot topic are sent again, on its side topic
-``/radar/<id>/plots_resent``, to a joining association: ros.resend.PlotResender).
+``/radar/<id>/plots_resent``, to a joining association: ros.resend.PlotResender),
+``max_lead_s`` / ``pace_timeout_s`` (flow control, monitoring.pacing: a plot batch is held
+while its data time is more than ``max_lead_s`` ahead of the slowest stage's
+``processed_data_time_s`` on /diagnostics; 0 = off).
 
 Publishing is done from a timer in slices of at most ~50 ms of work, so the executor stays
 responsive; at a finite rate every message goes out when its bag time (relative to the
@@ -82,8 +85,19 @@ class Replay(Node):
                                 "much bag time, are sent again on /radar/<id>/plots_resent to a "
                                 "reader that joins (a restarted association) [s]",
                                 value_range=(0.0, 86400.0), read_only=True),
+            "max_lead_s": declare(self, "max_lead_s", 0.0, "hold a plot batch whose data time is this "
+                                  "far ahead of the slowest stage's processed data time "
+                                  "(monitoring.pacing; 0 = no pacing) [s]", value_range=(0.0, 1e9)),
+            "pace_timeout_s": declare(self, "pace_timeout_s", 60.0, "a stage whose status has not "
+                                      "come for this long no longer holds the replay [s]",
+                                      value_range=(0.1, 86400.0)),
         }
         self.guard = ParameterGuard(self, self._check, self._apply)
+        from radar_bias.monitoring.pacing import ReplayPacer
+        self.pacer = ReplayPacer(self.p["max_lead_s"], self.p["pace_timeout_s"]).validate()
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, qos.DIAGNOSTICS)
+        self._held_log = 0.0
         if not self.p["bag"]:
             raise SystemExit("replay: parameter 'bag' is required")
         self.messages = iter_raw(self.p["bag"], self.p["topics"] or None)
@@ -128,7 +142,42 @@ class Replay(Node):
             self.t0_wall, self.t0_bag = time.monotonic(), self._next[2]
         self.p.update({k: v[k] for k in ("rate", "wait_subscribers", "wait_timeout_s",
                                          "start_delay_s", "exit_when_done", "progress_every",
-                                         "ack_timeout_s")})
+                                         "ack_timeout_s", "max_lead_s", "pace_timeout_s")})
+        self.pacer.max_lead_s, self.pacer.stage_timeout_s = self.p["max_lead_s"], self.p["pace_timeout_s"]
+
+    def on_diagnostics(self, msg):
+        """The stages' processed data times (monitoring.pacing)."""
+        from radar_bias.monitoring.pacing import PROCESSED_KEY
+        now = time.monotonic()
+        for st in msg.status:
+            parts = st.name.split("/")
+            if len(parts) != 2 or parts[0] != "radar_bias":
+                continue
+            for kv in st.values:
+                if kv.key == PROCESSED_KEY:
+                    try:
+                        self.pacer.report(parts[1], float(kv.value), now)
+                    except ValueError:
+                        pass
+                    break
+
+    def _paced(self, topic, raw) -> bool:
+        """Whether a plot batch may go now (flow control); logs a hold every 10 s."""
+        if self.pacer.max_lead_s <= 0 or not _is_plot_topic(topic):
+            return True
+        from radar_bias.io.cdr import header_stamp_sec
+        try:
+            t = header_stamp_sec(raw)
+        except ValueError:
+            return True                       # not ours to judge: the consumers count it
+        now = time.monotonic()
+        if self.pacer.may_send(t, now):
+            return True
+        if now - self._held_log >= 10.0:
+            self._held_log = now
+            self.get_logger().info(f"paced: data time {t} is over max_lead_s = {self.p['max_lead_s']:g} s "
+                                   f"ahead of {self.pacer.slowest(now)}; waiting")
+        return False
 
     def _prepare_publishers(self):
         """Publishers for every connection of the bag (read once from the metadata)."""
@@ -187,6 +236,8 @@ class Replay(Node):
             while self._next is not None:
                 topic, _, stamp_ns, raw = self._next
                 if rate > 0 and (stamp_ns - self.t0_bag) * 1e-9 / rate > time.monotonic() - self.t0_wall:
+                    break
+                if not self._paced(topic, raw):
                     break
                 if self.clock_pub is not None:
                     c = self._clock_cls()
@@ -248,6 +299,7 @@ class Replay(Node):
     def _status(self):
         extra = {f"published {t}": n for t, n in self.counts.items()}
         extra["state"] = self.state
+        extra["paced_holds"] = self.pacer.held
         return (OK if self.state in ("playing", "done") else WARN), self.state, extra
 
 
