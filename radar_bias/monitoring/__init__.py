@@ -11,6 +11,8 @@ itself. Pure Python on numpy, no rclpy: the nodes and commands are thin adapters
   and the report show.
 * ``supervision``: process supervision of the pipeline's nodes (restart with backoff, a
   give-up rule) and the heartbeat watchdog, testable without DDS.
+* ``pacing``: flow control of a replay, which runs at most ``max_lead_s`` of data time
+  ahead of the slowest stage's reported progress.
 
 May import: radar_bias.model.
 """
