@@ -317,6 +317,30 @@ def test_estimator_logs_where_a_worker_failed_and_keeps_running(ros):
 
 
 
+def test_estimator_reports_the_data_time_it_has_processed(ros):
+    """processed_data_time_s in the estimator's status (what the replay's flow control reads):
+    nan before any estimation, the newest row the last finished run took (a failed one
+    too: its rows are not waiting any more), held back by a block still waiting for its
+    estimate."""
+    import concurrent.futures
+    from radar_bias.nodes.estimator import Estimator
+    est = Estimator()
+    est.get_logger = lambda: type("Quiet", (), {"__getattr__": lambda self, k: (lambda *a, **kw: None)})()
+    try:
+        assert est._status()[2]["processed_data_time_s"] == "nan"
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            est.run_newest = 1.7e9 + 500.0
+            est.future = pool.submit(lambda: 1 / 0)
+            concurrent.futures.wait([est.future])
+        est.last_method = "parametric"
+        est.poll()
+        assert float(est._status()[2]["processed_data_time_s"]) == 1.7e9 + 500.0
+        est.mon_queue.append(("block", (1.7e9 + 180.0, 1.7e9 + 360.0)))
+        assert float(est._status()[2]["processed_data_time_s"]) == 1.7e9 + 360.0
+    finally:
+        est.destroy_node()
+
+
 def test_estimator_renames_the_last_map_and_a_restart_takes_the_renames_from_its_journal(
         ros, tmp_path, monkeypatch):
     """/tracks/renames that come after a restarted association's map apply to that map at
@@ -395,6 +419,59 @@ def test_replay_publishes_raw_bytes_and_clock_and_record_writes_them(ros, small_
         assert h.spin_until(lambda: len(h.got["/clock"]) >= len(src) - 1, 10)
         clock = [c.clock.sec * 10**9 + c.clock.nanosec for c in h.got["/clock"]]
         assert clock == sorted(clock) and set(clock) <= {ts for _, _, ts in src}
+    finally:
+        h.close()
+
+
+def test_replay_waits_for_the_slowest_stage_and_not_for_a_silent_one(ros, small_bag):
+    """Flow control (monitoring.pacing): with max_lead_s = 60 the replay sends no plot batch
+    more than 60 s of data time ahead of the processed_data_time_s a stage reports on
+    /diagnostics; a newer report lets it go on; once the stage falls silent for
+    pace_timeout_s the replay plays to the end."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from radar_bias.io.bag import iter_raw
+    from radar_bias.io.cdr import header_stamp_sec
+    from radar_bias.nodes.replay import Replay
+    topic = "/radar/A/plots"
+    stamps = [header_stamp_sec(bytes(raw)) for _, _, _, raw in iter_raw(small_bag, [topic])]
+    t_first = stamps[0]
+    h = Harness()
+    diag = h.node.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
+    got = []
+    h.node.create_subscription(PlotBatch, topic, lambda m: got.append(m.header.stamp.sec), qos.STREAM)
+
+    def report(t):
+        kv = [KeyValue(key="pid", value="1"), KeyValue(key="processed_data_time_s", value=f"{t:.3f}")]
+        diag.publish(DiagnosticArray(status=[DiagnosticStatus(name="radar_bias/estimator", values=kv)]))
+
+    report(t_first)
+    rep = Replay(parameter_overrides=[Parameter("bag", value=str(small_bag)), Parameter("rate", value=0.0),
+                                      Parameter("topics", value=["/radar/sites", topic]),
+                                      Parameter("max_lead_s", value=60.0), Parameter("pace_timeout_s", value=3.0),
+                                      Parameter("wait_subscribers", value=1),
+                                      Parameter("exit_when_done", value=False)])
+    h.nodes.append(rep)
+    h.executor.add_node(rep)
+    try:
+        beat = [time.monotonic()]
+
+        def beating(t):
+            def check():
+                if time.monotonic() - beat[0] > 0.5:       # the stage keeps reporting
+                    beat[0] = time.monotonic()
+                    report(t)
+                return False
+            return check
+        assert h.spin_until(lambda: rep.pacer.stages.get("estimator") is not None and rep.state == "playing", 20)
+        h.spin_until(beating(t_first), 2.0)                 # held: nothing past the lead goes out
+        assert got and max(got) <= t_first + 60 and rep.pacer.holding and rep.state == "playing"
+        held_at = len(got)
+        h.spin_until(beating(t_first + 600), 2.0)           # the stage got on: so does the replay
+        assert len(got) > held_at and max(got) <= t_first + 660 and rep.pacer.holding
+        # silent: after pace_timeout_s the replay no longer waits for it
+        assert h.spin_until(lambda: rep.state == "done", 30)
+        assert h.spin_until(lambda: len(got) == len(stamps), 10)
+        assert rep.pacer.held >= 2
     finally:
         h.close()
 
