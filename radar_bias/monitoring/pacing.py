@@ -55,18 +55,19 @@ class ReplayPacer:
         value = processed_s if math.isfinite(processed_s) else (last[0] if last else math.nan)
         self.stages[node] = (value, now_s)
 
+    def _live(self, now_s: float) -> dict:
+        """node -> processed data time of the stages heard within ``stage_timeout_s``."""
+        return {n: v for n, (v, heard) in self.stages.items()
+                if math.isfinite(v) and now_s - heard <= self.stage_timeout_s}
+
     def limit(self, now_s: float) -> float:
         """The newest data time the replay may send now (inf: no bound)."""
-        if self.max_lead_s <= 0:
-            return math.inf
-        live = [v for v, heard in self.stages.values()
-                if math.isfinite(v) and now_s - heard <= self.stage_timeout_s]
-        return min(live) + self.max_lead_s if live else math.inf
+        live = self._live(now_s) if self.max_lead_s > 0 else {}
+        return min(live.values()) + self.max_lead_s if live else math.inf
 
     def slowest(self, now_s: float) -> str | None:
         """The stage that bounds the replay now (for the log), or None."""
-        live = {n: v for n, (v, heard) in self.stages.items()
-                if math.isfinite(v) and now_s - heard <= self.stage_timeout_s}
+        live = self._live(now_s)
         return min(live, key=live.get) if live else None
 
     def may_send(self, data_time_s: float, now_s: float) -> bool:

@@ -72,6 +72,7 @@ from radar_bias.monitoring.change import ChangeConfig
 from radar_bias.monitoring.gate import GateConfig
 from radar_bias.monitoring.limits import LimitsConfig
 from radar_bias.monitoring.monitor import NetworkMonitor
+from radar_bias.monitoring.pacing import PROCESSED_KEY
 from radar_bias.ros.diagnostics import ERROR, OK, WARN, Diagnostics
 from radar_bias.ros.malloc import release_free_memory
 from radar_bias.ros.params import (CHANGE_DOC, GATE_DOC, LIMITS_DOC, ParameterGuard, declare,
@@ -814,7 +815,7 @@ class Estimator(Node):
         extra.update(nuisance_status_values(self.altitude_report))
         extra["gate_rejections"] = self.monitor.guard.rejected_total()
         extra["block_runs"] = self.block_runs
-        extra["processed_data_time_s"] = f"{self._processed_data_time():.3f}"
+        extra[PROCESSED_KEY] = f"{self._processed_data_time():.3f}"
         extra["changes_confirmed"] = len(self.changes)
         if self.end.incomplete():
             extra["incomplete"] = str(self.end.incomplete())

@@ -25,11 +25,14 @@ from __future__ import annotations
 
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from radar_bias.io.bag import iter_raw
+from radar_bias.io.cdr import header_stamp_sec
+from radar_bias.monitoring.pacing import PROCESSED_KEY, ReplayPacer
 from radar_bias.ros import qos
 from radar_bias.ros.convert import message_class
 from radar_bias.ros.diagnostics import OK, WARN, Diagnostics
@@ -93,9 +96,7 @@ class Replay(Node):
                                       value_range=(0.1, 86400.0)),
         }
         self.guard = ParameterGuard(self, self._check, self._apply)
-        from radar_bias.monitoring.pacing import ReplayPacer
         self.pacer = ReplayPacer(self.p["max_lead_s"], self.p["pace_timeout_s"]).validate()
-        from diagnostic_msgs.msg import DiagnosticArray
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, qos.DIAGNOSTICS)
         self._held_log = 0.0
         if not self.p["bag"]:
@@ -147,7 +148,6 @@ class Replay(Node):
 
     def on_diagnostics(self, msg):
         """The stages' processed data times (monitoring.pacing)."""
-        from radar_bias.monitoring.pacing import PROCESSED_KEY
         now = time.monotonic()
         for st in msg.status:
             parts = st.name.split("/")
@@ -165,7 +165,6 @@ class Replay(Node):
         """Whether a plot batch may go now (flow control); logs a hold every 10 s."""
         if self.pacer.max_lead_s <= 0 or not _is_plot_topic(topic):
             return True
-        from radar_bias.io.cdr import header_stamp_sec
         try:
             t = header_stamp_sec(raw)
         except ValueError:
