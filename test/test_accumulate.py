@@ -259,3 +259,64 @@ def test_a_step_behind_the_stream_fits_only_the_closing_aircraft(sim, started_at
         sig = np.sqrt(np.diag(np.asarray(b.covariance).reshape(4, 4)))
         ok = sig > 0
         assert np.all(np.abs(a.vector() - b.vector())[ok] < 0.1 * sig[ok]), a.radar_id
+
+
+def _stream_with_late_radar(acc, sim, late_radar, delay_s, piece_s=60.0):
+    """The stream with the rows of ``late_radar`` arriving ``delay_s`` (data time) after the
+    others' of the same time (as a tracker fed by an association that took that radar
+    late)."""
+    plots = _repeated(sim, 1)
+    ids = [s.radar_id for s in sim.sites]
+    arrival = plots.time_s + np.where(plots.radar == late_radar, delay_s, 0.0)
+    for a in np.arange(arrival.min(), arrival.max() + piece_s, piece_s):
+        sel = (arrival >= a) & (arrival < a + piece_s)
+        if sel.any():
+            cols, radar = _rows(plots, sel)
+            acc.add(ids, radar, cols)
+            acc.step()
+    return plots
+
+
+def test_a_radar_late_in_the_stream_splits_no_aircraft(sim):
+    """Aircraft close when the stream is complete close_after_s past their newest row: the
+    newest row of the slowest radar, not of all (a radar whose rows come 300 s late, with
+    close_after_s 120: every aircraft closed before that radar's rows came, which then
+    stood alone, one radar, and were left out). Its plots count in the sums as in the
+    stream in time order, and the final estimate is that stream's."""
+    late = 2
+    runs = {}
+    for name, delay in (("in_order", 0.0), ("late", 300.0)):
+        acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), make_estimator("parametric"),
+                                AccumulatorConfig(close_after_s=120.0))
+        _stream_with_late_radar(acc, sim, late, delay)
+        runs[name] = (acc, acc.finish())
+    (a0, r0), (a1, r1) = runs["in_order"], runs["late"]
+    assert a1.used[late] >= 0.95 * a0.used[late], (a1.used, a0.used)
+    assert a1.closed >= a0.closed - 1, (a1.closed, a0.closed)
+    for x, y in zip(r1.biases, r0.biases):
+        assert x.valid == y.valid, x.radar_id
+        sig = np.sqrt(np.diag(np.asarray(y.covariance).reshape(4, 4)))
+        ok = sig > 0
+        assert np.all(np.abs(x.vector() - y.vector())[ok] < 0.3 * sig[ok]), (x.radar_id, (x.vector() - y.vector()) / sig)
+
+
+def test_a_radar_silent_for_radar_silent_s_holds_no_aircraft_open(sim):
+    """A radar out of service no longer paces the closes once it is radar_silent_s behind
+    the newest row: the other radars' aircraft close and their rows go."""
+    acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), make_estimator("parametric"),
+                            AccumulatorConfig(close_after_s=120.0, radar_silent_s=200.0))
+    plots = _repeated(sim, 2)
+    t = plots.time_s
+    dead = 2
+    t_dead = t.min() + 60.0
+    keep = (plots.radar != dead) | (t < t_dead)
+    ids = [s.radar_id for s in sim.sites]
+    for a in np.arange(t.min(), t.max() + 60.0, 60.0):
+        sel = keep & (t >= a) & (t < a + 60.0)
+        if sel.any():
+            cols, radar = _rows(plots, sel)
+            acc.add(ids, radar, cols)
+            acc.step()
+    assert acc.complete_until() > t.max() - 60.0
+    assert acc.closed > 10
+    assert acc.held_rows() < 0.5 * int(keep.sum())

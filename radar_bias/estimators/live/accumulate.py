@@ -11,8 +11,21 @@ cost per period that does not grow with it:
 
 * rows come in as the tracker publishes them (``add``) and are held per aircraft while the
   aircraft is *open*;
-* an aircraft is *closed* once the newest row is ``close_after_s`` (data time) past its
-  own newest row (the tracker has then published all its rows); its contribution is
+* an aircraft is *closed* once the stream is complete ``close_after_s`` (data time) past
+  its own newest row (the tracker has then published all its rows). The stream is
+  complete up to
+
+      t_complete = min over radars r of t_r,   t_r = the newest row of radar r,
+
+  over the radars that have sent rows, leaving out those more than ``radar_silent_s``
+  behind the newest row of all (a radar out of service must not hold every aircraft
+  open): the tracker publishes each track's rows as its own plots come, and the
+  association takes the radars at different paces when it is behind (a replay as fast as
+  possible: on the 3-h paris-three-primary bag one radar's rows ran 707 s ahead of all the
+  others'), so the newest row of all is not the clock of every aircraft. With the newest
+  row of all as the clock, 10 of 254 aircraft there closed before their other radars'
+  rows came and were closed again with those (short parts fitted alone; a step per
+  1800 s of data). Its contribution is
   computed once (or is its last open refit, if that holds the same rows and was
   linearised within ``relinearise_sigma``) -- each per-aircraft problem starting from the
   current estimate, the linearisation point -- put through the method's own per-aircraft outlier test
@@ -58,10 +71,13 @@ class AccumulatorConfig:
     relinearise_sigma: float = 0.5    # ... or the estimate moved by this many of its sigmas
     forget_s: float = 0.0             # exponential forgetting of closed aircraft [s, data]; 0 = off
     start_from_estimate: bool = True  # per-aircraft problems start at the current estimate (else at zero, as offline)
+    radar_silent_s: float = 1800.0    # a radar this far behind the newest row no longer holds closes back [s, data]
 
     def validate(self):
         if not (self.close_after_s > 0 and self.refresh_fraction >= 0 and self.relinearise_sigma > 0):
             raise ValueError("close_after_s and relinearise_sigma must be > 0, refresh_fraction >= 0")
+        if not self.radar_silent_s > 0:
+            raise ValueError("radar_silent_s must be > 0")
         if not (self.forget_s >= 0 and np.isfinite(self.forget_s)):
             raise ValueError("forget_s must be finite and >= 0 (0 = no forgetting)")
         return self
@@ -116,6 +132,14 @@ class StreamAccumulator:
 
     def held_rows(self) -> int:
         return len(self.window)
+
+    def complete_until(self) -> float:
+        """t_complete (module docstring): the newest row of the slowest radar that has sent
+        rows and is within ``radar_silent_s`` of the newest row of all."""
+        newest = self.window.newest
+        t_r = self.window.radar_newest
+        pacing = np.isfinite(t_r) & (t_r >= newest - self.config.radar_silent_s)
+        return float(t_r[pacing].min()) if pacing.any() else newest
 
     # -- contributions
     def _contributions(self, select, labels):
@@ -225,11 +249,12 @@ class StreamAccumulator:
             uniq, inv = np.unique(labels[ok], return_inverse=True)
             newest = np.full(uniq.size, -np.inf)
             np.maximum.at(newest, inv, t[ok])
-            due = uniq if final else uniq[newest < self.window.newest - self.config.close_after_s]
+            complete = self.complete_until()
+            due = uniq if final else uniq[newest < complete - self.config.close_after_s]
             if due.size:
                 self._close(labels, due)
             # rows of no aircraft (unconfirmed, unlabelled) are never used: drop the old ones
-            stale = (labels < 0) & (t < self.window.newest - self.config.close_after_s)
+            stale = (labels < 0) & (t < complete - self.config.close_after_s)
             if final:
                 stale = labels < 0
             self.window.drop(stale)

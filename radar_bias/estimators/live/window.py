@@ -26,6 +26,7 @@ class EstimateWindow:
         self._parts = []
         self.rows = None
         self.newest = -np.inf
+        self.radar_newest = np.full(len(self.sites), -np.inf)   # newest row of each radar
         self.unknown_radar_rows = 0
 
     def add(self, radar_ids, radar_index, columns: dict) -> int:
@@ -42,6 +43,8 @@ class EstimateWindow:
         part["radar"] = radar[good].astype(np.int16)
         self._parts.append(part)
         self.newest = max(self.newest, float(np.nanmax(part["time_s"])))
+        t = np.where(np.isfinite(part["time_s"]), part["time_s"], -np.inf)
+        np.maximum.at(self.radar_newest, part["radar"].astype(np.int64), t)
         return int(good.sum())
 
     def _consolidate(self):
