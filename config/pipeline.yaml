@@ -51,6 +51,7 @@ estimator:
     min_rows: 200
     accumulate: true              # parametric: whole-stream sums of per-aircraft contributions (estimators/live/accumulate.py)
     close_after_s: 600.0          # ... an aircraft silent this long is fitted once and summed [s, data time]
+    radar_silent_s: 1800.0        # ... a radar this far behind the newest row no longer holds aircraft open [s, data time]
     forget_s: 0.0                 # ... exponential forgetting of the sums (0 = off) [s, data time]
     relinearise_sigma: 0.5        # ... an open aircraft is refitted when the estimate moved this many sigma
     state_file: ""                # e.g. /var/lib/radar_bias/estimator-state.json

@@ -279,18 +279,24 @@ def _stream_with_late_radar(acc, sim, late_radar, delay_s, piece_s=60.0):
 
 def test_a_radar_late_in_the_stream_splits_no_aircraft(sim):
     """Aircraft close when the stream is complete close_after_s past their newest row: the
-    newest row of the slowest radar, not of all (a radar whose rows come 300 s late, with
-    close_after_s 120: every aircraft closed before that radar's rows came, which then
-    stood alone, one radar, and were left out). Its plots count in the sums as in the
-    stream in time order, and the final estimate is that stream's."""
+    newest row of the slowest radar, not of all. A radar whose rows come 300 s late, with
+    close_after_s 120: with the newest row of all as the clock (here: radar_silent_s 100,
+    so the late radar does not pace) aircraft close before that radar's rows come and are
+    closed again with them; paced by the slowest radar none is, its plots count in the
+    sums as in the stream in time order, and the final estimate is that stream's."""
     late = 2
     runs = {}
-    for name, delay in (("in_order", 0.0), ("late", 300.0)):
+    for name, delay, silent in (("in_order", 0.0, 1800.0), ("late", 300.0, 1800.0),
+                                ("late_unpaced", 300.0, 100.0)):
         acc = StreamAccumulator(sim.sites, centroid_frame(sim.sites), make_estimator("parametric"),
-                                AccumulatorConfig(close_after_s=120.0))
+                                AccumulatorConfig(close_after_s=120.0, radar_silent_s=silent))
         _stream_with_late_radar(acc, sim, late, delay)
         runs[name] = (acc, acc.finish())
-    (a0, r0), (a1, r1) = runs["in_order"], runs["late"]
+    (a0, r0), (a1, r1), (a2, _) = runs["in_order"], runs["late"], runs["late_unpaced"]
+    assert a0.reclosed == 0 and a1.reclosed == 0, (a0.reclosed, a1.reclosed)
+    # the fault the clock removes: the aircraft the late radar sees (18 of 40 here) split
+    assert a2.reclosed >= 0.25 * a0.closed, (a2.reclosed, a0.closed)
+    assert r1.info["reclosed_aircraft"] == 0
     assert a1.used[late] >= 0.95 * a0.used[late], (a1.used, a0.used)
     assert a1.closed >= a0.closed - 1, (a1.closed, a0.closed)
     for x, y in zip(r1.biases, r0.biases):

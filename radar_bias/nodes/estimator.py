@@ -136,8 +136,12 @@ class Estimator(Node):
                                   "contribution over the whole stream (estimators.live.accumulate) "
                                   "instead of refitting the window"),
             "close_after_s": declare(self, "close_after_s", 600.0, "accumulate: an aircraft without "
-                                     "a row this long before the newest is closed [s, data time]",
+                                     "a row this long before the stream is complete (the slowest "
+                                     "radar's newest row) is closed [s, data time]",
                                      value_range=(1.0, 86400.0)),
+            "radar_silent_s": declare(self, "radar_silent_s", 1800.0, "accumulate: a radar this far "
+                                      "behind the newest row no longer holds aircraft open [s, data time]",
+                                      value_range=(1.0, 86400.0)),
             "forget_s": declare(self, "forget_s", 0.0, "accumulate: exponential forgetting time "
                                 "constant of closed aircraft (0 = off) [s, data time]",
                                 value_range=(0.0, 1e9)),
@@ -244,7 +248,8 @@ class Estimator(Node):
     def _check(self, v):
         from radar_bias.estimators.live.accumulate import AccumulatorConfig
         AccumulatorConfig(close_after_s=v["close_after_s"], forget_s=v["forget_s"],
-                          relinearise_sigma=v["relinearise_sigma"]).validate()
+                          relinearise_sigma=v["relinearise_sigma"],
+                          radar_silent_s=v["radar_silent_s"]).validate()
         if v["method"] not in ESTIMATORS:
             raise ValueError(f"unknown method {v['method']!r}; known: {sorted(ESTIMATORS)}")
         for k in ("period_s", "window_s", "diagnostics_period_s", "end_timeout_s", "period_data_s"):
@@ -467,7 +472,8 @@ class Estimator(Node):
     def _acc_config(self):
         from radar_bias.estimators.live.accumulate import AccumulatorConfig
         return AccumulatorConfig(close_after_s=self.p["close_after_s"], forget_s=self.p["forget_s"],
-                                 relinearise_sigma=self.p["relinearise_sigma"]).validate()
+                                 relinearise_sigma=self.p["relinearise_sigma"],
+                                 radar_silent_s=self.p["radar_silent_s"]).validate()
 
     def _run_accumulator(self, final):
         """Worker thread: take the rows that came in, then one accumulator step."""
@@ -489,7 +495,8 @@ class Estimator(Node):
         t0 = time.perf_counter()
         result = acc.finish() if final else acc.step(refresh_open=refresh)
         self.acc_info = {k: result.info.get(k, 0) for k in
-                         ("accumulated_aircraft", "open_aircraft", "held_rows", "open_refits_skipped")}
+                         ("accumulated_aircraft", "reclosed_aircraft", "open_aircraft", "held_rows",
+                          "open_refits_skipped")}
         seconds = time.perf_counter() - t0
         release_free_memory()         # the period's temporaries (docs: ros/malloc.py)
         return result, seconds
@@ -808,6 +815,8 @@ class Estimator(Node):
                  # the worker owns the accumulator: its figures as of its last step
                  "accumulated_aircraft": self.acc_info.get("accumulated_aircraft", 0),
                  "accumulator_open_aircraft": self.acc_info.get("open_aircraft", 0),
+                 # aircraft closed a second time: closed before all their rows came (split)
+                 "accumulator_reclosed_aircraft": self.acc_info.get("reclosed_aircraft", 0),
                  "accumulator_rows": self.acc_info.get("held_rows", 0),
                  "accumulator_behind_runs": self.acc_behind_runs,
                  "received_batches": self.received[qos.TRACK_SMOOTHED_TOPIC]}

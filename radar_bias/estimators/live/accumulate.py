@@ -115,6 +115,8 @@ class StreamAccumulator:
         self.sums_time = -np.inf          # data time the forgetting weight of the sums refers to
         self.closed = 0
         self.rejected = 0
+        self.closed_labels = set()        # labels closed so far (one int per aircraft of the stream)
+        self.reclosed = 0                 # closes of a label closed before: an aircraft split in two
         self.open_cache = {}              # label -> ((rows, time sum) when computed, estimate then, contribution)
         self.current = None               # (n_sites, 4) biases of the last step (linearisation point)
         self.current_sigma = None         # (n_sites, 4) their sigmas (inf where unknown)
@@ -209,6 +211,9 @@ class StreamAccumulator:
                 self.closed += 1
         for lab in closing:
             self.open_cache.pop(int(lab), None)
+        again = self.closed_labels.intersection(int(x) for x in closing)
+        self.reclosed += len(again)
+        self.closed_labels.update(int(x) for x in closing)
         self.window.drop(select)
 
     def _reference(self):
@@ -308,7 +313,7 @@ class StreamAccumulator:
         if any(b.valid for b in biases):
             self.current, self.current_sigma = vec, sig
         info = dict(cinfo, accumulated_aircraft=self.closed, rejected_aircraft=self.rejected,
-                    reused_contributions=self.reused,
+                    reclosed_aircraft=self.reclosed, reused_contributions=self.reused,
                     open_aircraft=len(open_contribs), open_refits_skipped=skipped,
                     held_rows=self.held_rows(),
                     estimated_parameters=[BIAS_PARAMETERS[i] for i in est])
