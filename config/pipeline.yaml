@@ -103,6 +103,7 @@ replay:
     wait_subscribers: 1
     max_lead_s: 3600.0            # hold plots this far (data time) ahead of the slowest stage (0 = off)
     pace_timeout_s: 60.0          # a stage silent this long (wall) no longer holds the replay
+    pace_headroom: 2.0            # ... and plots go at 2x that stage's measured rate, not in bursts (0 = hold only)
 record:
   ros__parameters:
     storage: sqlite3

@@ -9,9 +9,10 @@ publisher and a subscriber in the graph, e.g. the corrected topics a recorder re
 ``progress_every`` (progress markers for the consumers' reorder buffers), ``resend_s`` (the
 last this many seconds of each plot topic are sent again, on its side topic
 ``/radar/<id>/plots_resent``, to a joining association: ros.resend.PlotResender),
-``max_lead_s`` / ``pace_timeout_s`` (flow control, monitoring.pacing: a plot batch is held
-while its data time is more than ``max_lead_s`` ahead of the slowest stage's
-``processed_data_time_s`` on /diagnostics; 0 = off).
+``max_lead_s`` / ``pace_timeout_s`` / ``pace_headroom`` (flow control, monitoring.pacing: a
+plot batch is held while its data time is more than ``max_lead_s`` ahead of the slowest
+stage's ``processed_data_time_s`` on /diagnostics, and released at ``pace_headroom`` times
+that stage's measured rate rather than all at once; 0 = off).
 
 Publishing is done from a timer in slices of at most ~50 ms of work, so the executor stays
 responsive; at a finite rate every message goes out when its bag time (relative to the
@@ -94,9 +95,14 @@ class Replay(Node):
             "pace_timeout_s": declare(self, "pace_timeout_s", 60.0, "a stage whose status has not "
                                       "come for this long no longer holds the replay [s]",
                                       value_range=(0.1, 86400.0)),
+            "pace_headroom": declare(self, "pace_headroom", 2.0, "while pacing, release plots at this "
+                                     "multiple of the slowest stage's measured rate, not in bursts "
+                                     "(monitoring.pacing; 0 = the max_lead_s hold alone; else > 1)",
+                                     value_range=(0.0, 1000.0)),
         }
         self.guard = ParameterGuard(self, self._check, self._apply)
-        self.pacer = ReplayPacer(self.p["max_lead_s"], self.p["pace_timeout_s"]).validate()
+        self.pacer = ReplayPacer(self.p["max_lead_s"], self.p["pace_timeout_s"],
+                                 self.p["pace_headroom"]).validate()
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, qos.DIAGNOSTICS)
         self._held_log = 0.0
         if not self.p["bag"]:
@@ -136,6 +142,8 @@ class Replay(Node):
     def _check(self, v):
         if not v["rate"] >= 0:
             raise ValueError("rate must be >= 0")
+        if not (v["pace_headroom"] == 0 or v["pace_headroom"] > 1):
+            raise ValueError("pace_headroom must be 0 (the hold alone) or > 1")
 
     def _apply(self, v, changed):
         if "rate" in changed and self.t0_wall is not None and self._next is not None:
@@ -143,8 +151,10 @@ class Replay(Node):
             self.t0_wall, self.t0_bag = time.monotonic(), self._next[2]
         self.p.update({k: v[k] for k in ("rate", "wait_subscribers", "wait_timeout_s",
                                          "start_delay_s", "exit_when_done", "progress_every",
-                                         "ack_timeout_s", "max_lead_s", "pace_timeout_s")})
+                                         "ack_timeout_s", "max_lead_s", "pace_timeout_s",
+                                         "pace_headroom")})
         self.pacer.max_lead_s, self.pacer.stage_timeout_s = self.p["max_lead_s"], self.p["pace_timeout_s"]
+        self.pacer.headroom = self.p["pace_headroom"]
 
     def on_diagnostics(self, msg):
         """The stages' processed data times (monitoring.pacing)."""
