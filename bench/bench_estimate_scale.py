@@ -65,7 +65,7 @@ def child(bag: str, method: str) -> dict:
     import numpy as np
 
     from radar_bias.evaluation.evaluation import (bound_for, comparison_rows, make_method,
-                                                  tracking_config)
+                                                  nuisance_of, tracking_config)
     from radar_bias.sim.scenario_bag import read_scenario_bag
     from radar_bias.tracking.chain import track_plots
     from radar_bias.estimators import EstimatorInput
@@ -96,7 +96,10 @@ def child(bag: str, method: str) -> dict:
     estimator = make_method(method)
     data = EstimatorInput(sites, tracked.plots, tracked.aircraft_id, frame=tracked.frame)
     result = stage("estimator", lambda: estimator.estimate(data))
-    bound = stage("crlb", lambda: bound_for(sites, tracked, estimator.config, result.biases))
+    # the bound with the altitude nuisance the estimator fitted, as `radar-bias evaluate`
+    pressure, nuisance = nuisance_of(result)
+    bound = stage("crlb", lambda: bound_for(sites, tracked, estimator.config, result.biases,
+                                            altitude_nuisance=pressure, nuisance=nuisance))
     total = time.perf_counter() - t_all
     # the high-water mark was reset before each stage, so the process peak is the largest
     # stage peak (ru_maxrss follows the same counter)
