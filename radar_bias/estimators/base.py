@@ -433,6 +433,24 @@ class TrajectorySet:
         self.offset = np.concatenate([[0], np.cumsum(self.n_ctrl)[:-1]]).astype(np.int64)
         self.total = int(self.n_ctrl.sum())
 
+    @classmethod
+    def stacked(cls, sets: list["TrajectorySet"]) -> "TrajectorySet":
+        """One set holding the segments of ``sets`` (same step and degree) in order, each
+        set's control points after those of the previous ones."""
+        if len(sets) == 1:
+            return sets[0]
+        if any(s.step != sets[0].step or s.degree != sets[0].degree for s in sets):
+            raise ValueError("stacked trajectory sets need one grid step and degree")
+        out = cls.__new__(cls)
+        out.step, out.degree = sets[0].step, sets[0].degree
+        out.n_int = np.concatenate([s.n_int for s in sets])
+        out.t0 = np.concatenate([s.t0 for s in sets])
+        out.n_ctrl = np.concatenate([s.n_ctrl for s in sets])
+        first = np.concatenate([[0], np.cumsum([s.total for s in sets])[:-1]]).astype(np.int64)
+        out.offset = np.concatenate([s.offset + f for s, f in zip(sets, first)])
+        out.total = int(sum(s.total for s in sets))
+        return out
+
     def basis(self, segment, t):
         """Control-point indices (n, degree+1) and weights, d weights/dt at times t."""
         s = (t - self.t0[segment]) / self.step
@@ -670,84 +688,27 @@ class TrackBiasProblem:
         return out
 
     # --- residuals and Jacobian
+    def stacked(self):
+        """This problem as a stack of one (``estimators.stacked``), which computes its
+        residuals, Jacobian and Gauss-Newton solve (built once: it holds only what does
+        not change between solves)."""
+        from radar_bias.estimators.stacked import StackedProblems
+        if getattr(self, "_stacked", None) is None:
+            self._stacked = StackedProblems([self])
+        return self._stacked
+
     def residuals(self, x):
         """Whitened residuals of the plots (n, 3) and of the prior rows, with what the
-        Jacobian needs: (f, f_prior, pieces). Inside ``solve`` the last result is kept
-        (Gauss-Newton linearises at the point its line search has just evaluated, and
-        nothing else changes during a solve)."""
-        last = getattr(self, "_last_residuals", None)
-        if last is not None and last[0].shape == np.shape(x) and np.array_equal(last[0], x):
-            return last[1]
-        out = self._residuals(x)
-        if getattr(self, "_keep_residuals", False):
-            self._last_residuals = (np.array(x, dtype=float, copy=True), out)
-        return out
-
-    def _residuals(self, x):
-        ctrl = x[:self.n_traj].reshape(-1, 3)
-        xb = x[self.n_traj:]
-        b = self.bias_rows_matrix(xb)
-        nu = xb[self.n_radar_bias:]
-        bp = b[self.slot]
-        p_ = self.plots
-        tau = p_.time_s - bp[:, 3]
-        idx, w, dw = self.traj.basis(self.segment, tau)
-        c = ctrl[idx]
-        pos = np.einsum("nk,nkc->nc", w, c)
-        vel = np.einsum("nk,nkc->nc", dw, c)
-        radar = p_.radar.astype(np.int64)
-        rng, az, q = self.geometry.polar(radar, pos)
-        h, up = height_and_up(self.frame, pos)
-        z_h = self.z_alt + (self.alt_design @ nu if self.n_alt else 0.0)
-        # the altitude noise is on the reported value: the height residual over dh/dz
-        inv_slope = 1.0 / (1.0 + nu[1] * self.alt_slope) if self.n_alt > 1 else np.ones(self.n)
-        act = self.active * self.row_scale
-        f = np.empty((self.n, 3))
-        f[:, 0] = ((1.0 + bp[:, 1]) * rng + bp[:, 0] - p_.range_m)
-        f[:, 1] = wrap_angle(az + bp[:, 2] - p_.azimuth_rad)
-        f_h = np.where(self.has_alt, h - z_h, 0.0)
-        f[:, 2] = f_h * inv_slope
-        f *= act[:, None] / self.sigma
-        f_prior = self.accel_rows @ x[:self.n_traj]
-        return f, f_prior, (idx, w, vel, radar, rng, q, up, bp, act, inv_slope, f_h)
+        Jacobian needs: (f, f_prior, pieces) (``StackedProblems.residuals``)."""
+        stack = self.stacked()
+        return stack.residuals(*stack.pack([x]))
 
     def linearise(self, x):
         """(f (n, 3), f_prior, PlotJacobian): the residuals and their Jacobian as per-plot
         blocks (``estimators.normal``), from which the normal equations are accumulated
-        with the track block banded."""
-        from radar_bias.estimators.normal import PlotJacobian, band_width, prior_band
-        f, f_prior, (idx, w, vel, radar, rng, q, up, bp, act, inv_slope, f_h) = self.residuals(x)
-        hp = np.matmul(polar_jacobian(q), self.geometry.rotation[radar])
-        h_pos = np.empty((self.n, 3, 3))
-        h_pos[:, 0] = (1.0 + bp[:, 1])[:, None] * hp[:, 0]
-        h_pos[:, 1] = hp[:, 1]
-        h_pos[:, 2] = up * (self.has_alt * inv_slope)[:, None]
-        h_b = np.zeros((self.n, 3, 4))
-        h_b[:, 0, 0] = 1.0
-        h_b[:, 0, 1] = rng
-        h_b[:, 1, 2] = 1.0
-        h_b[:, :, 3] = -np.einsum("nmi,ni->nm", h_pos, vel)
-        scale = act[:, None] / self.sigma           # whitening, 0 for a rejected plot
-        h_pos *= scale[:, :, None]
-        h_b = h_b[:, :, self.estimated] * scale[:, :, None]
-        col = (self.slot * self.n_est)[:, None] + np.arange(self.n_est)
-        if self.n_alt:
-            # the nuisance columns: only the altitude rows (of plots with altitude) have them
-            g_nu = np.zeros((self.n, 3, self.n_alt))
-            nv = -self.alt_design[:, :self.n_alt] * inv_slope[:, None]
-            if self.n_alt > 1:     # d/d dT of the slope's inverse
-                nv[:, 1] -= f_h * self.alt_slope * inv_slope ** 2
-            g_nu[:, 2, :] = nv * (self.has_alt * scale[:, 2])[:, None]
-            h_b = np.concatenate([h_b, g_nu], axis=2)
-            col = np.concatenate([col, np.broadcast_to(self.n_radar_bias + np.arange(self.n_alt),
-                                                       (self.n, self.n_alt))], axis=1)
-        if getattr(self, "_prior_band", None) is None:     # depends on the segments only
-            bw = band_width(self.traj.degree)
-            self._prior_band = (bw, prior_band(self.accel_rows, self.n_traj, bw))
-        bw, pband = self._prior_band
-        jac = PlotJacobian(idx[:, 0], w, h_pos, h_b, col, self.n_traj, self.n_bias,
-                           self.accel_rows, pband, bw)
-        return f, f_prior, jac
+        with the track block banded (``StackedProblems.linearise``)."""
+        stack = self.stacked()
+        return stack.linearise(*stack.pack([x]))
 
     def evaluate(self, x, jacobian=True):
         """Weighted residuals f (3n + prior rows) and, if asked, (J_traj csr, J_bias csr)."""
@@ -809,6 +770,9 @@ class TrackBiasProblem:
         """Gauss-Newton with the Schur step, a trust region on the bias step and a
         backtracking line search.
 
+        Every iteration of the problem, as those of many problems at once, is
+        ``estimators.stacked.solve_stacked`` (this problem a stack of one).
+
         Minimises 0.5 |f(x)|^2 + 0.5 (b - c)^T P0 (b - c) (c = ``prior_centre``); stops when
         an iteration lowers the cost by less than ``tolerance`` (chi^2/2 units) with a bias
         step under 0.05 of its sigma, or when the line search finds no lower cost; converged
@@ -818,72 +782,8 @@ class TrackBiasProblem:
         ``iterations``, ``cost``, ``converged``, ``step`` (the last bias step),
         ``gradient_norm`` (Newton decrement sqrt(g^T (S + P0)^-1 g) of the full cost).
         """
-        self._keep_residuals = True
-        try:
-            return self._solve(x0, max_iterations, tolerance)
-        finally:
-            self._keep_residuals = False
-            self._last_residuals = None
-
-    def _solve(self, x0, max_iterations, tolerance):
-        x = np.array(x0, dtype=float)
-        p0 = self.prior_precision
-        trust = self.trust_radius()
-        cost = self.cost(x)
-        it = 0
-        converged = False
-        last_step = np.zeros(self.n_bias)
-        for it in range(1, max_iterations + 1):
-            s, g_s, lu, ainv_b, g_t, bmat = self.reduced_normal(x)
-            xb = x[self.n_traj:]
-            if self.n_bias:
-                db = np.zeros(self.n_bias)
-                free = self.free_bias
-                rhs = -(g_s + p0 @ (xb - self.prior_centre))
-                db[free] = np.linalg.solve((s + p0)[np.ix_(free, free)], rhs[free])
-                over = np.max(np.abs(db) / trust)
-                if over > 1.0:
-                    db = db / over
-            else:
-                db = db_empty()
-            dt = -lu.solve(g_t + bmat @ db)
-            step = np.concatenate([dt, db])
-            lam = 1.0
-            for _ in range(8):
-                trial = x + lam * step
-                c = self.cost(trial)
-                if c <= cost:
-                    break
-                lam *= 0.5
-            else:
-                break
-            x, old = trial, cost
-            last_step = lam * db
-            cost = c
-            # converged: the cost no longer decreases (chi^2 / 2 units) and the last bias
-            # step moved the estimate by well under a tenth of its sigma
-            # (sqrt(db^T (S + P0) db): a decrease of 0.01 alone allows a 0.14-sigma step)
-            step_norm = float(np.sqrt(max(last_step @ (s + p0) @ last_step, 0.0))) if self.n_bias else 0.0
-            if old - cost <= tolerance and step_norm <= 0.05:
-                converged = True
-                break
-        s, g_s, *_ = self.reduced_normal(x)
-        f = self.evaluate(x, jacobian=False)
-        xb = x[self.n_traj:]
-        g_full = (g_s + p0 @ (xb - self.prior_centre))[self.free_bias]
-        decrement = float(np.sqrt(max(g_full @ np.linalg.solve((s + p0)[np.ix_(self.free_bias, self.free_bias)],
-                                                               g_full), 0.0))) if self.n_bias else 0.0
-        # or one more Newton step would move it by under half its own sigma (a nearly
-        # singular problem, one aircraft of a primary radar, crawls along its valley)
-        converged = converged or decrement < 0.5
-        # the data-alone information vector: the linearised data cost 0.5 (b - b_d)^T S
-        # (b - b_d) has gradient g_S = S (b - b_d), so S b_d = S b - g_S, whatever prior
-        # held b where it is (at a converged minimum g_S = -P0 (b - c))
-        eta = s @ xb - g_s
-        return x, {"information": s, "eta": eta, "gradient": g_s, "iterations": it, "cost": cost,
-                   "converged": bool(converged), "step": last_step, "gradient_norm": decrement,
-                   "residual_rms": float(np.sqrt(np.mean(f[:3 * self.n][self._active_rows()] ** 2)))
-                   if self.active.any() else 0.0}
+        from radar_bias.estimators.stacked import solve_stacked
+        return solve_stacked([self], [x0], max_iterations, tolerance)[0]
 
     def solve_trajectory(self, x, iterations=2, robust=False):
         """Gauss-Newton on the control points only, biases held at x's values. ``robust``:

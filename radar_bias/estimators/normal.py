@@ -49,7 +49,10 @@ class PlotJacobian:
     where a plot has no such column); n_traj, n_bias: sizes of the two blocks of unknowns;
     prior: the trajectory-prior rows (sparse, r x n_traj), already divided by sigma_a;
     prior_band: D^T D (x) I_3 in lower band storage (bandwidth ``bandwidth``), cached per
-    problem since it depends on the segments only.
+    problem since it depends on the segments only. Several independent problems stacked
+    (``estimators.stacked``): ``owner`` (n,) the problem of each plot, ``col`` local to its
+    problem (n_bias is then the common width L of their bias vectors) and C, g_b
+    accumulated per problem; None: one problem.
     """
 
     base: np.ndarray
@@ -62,6 +65,8 @@ class PlotJacobian:
     prior: sp.csr_matrix
     prior_band: np.ndarray
     bandwidth: int
+    owner: np.ndarray | None = None
+    n_problems: int = 1
 
     @property
     def n(self) -> int:
@@ -143,7 +148,9 @@ def track_normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.n
 def normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray,
                      biases: bool = True):
     """(A in lower band storage (bw + 1, n_traj), B (n_traj, n_bias), C, g_t, g_b) for the
-    whitened residuals f (plots (n, 3) and prior rows); see the module docstring.
+    whitened residuals f (plots (n, 3) and prior rows); see the module docstring. With
+    ``jac.owner`` (stacked problems) C is (P, L, L) and g_b (P, L), one per problem, and B
+    has each problem's rows in its own local columns.
 
     A: the lower triangle of each plot's 3K x 3K block (w w^T) (x) (H^T H), entry
     (r = 3k + c, s = 3l + d), r >= s, is the product of (w w^T)[k, l] and (H^T H)[c, d]
@@ -173,24 +180,36 @@ def normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray
     b_vals = w[:, :, None, None] * q[:, None, :, :]                    # (n, K, 3, L)
     b_flat = rows[..., None] * nb + jac.col[:, None, None, :]
     bmat = np.bincount(b_flat.ravel(), b_vals.ravel(), minlength=nt * nb).reshape(nt, nb)
-    # C: G^T G at (col_e, col_f)
+    # C: G^T G at (col_e, col_f) of the plot's problem
+    n_p = 1 if jac.owner is None else jac.n_problems
+    owner = np.zeros(n, np.int64) if jac.owner is None else jac.owner
     gg = np.matmul(np.swapaxes(g, 1, 2), g)
-    c_flat = jac.col[:, :, None] * nb + jac.col[:, None, :]
-    cmat = np.bincount(c_flat.ravel(), gg.ravel(), minlength=nb * nb).reshape(nb, nb)
+    c_flat = owner[:, None, None] * (nb * nb) + jac.col[:, :, None] * nb + jac.col[:, None, :]
+    cmat = np.bincount(c_flat.ravel(), gg.ravel(), minlength=n_p * nb * nb).reshape(n_p, nb, nb)
     gf = np.matmul(np.swapaxes(g, 1, 2), f_plots[:, :, None])[:, :, 0]   # G^T f (n, L)
-    g_b = np.bincount(jac.col.ravel(), gf.ravel(), minlength=nb)
+    g_b = np.bincount((owner[:, None] * nb + jac.col).ravel(), gf.ravel(),
+                      minlength=n_p * nb).reshape(n_p, nb)
+    if jac.owner is None:
+        cmat, g_b = cmat[0], g_b[0]
     return ab, bmat, cmat, g_t, g_b
 
 
 class BandedCholesky:
     """Cholesky factor of a symmetric positive definite banded matrix given in lower band
     storage (with a relative ``ridge`` added to the diagonal, as the sparse LU it replaces
-    had); ``solve(rhs)`` for a vector or the columns of a matrix."""
+    had); ``solve(rhs)`` for a vector or the columns of a matrix. ``blocks``: first column
+    of each of independent diagonal blocks (stacked problems), each with the ridge relative
+    to its own largest diagonal entry."""
 
-    def __init__(self, ab: np.ndarray, ridge: float = 1e-12):
+    def __init__(self, ab: np.ndarray, ridge: float = 1e-12, blocks=None):
         ab = np.array(ab, dtype=float)
-        top = float(ab[0].max()) if ab.size else 0.0
-        ab[0] += ridge * top
+        if blocks is not None and len(blocks) > 1 and ab.size:
+            blocks = np.asarray(blocks, np.int64)
+            sizes = np.diff(np.append(blocks, ab.shape[1]))
+            ab[0] += ridge * np.repeat(np.maximum.reduceat(ab[0], blocks), sizes)
+        else:
+            top = float(ab[0].max()) if ab.size else 0.0
+            ab[0] += ridge * top
         self.shape = (ab.shape[1], ab.shape[1])
         self.factor = cholesky_banded(ab, lower=True, check_finite=False) if ab.shape[1] else ab
 

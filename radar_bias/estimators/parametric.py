@@ -54,6 +54,7 @@ from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConf
                                         resolve_biases, segment_tracks, summary, TIME_OFFSET)
 from radar_bias.estimators.checks import RadarCheck, apply_checks, step_in_sigmas
 from radar_bias.estimators.parallel import map_tasks
+from radar_bias.estimators.stacked import solve_stacked
 from radar_bias.model.types import BIAS_PARAMETERS
 
 SOLVERS = ("gauss-newton", "hooke-jeeves")
@@ -62,6 +63,10 @@ SOLVERS = ("gauss-newton", "hooke-jeeves")
 # a global nuisance that moved more than this from the value the aircraft were fitted at
 # (m, K) has them fitted again there
 NUISANCE_REFIT = np.array([20.0, 1.0])
+# aircraft fitted together (``estimators.stacked``): up to about this many plots per stack
+# (each numpy operation then covers thousands of plots; a chunk is also the unit of work of
+# a worker process)
+STACK_PLOTS = 5000
 
 
 @dataclass
@@ -328,45 +333,72 @@ class ParametricEstimator(Estimator):
                 continue
             tasks.append(rows[ok_radar[plots.radar[rows]]])
 
-        def fit(rows):
-            prob = TrackBiasProblem(geo, plots.select(rows), segment[rows], est, cfg, n_alt=n_alt)
-            return self._fit(prob, int(data.aircraft_id[rows[0]]), rows, geo,
-                             initial_biases, initial_nuisance, robust_start)
-        # aircraft are independent given the start: the same fits, in order, on every core
-        return map_tasks(fit, tasks, workers=cfg.workers)
+        # aircraft are independent given the start: fitted together in chunks of about
+        # STACK_PLOTS plots (``_fit_stacked``), the same chunks on every core count
+        chunks, size = [[]], 0
+        for rows in tasks:
+            if size + rows.size > STACK_PLOTS and chunks[-1]:
+                chunks.append([])
+                size = 0
+            chunks[-1].append(rows)
+            size += rows.size
 
-    def _fit(self, prob: TrackBiasProblem, aid: int, rows, geo, b0=None, nu0=None,
-             robust_start=False) -> AircraftContribution:
-        """Solve one aircraft's problem (the prior centred at the start, the nuisance held
-        there), reject outlier plots and re-solve (``outlier_rounds``)."""
+        def fit(chunk):
+            probs = [TrackBiasProblem(geo, plots.select(rows), segment[rows], est, cfg, n_alt=n_alt)
+                     for rows in chunk]
+            return self._fit_stacked(probs, [int(data.aircraft_id[rows[0]]) for rows in chunk], chunk,
+                                     geo, initial_biases, initial_nuisance, robust_start)
+        parts = map_tasks(fit, chunks if tasks else [], workers=cfg.workers, min_tasks_per_worker=1)
+        return [c for part in parts for c in part]
+
+    def _fit_stacked(self, probs: list[TrackBiasProblem], aids, rows, geo, b0=None, nu0=None,
+                     robust_start=False) -> list[AircraftContribution]:
+        """Solve each aircraft's problem (the prior centred at the start, the nuisance held
+        there), reject outlier plots and re-solve (``outlier_rounds``); the Gauss-Newton
+        solves of all of them stacked (``estimators.stacked.solve_stacked``: each problem
+        has its own iterates, as solved alone)."""
         cfg = self.config
-        x0 = prob.initial_state(b0, nu0)
-        prob.prior_centre = x0[prob.n_traj:].copy()
-        prob.hold_nuisance = True
-        if robust_start and b0 is not None and cfg.solver != "hooke-jeeves":
-            # at a combined estimate, plots of another aircraft stand out before this
-            # aircraft's own biases can bend to them: reject them first
-            xt = prob.solve_trajectory(x0, iterations=6, robust=True)
-            for _ in range(cfg.outlier_rounds):
-                if not prob.reject_outliers(xt, cfg.outlier_probability):
-                    break
-                xt = prob.solve_trajectory(xt, iterations=2)
-            x0 = xt
-        evaluations = 0
+        xs = []
+        for prob in probs:
+            x0 = prob.initial_state(b0, nu0)
+            prob.prior_centre = x0[prob.n_traj:].copy()
+            prob.hold_nuisance = True
+            if robust_start and b0 is not None and cfg.solver != "hooke-jeeves":
+                # at a combined estimate, plots of another aircraft stand out before this
+                # aircraft's own biases can bend to them: reject them first
+                xt = prob.solve_trajectory(x0, iterations=6, robust=True)
+                for _ in range(cfg.outlier_rounds):
+                    if not prob.reject_outliers(xt, cfg.outlier_probability):
+                        break
+                    xt = prob.solve_trajectory(xt, iterations=2)
+                x0 = xt
+            xs.append(x0)
+        evaluations = np.zeros(len(probs), np.int64)
         if cfg.solver == "hooke-jeeves":
-            x, res = self._solve_hooke_jeeves(prob, x0)
-            evaluations = res["evaluations"]
+            results = [self._solve_hooke_jeeves(prob, x0) for prob, x0 in zip(probs, xs)]
+            evaluations = np.array([res["evaluations"] for _, res in results], np.int64)
         else:
-            x, res = prob.solve(x0, max_iterations=cfg.max_iterations)
-            iterations = res["iterations"]
+            results = solve_stacked(probs, xs, max_iterations=cfg.max_iterations)
+            iterations = np.array([res["iterations"] for _, res in results], np.int64)
+            going = list(range(len(probs)))
             for _ in range(cfg.outlier_rounds):
-                if not prob.reject_outliers(x, cfg.outlier_probability):
+                going = [k for k in going if probs[k].reject_outliers(results[k][0], cfg.outlier_probability)
+                         and probs[k].active.sum() >= 2 * cfg.min_plots_per_radar]
+                if not going:
                     break
-                if prob.active.sum() < 2 * cfg.min_plots_per_radar:
-                    break
-                x, res = prob.solve(x, max_iterations=cfg.max_iterations)
-                iterations += res["iterations"]
-            res["iterations"] = iterations
+                again = solve_stacked([probs[k] for k in going], [results[k][0] for k in going],
+                                      max_iterations=cfg.max_iterations)
+                for k, r in zip(going, again):
+                    results[k] = r
+                    iterations[k] += r[1]["iterations"]
+            for k, (_, res) in enumerate(results):
+                res["iterations"] = int(iterations[k])
+        return [self._contribution(prob, aid, r, geo, x, res, int(ev))
+                for prob, aid, r, (x, res), ev in zip(probs, aids, rows, results, evaluations)]
+
+    def _contribution(self, prob, aid, rows, geo, x, res, evaluations) -> AircraftContribution:
+        """The ``AircraftContribution`` of one aircraft's solved problem."""
+        cfg = self.config
         chi2, dof = prob.radar_chi2(x)
         ns = prob.radar_slots.size
         sub = prob.plots
