@@ -464,25 +464,20 @@ class TrajectorySet:
         c = ctrl[idx]
         return np.einsum("nk,nkc->nc", w, c), np.einsum("nk,nkc->nc", dw, c)
 
-    def second_difference(self) -> sp.csr_matrix:
+    def second_difference(self, coordinates: int = 1) -> sp.csr_matrix:
         """Matrix D with (D c)_k = (c_{k-1} - 2 c_k + c_{k+1}) / h^2 within each segment:
-        the acceleration at the grid nodes (exact for the cubic B-spline)."""
-        rows, cols, vals = [], [], []
-        r = 0
-        for off, n in zip(self.offset, self.n_ctrl):
-            m = n - 2
-            if m <= 0:
-                continue
-            k = off + np.arange(1, n - 1)
-            ri = r + np.arange(m)
-            rows += [ri, ri, ri]
-            cols += [k - 1, k, k + 1]
-            vals += [np.ones(m), -2.0 * np.ones(m), np.ones(m)]
-            r += m
-        if r == 0:
-            return sp.csr_matrix((0, self.total))
-        return sp.csr_matrix((np.concatenate(vals) / self.step ** 2,
-                              (np.concatenate(rows), np.concatenate(cols))), shape=(r, self.total))
+        the acceleration at the grid nodes (exact for the cubic B-spline). With
+        ``coordinates`` d: D (x) I_d, for control points of d coordinates flattened
+        (row d r + j, column d k + j). Built in CSR form directly (three entries a row)."""
+        d = int(coordinates)
+        inner = [off + np.arange(1, n - 1) for off, n in zip(self.offset, self.n_ctrl) if n > 2]
+        if not inner:
+            return sp.csr_matrix((0, d * self.total))
+        nodes = np.concatenate(inner)[:, None] + np.arange(-1, 2)                  # (r, 3)
+        cols = d * nodes[:, None, :] + np.arange(d)[None, :, None]               # (r, d, 3)
+        vals = np.broadcast_to(np.array([1.0, -2.0, 1.0]) / self.step ** 2, cols.shape)
+        return sp.csr_matrix((vals.ravel(), cols.ravel(), np.arange(0, cols.size + 1, 3)),
+                             shape=(d * nodes.shape[0], d * self.total))
 
     def fit(self, segment, t, positions, weights=None, accel_sigma=50.0):
         """Linear least-squares fit of the control points to positions (n, 3) at times t,
@@ -585,8 +580,7 @@ class TrackBiasProblem:
         self.n_alt = int(n_alt) if has_alt.any() else 0
         self.n_radar_bias = self.n_est * self.radar_slots.size
         self.n_bias = self.n_radar_bias + self.n_alt
-        self.accel_rows = sp.kron(self.traj.second_difference(), sp.identity(3),
-                                  format="csr") / model.accel_sigma_mps2
+        self.accel_rows = self.traj.second_difference(coordinates=3) / model.accel_sigma_mps2
         self.sigma = np.stack([geometry.range_sigma[self.plots.radar],
                                geometry.azimuth_sigma[self.plots.radar],
                                np.full(self.n, model.altitude_sigma_m)], axis=1)
@@ -780,7 +774,8 @@ class TrackBiasProblem:
         the information vector of the data alone (S b_data ~= eta, used to combine
         independent problems), ``gradient`` (the reduced gradient of the data cost at x),
         ``iterations``, ``cost``, ``converged``, ``step`` (the last bias step),
-        ``gradient_norm`` (Newton decrement sqrt(g^T (S + P0)^-1 g) of the full cost).
+        ``gradient_norm`` (Newton decrement sqrt(g^T (S + P0)^-1 g) of the full cost),
+        ``residual_rms``, ``plot_residuals`` (the whitened plot residuals f (n, 3) at x).
         """
         from radar_bias.estimators.stacked import solve_stacked
         return solve_stacked([self], [x0], max_iterations, tolerance)[0]
@@ -811,12 +806,20 @@ class TrackBiasProblem:
         return m.ravel()
 
     # --- residual statistics, outliers, scores
-    def plot_chi2(self, x) -> np.ndarray:
+    def plot_residuals(self, x, plot_residuals=None) -> np.ndarray:
+        """Whitened plot residuals f (n, 3) at x: ``plot_residuals`` if given (already
+        computed at x, e.g. ``solve``'s ``info["plot_residuals"]``), else evaluated."""
+        if plot_residuals is not None:
+            return np.asarray(plot_residuals, float).reshape(self.n, 3)
+        return self.evaluate(x, jacobian=False)[:3 * self.n].reshape(self.n, 3)
+
+    def plot_chi2(self, x, plot_residuals=None) -> np.ndarray:
         """Per plot: the sum of its squared whitened residuals (2 rows, 3 with altitude)."""
-        f = self.evaluate(x, jacobian=False)[:3 * self.n].reshape(self.n, 3)
+        f = self.plot_residuals(x, plot_residuals)
         return np.einsum("ni,ni->n", f, f)
 
-    def reject_outliers(self, x, tail_probability: float, per_segment: bool = False) -> int:
+    def reject_outliers(self, x, tail_probability: float, per_segment: bool = False,
+                        plot_residuals=None) -> int:
         """Make plots whose residual chi^2, divided by their radar's robust scale, has a tail
         probability below ``tail_probability`` inactive (mis-associated plots: another
         aircraft, a track swap; 1e-6 is about 5.3 sigma on one axis). The scale is
@@ -826,8 +829,9 @@ class TrackBiasProblem:
         makes its good neighbours look bad until the fit is redone without it); with
         ``per_segment`` the worst of each track segment (a problem of many aircraft, as the
         CRLB's groups: each aircraft's worst plots go in the same call). Returns the
-        number of plots newly rejected."""
-        chi = self.plot_chi2(x)
+        number of plots newly rejected. ``plot_residuals``: f at x with the current active
+        plots, if already computed."""
+        chi = self.plot_chi2(x, plot_residuals)
         ok = self.active
         dof = np.where(self.has_alt, 3.0, 2.0)
         ref = np.where(self.has_alt, 2.366, 1.386)         # median of chi^2 with 3 / 2 dof
@@ -846,11 +850,12 @@ class TrackBiasProblem:
         self.active = ok & ~bad
         return int(bad.sum())
 
-    def radar_chi2(self, x):
+    def radar_chi2(self, x, plot_residuals=None):
         """Per radar slot: (chi^2 of the range and azimuth residuals of its active plots,
         degrees of freedom). The dof share every row's part in the parameters:
-        rows x (1 - parameters / all data rows)."""
-        f = self.evaluate(x, jacobian=False)[:3 * self.n].reshape(self.n, 3)
+        rows x (1 - parameters / all data rows). ``plot_residuals``: f at x if already
+        computed (rows of plots made inactive since are not counted)."""
+        f = self.plot_residuals(x, plot_residuals)
         chi = np.bincount(self.slot, np.einsum("ni,ni->n", f[:, :2], f[:, :2]) * self.active,
                           minlength=self.radar_slots.size)
         rows = np.bincount(self.slot, 2.0 * self.active, minlength=self.radar_slots.size)

@@ -108,15 +108,29 @@ class PlotJacobian:
 
 
 def prior_band(prior: sp.csr_matrix, n_traj: int, bandwidth: int) -> np.ndarray:
-    """P^T P of the prior rows in lower band storage: ab[i - j, j] = (P^T P)[i, j], i >= j."""
+    """P^T P of the prior rows in lower band storage: ab[i - j, j] = (P^T P)[i, j], i >= j.
+    Every row r adds p_ri p_rj at (i, j) for each pair of its entries; rows with the same
+    number of entries (the second differences: three) are summed in one ``np.bincount``,
+    others through the sparse product."""
     ab = np.zeros((bandwidth + 1, n_traj))
-    if prior.shape[0]:
+    if not prior.shape[0]:
+        return ab
+    prior = sp.csr_matrix(prior)
+    per_row = np.diff(prior.indptr)
+    if per_row.size and np.all(per_row == per_row[0]) and per_row[0] and prior.has_sorted_indices:
+        cols = prior.indices.reshape(-1, per_row[0])
+        vals = prior.data.reshape(-1, per_row[0])
+        hi, lo = np.tril_indices(per_row[0])          # entry pairs, column hi >= column lo
+        off, col = cols[:, hi] - cols[:, lo], cols[:, lo]
+        prod = vals[:, hi] * vals[:, lo]
+    else:
         ptp = (prior.T @ prior).tocoo()
         low = ptp.row >= ptp.col
-        off = ptp.row[low] - ptp.col[low]
-        if off.size and off.max() > bandwidth:
-            raise ValueError("prior wider than the band")
-        np.add.at(ab, (off, ptp.col[low]), ptp.data[low])
+        off, col, prod = ptp.row[low] - ptp.col[low], ptp.col[low], ptp.data[low]
+    if off.size and off.max() > bandwidth:
+        raise ValueError("prior wider than the band")
+    ab += np.bincount((off * n_traj + col).ravel(), prod.ravel(),
+                      minlength=(bandwidth + 1) * n_traj).reshape(bandwidth + 1, n_traj)
     return ab
 
 
@@ -154,40 +168,49 @@ def normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray
 
     A: the lower triangle of each plot's 3K x 3K block (w w^T) (x) (H^T H), entry
     (r = 3k + c, s = 3l + d), r >= s, is the product of (w w^T)[k, l] and (H^T H)[c, d]
-    (two ``np.take`` over fixed column lists) and lands in band row r - s at column
-    3 base + s: one ``np.bincount`` with a fixed offset per entry.
+    (rows of two fixed lists) and lands in band row r - s at column 3 base + s: one
+    ``np.bincount`` with a fixed offset per entry.
+
+    The per-plot products are formed with the plot index last (arrays (..., n)): every
+    operation is then an elementwise one over contiguous rows of n values (small-matrix
+    products over a leading plot axis and gathers along the second axis cost several
+    times more per plot).
     """
     n, k = jac.w.shape
     nt, nb, bw = jac.n_traj, jac.n_bias, jac.bandwidth
-    h, g, w = jac.h, jac.g, jac.w
-    f_plots = np.asarray(f_plots, float).reshape(n, 3)
+    h_t = np.ascontiguousarray(np.moveaxis(jac.h, 0, -1))             # (3 rows, 3, n)
+    w_t = np.ascontiguousarray(jac.w.T)                               # (K, n)
+    f_t = np.ascontiguousarray(np.asarray(f_plots, float).reshape(n, 3).T)   # (3 rows, n)
     take_w, take_m, offset = _band_entries(k, nt)
-    ww = (w[:, :, None] * w[:, None, :]).reshape(n, k * k)
-    m = np.matmul(np.swapaxes(h, 1, 2), h).reshape(n, 9)                 # H^T H
-    vals = np.take(ww, take_w, axis=1) * np.take(m, take_m, axis=1)
-    flat = (3 * jac.base)[:, None] + offset[None, :]
+    ww = (w_t[:, None, :] * w_t[None, :, :]).reshape(k * k, n)
+    hth = np.einsum("jcn,jdn->cdn", h_t, h_t).reshape(9, n)             # H^T H
+    vals = ww[take_w] * hth[take_m]                                   # (entries, n)
+    flat = offset[:, None] + 3 * jac.base[None, :]
     ab = np.bincount(flat.ravel(), vals.ravel(), minlength=(bw + 1) * nt).reshape(bw + 1, nt)
     ab += jac.prior_band
-    rows = jac.rows()                                                  # (n, K, 3)
-    hf = np.matmul(np.swapaxes(h, 1, 2), f_plots[:, :, None])[:, :, 0]   # H^T f (n, 3)
-    g_t = np.bincount(rows.ravel(), (w[:, :, None] * hf[:, None, :]).ravel(), minlength=nt)
+    # track unknown 3 (base + k) + c of each (basis function k, coordinate c, plot)
+    rows = 3 * (jac.base[None, None, :] + np.arange(k)[:, None, None]) + np.arange(3)[None, :, None]
+    hf = np.einsum("jcn,jn->cn", h_t, f_t)                             # H^T f (3, n)
+    g_t = np.bincount(rows.ravel(), (w_t[:, None, :] * hf[None, :, :]).ravel(), minlength=nt)
     if jac.prior.shape[0]:
         g_t += jac.prior.T @ f_prior
     if not biases:
         return ab, g_t
+    g_t3 = np.ascontiguousarray(np.moveaxis(jac.g, 0, -1))            # (3 rows, L, n)
+    col_t = np.ascontiguousarray(jac.col.T)                           # (L, n)
     # B: w_k (H^T G)[c, e] at (3 (base + k) + c, col_e)
-    q = np.matmul(np.swapaxes(h, 1, 2), g)                             # (n, 3, L)
-    b_vals = w[:, :, None, None] * q[:, None, :, :]                    # (n, K, 3, L)
-    b_flat = rows[..., None] * nb + jac.col[:, None, None, :]
+    q = np.einsum("jcn,jen->cen", h_t, g_t3)                           # H^T G (3, L, n)
+    b_vals = w_t[:, None, None, :] * q[None, :, :, :]                  # (K, 3, L, n)
+    b_flat = rows[:, :, None, :] * nb + col_t[None, None, :, :]
     bmat = np.bincount(b_flat.ravel(), b_vals.ravel(), minlength=nt * nb).reshape(nt, nb)
     # C: G^T G at (col_e, col_f) of the plot's problem
     n_p = 1 if jac.owner is None else jac.n_problems
     owner = np.zeros(n, np.int64) if jac.owner is None else jac.owner
-    gg = np.matmul(np.swapaxes(g, 1, 2), g)
-    c_flat = owner[:, None, None] * (nb * nb) + jac.col[:, :, None] * nb + jac.col[:, None, :]
+    gg = np.einsum("jen,jfn->efn", g_t3, g_t3)                         # (L, L, n)
+    c_flat = owner[None, None, :] * (nb * nb) + col_t[:, None, :] * nb + col_t[None, :, :]
     cmat = np.bincount(c_flat.ravel(), gg.ravel(), minlength=n_p * nb * nb).reshape(n_p, nb, nb)
-    gf = np.matmul(np.swapaxes(g, 1, 2), f_plots[:, :, None])[:, :, 0]   # G^T f (n, L)
-    g_b = np.bincount((owner[:, None] * nb + jac.col).ravel(), gf.ravel(),
+    gf = np.einsum("jen,jn->en", g_t3, f_t)                            # G^T f (L, n)
+    g_b = np.bincount((owner[None, :] * nb + col_t).ravel(), gf.ravel(),
                       minlength=n_p * nb).reshape(n_p, nb)
     if jac.owner is None:
         cmat, g_b = cmat[0], g_b[0]

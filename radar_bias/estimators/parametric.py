@@ -382,7 +382,9 @@ class ParametricEstimator(Estimator):
             iterations = np.array([res["iterations"] for _, res in results], np.int64)
             going = list(range(len(probs)))
             for _ in range(cfg.outlier_rounds):
-                going = [k for k in going if probs[k].reject_outliers(results[k][0], cfg.outlier_probability)
+                going = [k for k in going
+                         if probs[k].reject_outliers(results[k][0], cfg.outlier_probability,
+                                                     plot_residuals=results[k][1]["plot_residuals"])
                          and probs[k].active.sum() >= 2 * cfg.min_plots_per_radar]
                 if not going:
                     break
@@ -399,7 +401,7 @@ class ParametricEstimator(Estimator):
     def _contribution(self, prob, aid, rows, geo, x, res, evaluations) -> AircraftContribution:
         """The ``AircraftContribution`` of one aircraft's solved problem."""
         cfg = self.config
-        chi2, dof = prob.radar_chi2(x)
+        chi2, dof = prob.radar_chi2(x, res.get("plot_residuals"))
         ns = prob.radar_slots.size
         sub = prob.plots
         return AircraftContribution(

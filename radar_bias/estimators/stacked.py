@@ -44,6 +44,21 @@ def _segment_starts(sizes) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
 
 
+def block_diagonal(mats) -> sp.csr_matrix:
+    """blockdiag(M_1, M_2, ...) of CSR matrices, by concatenating their CSR arrays (each
+    block's column indices shifted past the previous blocks' columns)."""
+    mats = [sp.csr_matrix(m) for m in mats]
+    if len(mats) == 1:
+        return mats[0]
+    col_start = _segment_starts([m.shape[1] for m in mats])
+    nnz_start = _segment_starts([m.nnz for m in mats])
+    data = np.concatenate([m.data for m in mats])
+    indices = np.concatenate([m.indices + c for m, c in zip(mats, col_start)])
+    indptr = np.concatenate([m.indptr[:-1] + z for m, z in zip(mats, nnz_start)] + [nnz_start[-1:]])
+    return sp.csr_matrix((data, indices, indptr),
+                         shape=(sum(m.shape[0] for m in mats), int(col_start[-1])))
+
+
 class StackedProblems:
     """The residuals, Jacobian blocks and reduced normal equations of the problems
     ``problems`` (``TrackBiasProblem`` sharing one geometry and estimated parameters) as
@@ -101,8 +116,7 @@ class StackedProblems:
         self.nu_col = np.where(has_nu, self.n_radar_bias[self.owner][:, None] + np.arange(self.n_alt_max), 0)
         self.nu_present = has_nu.astype(float)
         # trajectory prior rows: block diagonal, its D^T D band per problem side by side
-        self.accel_rows = sp.block_diag([p.accel_rows for p in self.problems], format="csr") \
-            if n_problems > 1 else first.accel_rows
+        self.accel_rows = block_diagonal([p.accel_rows for p in self.problems])
         self.prior_owner = np.repeat(np.arange(n_problems), [p.accel_rows.shape[0] for p in self.problems])
         self.bandwidth = band_width(first.traj.degree)
         for p in self.problems:
@@ -246,7 +260,8 @@ def _padded_solve(mat, rhs, free):
 def solve_stacked(problems, x0s, max_iterations=15, tolerance=1e-2):
     """``TrackBiasProblem.solve`` for every problem of ``problems`` from ``x0s``, stacked
     (``StackedProblems``): each problem follows its own Gauss-Newton iterates and stopping
-    rule (see ``TrackBiasProblem.solve``). Returns [(x_p, info_p)], info as ``solve``'s."""
+    rule (see ``TrackBiasProblem.solve``). Returns [(x_p, info_p)], info as ``solve``'s
+    plus ``plot_residuals``, the whitened plot residuals f (n_p, 3) at x_p."""
     problems = list(problems)
     n_problems = len(problems)
     if n_problems == 0:
@@ -352,5 +367,6 @@ def solve_stacked(problems, x0s, max_iterations=15, tolerance=1e-2):
                             "iterations": int(iterations[k]), "cost": float(cost[k]),
                             "converged": ok, "step": last_step[k, :nb].copy(),
                             "gradient_norm": float(decrement[k]),
+                            "plot_residuals": f[full.plot_start[k]:full.plot_start[k + 1]],
                             "residual_rms": float(np.sqrt(sq[k] / count[k])) if count[k] else 0.0}))
     return out
