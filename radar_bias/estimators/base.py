@@ -293,13 +293,21 @@ def bias_matrix(sites: list[RadarSite], biases: list[RadarBias] | None) -> np.nd
     return out
 
 
+def one_site_set_solve(n_plots: int, n_radars: int) -> bool:
+    """Whether ``plots_to_enu`` converts ``n_plots`` plots of ``n_radars`` radars in one
+    ``SiteSet`` solve (few plots) rather than per radar."""
+    return n_plots < 2000 * n_radars
+
+
 def plots_to_enu(sites: list[RadarSite], plots: PlotTable, frame: LocalFrame,
-                 biases: np.ndarray | None = None, height_m=None):
+                 biases: np.ndarray | None = None, height_m=None, one_solve: bool | None = None):
     """Plots -> common-frame ENU positions after removing ``biases`` ((n_sites, 4) array).
 
     Plots with altitude are points (range, azimuth, height); for plots without altitude the
     position on the arc at height ``height_m`` (scalar or per plot; default 0) is returned.
     Rows that cannot be solved are NaN. Returns (positions (n, 3), true times (n,)).
+    ``one_solve``: every plot in one ``SiteSet`` solve (True) or per radar (False); None:
+    as ``one_site_set_solve`` says for these plots.
     """
     b = np.zeros((len(sites), 4)) if biases is None else np.asarray(biases, dtype=float)
     n = len(plots)
@@ -310,7 +318,7 @@ def plots_to_enu(sites: list[RadarSite], plots: PlotTable, frame: LocalFrame,
     rng = (plots.range_m - b[radar, 0]) / (1.0 + b[radar, 1])
     az = np.mod(plots.azimuth_rad - b[radar, 2], TWO_PI)
     present = np.unique(radar)
-    if n < 2000 * len(present):
+    if one_site_set_solve(n, len(present)) if one_solve is None else one_solve:
         # few plots (one aircraft): every radar's plots in one solve (SiteSet, each plot
         # with its own antenna), not one small solve per radar
         ecef = site_set(sites).plot_to_ecef(radar, rng, az, h)

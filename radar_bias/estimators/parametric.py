@@ -54,7 +54,7 @@ from radar_bias.estimators.base import (EstimateResult, Estimator, EstimatorConf
                                         resolve_biases, segment_tracks, summary, TIME_OFFSET)
 from radar_bias.estimators.checks import RadarCheck, apply_checks, step_in_sigmas
 from radar_bias.estimators.parallel import map_tasks
-from radar_bias.estimators.stacked import solve_stacked
+from radar_bias.estimators.stacked import StackedProblems, solve_stacked
 from radar_bias.model.types import BIAS_PARAMETERS
 
 SOLVERS = ("gauss-newton", "hooke-jeeves")
@@ -359,8 +359,7 @@ class ParametricEstimator(Estimator):
         has its own iterates, as solved alone)."""
         cfg = self.config
         xs = []
-        for prob in probs:
-            x0 = prob.initial_state(b0, nu0)
+        for prob, x0 in zip(probs, StackedProblems(probs).initial_states(b0, nu0)):
             prob.prior_centre = x0[prob.n_traj:].copy()
             prob.hold_nuisance = True
             if robust_start and b0 is not None and cfg.solver != "hooke-jeeves":

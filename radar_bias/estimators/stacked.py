@@ -47,7 +47,6 @@ def _segment_starts(sizes) -> np.ndarray:
 def block_diagonal(mats) -> sp.csr_matrix:
     """blockdiag(M_1, M_2, ...) of CSR matrices, by concatenating their CSR arrays (each
     block's column indices shifted past the previous blocks' columns)."""
-    mats = [sp.csr_matrix(m) for m in mats]
     if len(mats) == 1:
         return mats[0]
     col_start = _segment_starts([m.shape[1] for m in mats])
@@ -66,9 +65,10 @@ class StackedProblems:
 
     State: ``ctrl`` (sum of the problems' n_traj,), their track unknowns end to end, and
     ``xb`` (P, L), row p the bias vector of problem p (radar biases, then the nuisance)
-    padded with zeros to L = the largest n_bias."""
+    padded with zeros to L = the largest n_bias (or ``width``, when given: a subset of
+    problems keeping the columns of the whole set)."""
 
-    def __init__(self, problems):
+    def __init__(self, problems, width: int | None = None):
         from radar_bias.estimators.base import TrajectorySet
         from radar_bias.estimators.normal import band_width, prior_band
         self.problems = list(problems)
@@ -86,7 +86,9 @@ class StackedProblems:
         self.n_bias = np.array([p.n_bias for p in self.problems], np.int64)
         self.n_radar_bias = np.array([p.n_radar_bias for p in self.problems], np.int64)
         self.n_alt = np.array([p.n_alt for p in self.problems], np.int64)
-        self.width = int(self.n_bias.max()) if n_problems else 0
+        self.width = int(self.n_bias.max()) if width is None else int(width)
+        if self.n_bias.max() > self.width:
+            raise ValueError("width below a problem's number of bias parameters")
         self.n_alt_max = int(self.n_alt.max()) if n_problems else 0
 
         def cat(get):
@@ -108,8 +110,9 @@ class StackedProblems:
         self.segment = cat(lambda p: p.segment) + np.repeat(seg_start[:-1], self.n_plots)
         self.traj = TrajectorySet.stacked([p.traj for p in self.problems])
         # bias columns of each plot, local to its problem: its radar's estimated parameters,
-        # then the nuisance (present only in problems with altitudes: a problem without
-        # any has zero nuisance columns, pointed at column 0 with zero values)
+        # then the nuisance (in a problem without it, n_alt = 0: no altitudes or exact
+        # heights, the nuisance columns point at column 0 with zero values and the nuisance
+        # reads as zero)
         slot = cat(lambda p: p.slot)
         self.bias_col = (slot * self.n_est)[:, None] + np.arange(self.n_est)
         has_nu = (self.n_alt[self.owner][:, None] > np.arange(self.n_alt_max))
@@ -128,6 +131,43 @@ class StackedProblems:
         self.max_traj = int(self.n_traj.max()) if n_problems else 0
         self.pad_rows = self.traj_owner * self.max_traj + (np.arange(self.traj_start[-1]) -
                                                            self.traj_start[self.traj_owner])
+
+    # --- start
+    def initial_states(self, biases=None, nuisance=None):
+        """``TrackBiasProblem.initial_state(biases, nuisance)`` of every problem: the
+        control points fitted to the plots converted with the biases (n_sites, 4) and the
+        nuisance, plots without altitude at their segment's mean height. The conversion
+        (one ``SiteSet`` solve where each problem alone would have used one) and the fit
+        (banded; segments do not couple) are one call each; a problem whose own plots would
+        be converted per radar (thousands of plots) is started on its own."""
+        from radar_bias.estimators.altitude import geometric_height
+        from radar_bias.estimators.base import one_site_set_solve, plots_to_enu
+        from radar_bias.model.types import PlotTable
+        probs = self.problems
+        fixed = probs[0].fixed
+        alone = [not one_site_set_solve(p.n, np.unique(p.plots.radar).size) for p in probs]
+        if any(alone) or (biases is None and any(not np.array_equal(p.fixed, fixed) for p in probs)):
+            return [p.initial_state(biases, nuisance) for p in probs]
+        b = fixed if biases is None else np.asarray(biases, float)
+        nu = None if nuisance is None or not self.n_alt_max else np.asarray(nuisance, float)
+        plots = PlotTable.concat([p.plots for p in probs])
+        # the nuisance moves the altitudes of the problems that have it (n_alt > 0)
+        with_nu = self.n_alt[self.owner] > 0
+        alt = np.where(self.has_alt, np.where(with_nu, geometric_height(plots.altitude_m, nu),
+                                              plots.altitude_m), np.nan)
+        # plots without altitude: their segment's mean altitude, else the default height
+        active = np.concatenate([p.active for p in probs])
+        has = np.isfinite(alt) & active
+        n_seg = self.traj.n_int.size
+        total = np.bincount(self.segment, np.where(has, alt, 0.0), minlength=n_seg)
+        count = np.bincount(self.segment, has.astype(float), minlength=n_seg)
+        mean = np.where(count > 0, total / np.maximum(count, 1), probs[0].model.default_height_m)
+        pos, t_true = plots_to_enu(self.geometry.sites, plots.with_columns(altitude_m=alt), self.frame,
+                                   b, mean[self.segment], one_solve=True)
+        pos[~active] = np.nan
+        ctrl = self.traj.fit(self.segment, t_true, pos, accel_sigma=probs[0].model.accel_sigma_mps2).ravel()
+        return [np.concatenate([ctrl[self.traj_start[k]:self.traj_start[k + 1]], p.bias_vector(b, nu)])
+                for k, p in enumerate(probs)]
 
     # --- state packing
     def pack(self, xs):
@@ -205,7 +245,8 @@ class StackedProblems:
             nv = -self.alt_design[:, :self.n_alt_max] * inv_slope[:, None]
             if self.n_alt_max > 1:     # d/d dT of the slope's inverse
                 nv[:, 1] -= f_h * self.alt_slope * inv_slope ** 2
-            g_nu[:, 2, :] = nv * (self.has_alt * scale[:, 2])[:, None]
+            # (zero in a problem without the nuisance, whose altitudes are exact heights)
+            g_nu[:, 2, :] = nv * (self.has_alt * scale[:, 2])[:, None] * self.nu_present
             h_b = np.concatenate([h_b, g_nu], axis=2)
             col = np.concatenate([col, self.nu_col], axis=1)
         jac = PlotJacobian(idx[:, 0], w, h_pos, h_b, col, int(self.traj_start[-1]), self.width,
@@ -297,7 +338,7 @@ def solve_stacked(problems, x0s, max_iterations=15, tolerance=1e-2):
         if alive.size == 0:
             break
         if alive.size != rows.size:            # some stopped: the rest, stacked anew
-            stack, rows, residuals = StackedProblems([problems[k] for k in alive]), alive, None
+            stack, rows, residuals = StackedProblems([problems[k] for k in alive], width), alive, None
             ctrl, xb = stack.pack([xs[k] for k in alive])
         iterations[rows] = it
         s, g_s, chol, ainv_b, g_t, bmat = stack.reduced_normal(ctrl, xb, residuals)
