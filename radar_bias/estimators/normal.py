@@ -52,7 +52,9 @@ class PlotJacobian:
     problem since it depends on the segments only. Several independent problems stacked
     (``estimators.stacked``): ``owner`` (n,) the problem of each plot, ``col`` local to its
     problem (n_bias is then the common width L of their bias vectors) and C, g_b
-    accumulated per problem; None: one problem.
+    accumulated per problem; None: one problem. ``index_cache``: a dict the caller keeps
+    for one set of plots, columns and problems, in which ``normal_equations`` keeps the
+    destinations of its sums between iterations (``_scatter_keys``).
     """
 
     base: np.ndarray
@@ -67,6 +69,7 @@ class PlotJacobian:
     bandwidth: int
     owner: np.ndarray | None = None
     n_problems: int = 1
+    index_cache: dict | None = None
 
     @property
     def n(self) -> int:
@@ -142,16 +145,48 @@ def band_width(degree: int) -> int:
 _ENTRIES = {}
 
 
-def _band_entries(k: int, nt: int):
-    """For the lower triangle (r >= s) of a plot's 3K x 3K block: the column of (w w^T)
-    flattened (k l) and of H^T H flattened (c d) whose product it is, and its place in the
-    flattened band storage relative to 3 base: (r - s) nt + s."""
-    key = k
-    if key not in _ENTRIES:
-        r, s = np.tril_indices(3 * k)
-        _ENTRIES[key] = ((r // 3) * k + s // 3, (r % 3) * 3 + s % 3, r - s, s)
-    take_w, take_m, off, s = _ENTRIES[key]
-    return take_w, take_m, off * nt + s
+def _band_entries(k: int):
+    """The lower triangle (r >= s) of a plot's 3K x 3K block (w w^T) (x) (H^T H), entry
+    (r = 3 k' + c, s = 3 l + d), in two groups: basis pairs k' > l (all nine (c, d)) and
+    k' = l (the six c >= d). Returns (k', l of the pairs; per pair and (c, d): r - s and s;
+    the flattened (c, d) index of c >= d; per k' and those (c, d): r - s and s)."""
+    if k not in _ENTRIES:
+        kk, ll = np.tril_indices(k, -1)
+        c, d = np.divmod(np.arange(9), 3)
+        r_pair, s_pair = 3 * kk[:, None] + c, 3 * ll[:, None] + d
+        cl, dl = np.tril_indices(3)
+        r_same, s_same = 3 * np.arange(k)[:, None] + cl, 3 * np.arange(k)[:, None] + dl
+        _ENTRIES[k] = (kk, ll, r_pair - s_pair, s_pair, 3 * cl + dl, r_same - s_same, s_same)
+    return _ENTRIES[k]
+
+
+def _scatter_keys(jac: PlotJacobian) -> dict:
+    """The flattened destination of every per-plot product of ``normal_equations`` (band
+    entries of A, track rows of g_t and B, entries of B, C and g_b). They depend on the
+    plots' first control indices ``base``, bias columns and problems only, which change
+    rarely between iterations (``base`` when a time offset moves a plot across a knot): with
+    ``jac.index_cache`` (a dict kept by the caller for one set of plots, columns and
+    problems) they are reused while ``base`` is the same."""
+    cache = jac.index_cache
+    if cache is not None and cache.get("base") is not None and cache["base"].shape == jac.base.shape \
+            and np.array_equal(cache["base"], jac.base):
+        return cache["keys"]
+    n, k = jac.w.shape
+    nt, nb = jac.n_traj, jac.n_bias
+    kk, ll, off_pair, col_pair, lower, off_same, col_same = _band_entries(k)
+    base3 = 3 * jac.base
+    rows = 3 * (jac.base[None, None, :] + np.arange(k)[:, None, None]) + np.arange(3)[None, :, None]
+    col_t = np.ascontiguousarray(jac.col.T)                           # (L, n)
+    owner = np.zeros(n, np.int64) if jac.owner is None else jac.owner
+    keys = {"pair": ((off_pair * nt + col_pair)[:, :, None] + base3).ravel(),
+            "same": ((off_same * nt + col_same)[:, :, None] + base3).ravel(),
+            "rows": rows.ravel(),
+            "b": (rows[:, :, None, :] * nb + col_t[None, None, :, :]).ravel(),
+            "c": (owner[None, None, :] * (nb * nb) + col_t[:, None, :] * nb + col_t[None, :, :]).ravel(),
+            "gb": (owner[None, :] * nb + col_t).ravel()}
+    if cache is not None:
+        cache["base"], cache["keys"] = jac.base.copy(), keys
+    return keys
 
 
 def track_normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray):
@@ -168,8 +203,8 @@ def normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray
 
     A: the lower triangle of each plot's 3K x 3K block (w w^T) (x) (H^T H), entry
     (r = 3k + c, s = 3l + d), r >= s, is the product of (w w^T)[k, l] and (H^T H)[c, d]
-    (rows of two fixed lists) and lands in band row r - s at column 3 base + s: one
-    ``np.bincount`` with a fixed offset per entry.
+    and lands in band row r - s at column 3 base + s: ``np.bincount`` with a fixed offset
+    per entry (``_band_entries``: the pairs k > l with all (c, d), then k = l with c >= d).
 
     The per-plot products are formed with the plot index last (arrays (..., n)): every
     operation is then an elementwise one over contiguous rows of n values (small-matrix
@@ -181,37 +216,36 @@ def normal_equations(jac: PlotJacobian, f_plots: np.ndarray, f_prior: np.ndarray
     h_t = np.ascontiguousarray(np.moveaxis(jac.h, 0, -1))             # (3 rows, 3, n)
     w_t = np.ascontiguousarray(jac.w.T)                               # (K, n)
     f_t = np.ascontiguousarray(np.asarray(f_plots, float).reshape(n, 3).T)   # (3 rows, n)
-    take_w, take_m, offset = _band_entries(k, nt)
-    ww = (w_t[:, None, :] * w_t[None, :, :]).reshape(k * k, n)
+    kk, ll, _, _, lower, _, _ = _band_entries(k)
+    keys = _scatter_keys(jac)
     hth = np.einsum("jcn,jdn->cdn", h_t, h_t).reshape(9, n)             # H^T H
-    vals = ww[take_w] * hth[take_m]                                   # (entries, n)
-    flat = offset[:, None] + 3 * jac.base[None, :]
-    ab = np.bincount(flat.ravel(), vals.ravel(), minlength=(bw + 1) * nt).reshape(bw + 1, nt)
+    band = (bw + 1) * nt
+    # pairs k' > l: w_k' w_l (H^T H)[c, d] at band row r - s, column 3 base + s
+    vals = (w_t[kk] * w_t[ll])[:, None, :] * hth[None, :, :]
+    ab = np.bincount(keys["pair"], vals.ravel(), minlength=band)
+    # k' = l: w_k^2 (H^T H)[c, d], c >= d
+    vals = (w_t * w_t)[:, None, :] * hth[lower][None, :, :]
+    ab += np.bincount(keys["same"], vals.ravel(), minlength=band)
+    ab = ab.reshape(bw + 1, nt)
     ab += jac.prior_band
-    # track unknown 3 (base + k) + c of each (basis function k, coordinate c, plot)
-    rows = 3 * (jac.base[None, None, :] + np.arange(k)[:, None, None]) + np.arange(3)[None, :, None]
+    # g_t: w_k (H^T f)[c] at track unknown 3 (base + k) + c
     hf = np.einsum("jcn,jn->cn", h_t, f_t)                             # H^T f (3, n)
-    g_t = np.bincount(rows.ravel(), (w_t[:, None, :] * hf[None, :, :]).ravel(), minlength=nt)
+    g_t = np.bincount(keys["rows"], (w_t[:, None, :] * hf[None, :, :]).ravel(), minlength=nt)
     if jac.prior.shape[0]:
         g_t += jac.prior.T @ f_prior
     if not biases:
         return ab, g_t
     g_t3 = np.ascontiguousarray(np.moveaxis(jac.g, 0, -1))            # (3 rows, L, n)
-    col_t = np.ascontiguousarray(jac.col.T)                           # (L, n)
     # B: w_k (H^T G)[c, e] at (3 (base + k) + c, col_e)
     q = np.einsum("jcn,jen->cen", h_t, g_t3)                           # H^T G (3, L, n)
     b_vals = w_t[:, None, None, :] * q[None, :, :, :]                  # (K, 3, L, n)
-    b_flat = rows[:, :, None, :] * nb + col_t[None, None, :, :]
-    bmat = np.bincount(b_flat.ravel(), b_vals.ravel(), minlength=nt * nb).reshape(nt, nb)
-    # C: G^T G at (col_e, col_f) of the plot's problem
+    bmat = np.bincount(keys["b"], b_vals.ravel(), minlength=nt * nb).reshape(nt, nb)
+    # C: G^T G at (col_e, col_f) of the plot's problem; g_b: G^T f at col_e
     n_p = 1 if jac.owner is None else jac.n_problems
-    owner = np.zeros(n, np.int64) if jac.owner is None else jac.owner
     gg = np.einsum("jen,jfn->efn", g_t3, g_t3)                         # (L, L, n)
-    c_flat = owner[None, None, :] * (nb * nb) + col_t[:, None, :] * nb + col_t[None, :, :]
-    cmat = np.bincount(c_flat.ravel(), gg.ravel(), minlength=n_p * nb * nb).reshape(n_p, nb, nb)
+    cmat = np.bincount(keys["c"], gg.ravel(), minlength=n_p * nb * nb).reshape(n_p, nb, nb)
     gf = np.einsum("jen,jn->en", g_t3, f_t)                            # G^T f (L, n)
-    g_b = np.bincount((owner[None, :] * nb + col_t).ravel(), gf.ravel(),
-                      minlength=n_p * nb).reshape(n_p, nb)
+    g_b = np.bincount(keys["gb"], gf.ravel(), minlength=n_p * nb).reshape(n_p, nb)
     if jac.owner is None:
         cmat, g_b = cmat[0], g_b[0]
     return ab, bmat, cmat, g_t, g_b

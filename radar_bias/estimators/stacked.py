@@ -129,6 +129,7 @@ class StackedProblems:
         # the track rows of problem p padded to the longest, for the per-problem Schur products
         self.traj_owner = np.repeat(np.arange(n_problems), self.n_traj)
         self.max_traj = int(self.n_traj.max()) if n_problems else 0
+        self.index_cache = {}        # normal_equations' sums' destinations (estimators.normal)
         self.pad_rows = self.traj_owner * self.max_traj + (np.arange(self.traj_start[-1]) -
                                                            self.traj_start[self.traj_owner])
 
@@ -251,7 +252,8 @@ class StackedProblems:
             col = np.concatenate([col, self.nu_col], axis=1)
         jac = PlotJacobian(idx[:, 0], w, h_pos, h_b, col, int(self.traj_start[-1]), self.width,
                            self.accel_rows, self.prior_band, self.bandwidth,
-                           owner=self.owner if self.n_problems > 1 else None, n_problems=self.n_problems)
+                           owner=self.owner if self.n_problems > 1 else None, n_problems=self.n_problems,
+                           index_cache=self.index_cache)
         return f, f_prior, jac
 
     # --- costs and reduced normal equations, per problem
