@@ -209,3 +209,17 @@ def test_normal_equations_index_cache_follows_the_control_indices(scenario):
     for a, b in zip(normal_equations(replace(shifted, index_cache=cache), f, f_prior),
                     normal_equations(shifted, f, f_prior)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_selected_residuals_equal_the_sub_stack_evaluated(scenario):
+    probs, starts = _problems(scenario, n_aircraft=4)
+    stack = StackedProblems(probs)
+    full = stack.residuals(*stack.pack(starts))
+    keep = np.array([True, False, True, True])
+    sub = StackedProblems([p for p, k in zip(probs, keep) if k], stack.width)
+    direct = sub.residuals(*sub.pack([x for x, k in zip(starts, keep) if k]))
+    picked = stack.select_residuals(full, keep, sub)
+    np.testing.assert_array_equal(picked[0], direct[0])
+    np.testing.assert_array_equal(picked[1], direct[1])
+    for a, b in zip(picked[2], direct[2]):
+        np.testing.assert_array_equal(a, b)

@@ -66,7 +66,7 @@ NUISANCE_REFIT = np.array([20.0, 1.0])
 # aircraft fitted together (``estimators.stacked``): up to about this many plots per stack
 # (each numpy operation then covers thousands of plots; a chunk is also the unit of work of
 # a worker process)
-STACK_PLOTS = 5000
+STACK_PLOTS = 10000
 
 
 @dataclass

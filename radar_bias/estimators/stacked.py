@@ -256,6 +256,18 @@ class StackedProblems:
                            index_cache=self.index_cache)
         return f, f_prior, jac
 
+    def select_residuals(self, residuals, keep, sub: "StackedProblems"):
+        """``residuals`` (this stack's, at some state) restricted to the problems ``keep``
+        (mask over this stack's problems) that make up the stack ``sub``, in order: every
+        per-plot piece and prior row of theirs, the control-point indices moved to their
+        places in ``sub``."""
+        f, f_prior, pieces = residuals
+        plots = keep[self.owner]
+        idx, *rest = [a[plots] for a in pieces]
+        # control point c of problem k: at traj_start[k] / 3 + local index in either stack
+        shift = (sub.traj_start[:-1][sub.owner] - self.traj_start[:-1][self.owner[plots]]) // 3
+        return f[plots], f_prior[keep[self.prior_owner]], (idx + shift[:, None], *rest)
+
     # --- costs and reduced normal equations, per problem
     def data_costs(self, f, f_prior):
         """0.5 |f_p|^2 per problem (plot rows and prior rows)."""
@@ -340,7 +352,10 @@ def solve_stacked(problems, x0s, max_iterations=15, tolerance=1e-2):
         if alive.size == 0:
             break
         if alive.size != rows.size:            # some stopped: the rest, stacked anew
-            stack, rows, residuals = StackedProblems([problems[k] for k in alive], width), alive, None
+            sub = StackedProblems([problems[k] for k in alive], width)
+            if residuals is not None:
+                residuals = stack.select_residuals(residuals, np.isin(rows, alive), sub)
+            stack, rows = sub, alive
             ctrl, xb = stack.pack([xs[k] for k in alive])
         iterations[rows] = it
         s, g_s, chol, ainv_b, g_t, bmat = stack.reduced_normal(ctrl, xb, residuals)
