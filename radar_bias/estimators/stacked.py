@@ -40,6 +40,11 @@ import scipy.sparse as sp
 from radar_bias.model.geodesy import polar_jacobian, wrap_angle
 
 
+# stacks of up to this many plots keep the destinations of their normal-equation sums
+# between iterations (``normal._scatter_keys``, 204 indices a plot)
+INDEX_CACHE_PLOTS = 50_000
+
+
 def _segment_starts(sizes) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
 
@@ -129,7 +134,9 @@ class StackedProblems:
         # the track rows of problem p padded to the longest, for the per-problem Schur products
         self.traj_owner = np.repeat(np.arange(n_problems), self.n_traj)
         self.max_traj = int(self.n_traj.max()) if n_problems else 0
-        self.index_cache = {}        # normal_equations' sums' destinations (estimators.normal)
+        # normal_equations' sums' destinations kept between iterations (estimators.normal;
+        # ~1.6 kB a plot: not for a joint problem of a whole day)
+        self.index_cache = {} if self.plot_start[-1] <= INDEX_CACHE_PLOTS else None
         self.pad_rows = self.traj_owner * self.max_traj + (np.arange(self.traj_start[-1]) -
                                                            self.traj_start[self.traj_owner])
 
