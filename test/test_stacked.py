@@ -191,26 +191,6 @@ def test_a_subset_keeps_the_width_of_the_whole_stack(scenario):
         StackedProblems(probs, width=nb - 1)
 
 
-def test_normal_equations_index_cache_follows_the_control_indices(scenario):
-    from dataclasses import replace
-    from radar_bias.estimators.normal import normal_equations
-    probs, starts = _problems(scenario, n_aircraft=2)
-    stack = StackedProblems(probs)
-    f, f_prior, jac = stack.linearise(*stack.pack(starts))
-    plain = normal_equations(replace(jac, index_cache=None), f, f_prior)
-    cache = {}
-    for _ in range(2):                  # computed, then reused
-        for a, b in zip(normal_equations(replace(jac, index_cache=cache), f, f_prior), plain):
-            np.testing.assert_array_equal(a, b)
-    # a plot moved to the next knot interval: its destinations are recomputed
-    moved = jac.base.copy()
-    moved[0] += 1
-    shifted = replace(jac, base=moved, index_cache=None)
-    for a, b in zip(normal_equations(replace(shifted, index_cache=cache), f, f_prior),
-                    normal_equations(shifted, f, f_prior)):
-        np.testing.assert_array_equal(a, b)
-
-
 def test_selected_residuals_equal_the_sub_stack_evaluated(scenario):
     probs, starts = _problems(scenario, n_aircraft=4)
     stack = StackedProblems(probs)

@@ -52,9 +52,7 @@ class PlotJacobian:
     problem since it depends on the segments only. Several independent problems stacked
     (``estimators.stacked``): ``owner`` (n,) the problem of each plot, ``col`` local to its
     problem (n_bias is then the common width L of their bias vectors) and C, g_b
-    accumulated per problem; None: one problem. ``index_cache``: a dict the caller keeps
-    for one set of plots, columns and problems, in which ``normal_equations`` keeps the
-    destinations of its sums between iterations (``_scatter_keys``).
+    accumulated per problem; None: one problem.
     """
 
     base: np.ndarray
@@ -69,7 +67,6 @@ class PlotJacobian:
     bandwidth: int
     owner: np.ndarray | None = None
     n_problems: int = 1
-    index_cache: dict | None = None
 
     @property
     def n(self) -> int:
@@ -162,15 +159,8 @@ def _band_entries(k: int):
 
 def _scatter_keys(jac: PlotJacobian) -> dict:
     """The flattened destination of every per-plot product of ``normal_equations`` (band
-    entries of A, track rows of g_t and B, entries of B, C and g_b). They depend on the
-    plots' first control indices ``base``, bias columns and problems only, which change
-    rarely between iterations (``base`` when a time offset moves a plot across a knot): with
-    ``jac.index_cache`` (a dict kept by the caller for one set of plots, columns and
-    problems) they are reused while ``base`` is the same."""
-    cache = jac.index_cache
-    if cache is not None and cache.get("base") is not None and cache["base"].shape == jac.base.shape \
-            and np.array_equal(cache["base"], jac.base):
-        return cache["keys"]
+    entries of A, track rows of g_t and B, entries of B, C and g_b), from the plots' first
+    control indices ``base``, bias columns and problems."""
     n, k = jac.w.shape
     nt, nb = jac.n_traj, jac.n_bias
     kk, ll, off_pair, col_pair, lower, off_same, col_same = _band_entries(k)
@@ -184,8 +174,6 @@ def _scatter_keys(jac: PlotJacobian) -> dict:
             "b": (rows[:, :, None, :] * nb + col_t[None, None, :, :]).ravel(),
             "c": (owner[None, None, :] * (nb * nb) + col_t[:, None, :] * nb + col_t[None, :, :]).ravel(),
             "gb": (owner[None, :] * nb + col_t).ravel()}
-    if cache is not None:
-        cache["base"], cache["keys"] = jac.base.copy(), keys
     return keys
 
 

@@ -40,11 +40,6 @@ import scipy.sparse as sp
 from radar_bias.model.geodesy import polar_jacobian, wrap_angle
 
 
-# stacks of up to this many plots keep the destinations of their normal-equation sums
-# between iterations (``normal._scatter_keys``, 204 indices a plot)
-INDEX_CACHE_PLOTS = 50_000
-
-
 def _segment_starts(sizes) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
 
@@ -134,9 +129,6 @@ class StackedProblems:
         # the track rows of problem p padded to the longest, for the per-problem Schur products
         self.traj_owner = np.repeat(np.arange(n_problems), self.n_traj)
         self.max_traj = int(self.n_traj.max()) if n_problems else 0
-        # normal_equations' sums' destinations kept between iterations (estimators.normal;
-        # ~1.6 kB a plot: not for a joint problem of a whole day)
-        self.index_cache = {} if self.plot_start[-1] <= INDEX_CACHE_PLOTS else None
         self.pad_rows = self.traj_owner * self.max_traj + (np.arange(self.traj_start[-1]) -
                                                            self.traj_start[self.traj_owner])
 
@@ -259,8 +251,7 @@ class StackedProblems:
             col = np.concatenate([col, self.nu_col], axis=1)
         jac = PlotJacobian(idx[:, 0], w, h_pos, h_b, col, int(self.traj_start[-1]), self.width,
                            self.accel_rows, self.prior_band, self.bandwidth,
-                           owner=self.owner if self.n_problems > 1 else None, n_problems=self.n_problems,
-                           index_cache=self.index_cache)
+                           owner=self.owner if self.n_problems > 1 else None, n_problems=self.n_problems)
         return f, f_prior, jac
 
     def select_residuals(self, residuals, keep, sub: "StackedProblems"):
