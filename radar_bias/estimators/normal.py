@@ -21,7 +21,7 @@ normal-equation blocks are sums of small per-plot products:
 
 A is symmetric positive definite and banded: its bandwidth is 3 K - 1 (plots; 11 for the
 cubic B-spline) or 6 (the second-difference prior), whichever is larger, and segments do not
-couple. It is accumulated directly in LAPACK's lower band storage (one ``np.bincount``) and
+couple. It is accumulated directly in LAPACK's lower band storage (``np.bincount``) and
 factored by a banded Cholesky (``scipy.linalg.cholesky_banded``: O(n bw^2)), instead of
 forming J_t as a sparse matrix, multiplying it by its transpose and running a general
 sparse LU. The results are the same numbers up to rounding.

@@ -9,7 +9,9 @@ for plots without.
 
 Two solvers:
 * ``gauss-newton`` (default): Gauss-Newton on (track, b) with the track eliminated by a
-  sparse factorisation (Schur complement), a few iterations per aircraft.
+  sparse factorisation (Schur complement), a few iterations per aircraft; the aircraft of
+  one call are solved together, each with its own iterates (``estimators.stacked``: each
+  array operation then covers the plots of many aircraft).
 * ``hooke-jeeves``: the seed's direct search (Hooke and Jeeves 1961: exploratory moves
   along each axis, pattern moves, step halving) over b, the track being minimised out for
   each trial b (the profile of the same objective: the same minimiser as the search over all

@@ -8,7 +8,7 @@ arithmetic (measured: 8.5 us per plot per ``normal_equations`` call at 80 plots)
 problems of one call are stacked: their per-plot arrays are concatenated, their control
 points laid end to end and their bias vectors padded to a common width L,
 
-    x_p = [c_p ; b_p]   ->   ctrl = [c_1 ; c_2 ; ...],   B = [[b_1, 0...], [b_2, 0...], ...]  (P, L)
+    x_p = [c_p ; b_p]   ->   ctrl = [c_1 ; c_2 ; ...],   xb = [[b_1, 0...], [b_2, 0...], ...]  (P, L)
 
 so that each operation covers the plots of every problem. Nothing couples the problems:
 
@@ -16,7 +16,8 @@ so that each operation covers the plots of every problem. Nothing couples the pr
   and bias row);
 * the track block A = blockdiag(A_1, A_2, ...) is banded (segments never couple), factored
   once by one banded Cholesky, whose factor is blockdiag(chol A_p): the block of problem p
-  only ever meets the zero couplings of the others;
+  only ever meets the zero couplings of the others (its ridge relative to its own
+  diagonal, as alone);
 * B_p = J_t,p^T J_b,p is stored compressed, rows of all problems, columns local to their
   problem (width L), so that A^-1 [B_1 ; B_2 ; ...] = [A_1^-1 B_1 ; A_2^-1 B_2 ; ...] is one
   banded solve; C_p, g_b,p are accumulated per problem (``estimators.normal``, ``owner``);
@@ -28,7 +29,8 @@ so that each operation covers the plots of every problem. Nothing couples the pr
 
 ``solve_stacked`` runs ``TrackBiasProblem``'s Gauss-Newton (trust region, backtracking line
 search, stopping rule) for every problem with that problem's own state: a problem stops
-when its own rule says so and later iterations carry on with the rest. The iterates of each
+when its own rule says so and later iterations carry on with the rest, stacked anew (the
+residuals of the last line search carried over, ``select_residuals``). The iterates of each
 problem are the ones it would have alone, up to rounding (the sums are the same terms,
 accumulated in the same order per problem). ``TrackBiasProblem.solve`` is the stack of one.
 """
