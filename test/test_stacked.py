@@ -54,8 +54,9 @@ def _problems(sc, n_aircraft=5):
     for k, prob in enumerate(probs):
         x0 = prob.initial_state()
         # a start off zero biases (gain and time terms then matter)
+        pattern = (k + np.arange(prob.n_radar_bias)) % 3 - 1.0
         x0[prob.n_traj:prob.n_traj + prob.n_radar_bias] += \
-            np.tile([5.0, 2e-5, 1e-4, 0.02], prob.radar_slots.size) * ((k + np.arange(prob.n_radar_bias)) % 3 - 1)
+            np.tile([5.0, 2e-5, 1e-4, 0.02], prob.radar_slots.size) * pattern
         prob.prior_centre = x0[prob.n_traj:].copy()
         prob.hold_nuisance = True
         starts.append(x0)
