@@ -114,3 +114,12 @@ def test_a_stage_that_stops_rising_leaves_only_the_hold():
     assert p.may_send(3700.0, 200.0) and not p.may_send(3701.0, 200.0)   # the hold alone
     with pytest.raises(ValueError):
         ReplayPacer(headroom=0.5).validate()
+
+
+def test_the_positions_kept_for_the_rate_stay_bounded_when_the_rate_is_not_asked_for():
+    """With pacing off the replay still hears every status: the positions list is trimmed
+    to the rate window on each report, not only when the rate is computed."""
+    p = ReplayPacer(max_lead_s=0.0, rate_window_s=120.0)
+    for k in range(2000):
+        p.report("estimator", 10.0 * k, float(k))
+    assert len(p._positions) <= 122

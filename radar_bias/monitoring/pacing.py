@@ -93,13 +93,20 @@ class ReplayPacer:
             slowest = min(live.values())
             if not self._positions or self._positions[-1][1] != slowest:
                 self._positions.append((now_s, slowest))
+        self._trim(now_s)
+
+    def _trim(self, now_s: float) -> None:
+        """Keep the positions from the last change at or before the rate window's start
+        (w0) on: a bounded list, whether or not the rate is asked for."""
+        pos = self._positions
+        while len(pos) >= 2 and pos[1][0] <= now_s - self.rate_window_s:
+            pos.popleft()
 
     def rate(self, now_s: float) -> float | None:
         """r (module docstring): data seconds per wall second of the slowest position over
         the last ``rate_window_s``; None without two values in it or if it did not rise."""
+        self._trim(now_s)
         pos = self._positions
-        while len(pos) >= 2 and pos[1][0] <= now_s - self.rate_window_s:
-            pos.popleft()
         if len(pos) < 2 or now_s - pos[0][0] > 2 * self.rate_window_s:
             return None            # (the window holds one change, or only old ones)
         (w0, v0), (_, v1) = pos[0], pos[-1]

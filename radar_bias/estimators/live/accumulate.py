@@ -211,9 +211,9 @@ class StreamAccumulator:
                 self.closed += 1
         for lab in closing:
             self.open_cache.pop(int(lab), None)
-        again = self.closed_labels.intersection(int(x) for x in closing)
-        self.reclosed += len(again)
-        self.closed_labels.update(int(x) for x in closing)
+        closed_now = {int(x) for x in closing}
+        self.reclosed += len(closed_now & self.closed_labels)
+        self.closed_labels |= closed_now
         self.window.drop(select)
 
     def _reference(self):
